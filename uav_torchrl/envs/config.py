@@ -1,0 +1,272 @@
+"""Configuration of the UAV world: geometry, threats, UAV model, sensor, reward.
+
+Every number that defines the world lives here, with the paper's value (or our documented
+choice, see README "Modelling choices") as default. :class:`UAVWorldConfig` is a plain
+dataclass so that Hydra can use it as a structured config and tests can build it directly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping, Sequence
+
+__all__ = ["UAVWorldConfig", "Scenario", "threats_for_density"]
+
+
+@dataclass
+class UAVWorldConfig:
+    """Parameters of :class:`~uav_torchrl.envs.UAVWorldEnv` (units: m, s, rad unless named).
+
+    World and threats (paper Section 4.1)
+        ``x_range``/``y_range``: world rectangle (m), 300 m x 400 m by default.
+        ``num_threats``: number of circular threats per world (paper: 24).
+        ``threat_density``: if set, overrides ``num_threats`` with the count whose expected
+        covered fraction of the world is this value (see :func:`threats_for_density`).
+        ``threat_radius_range``: threat radii ~ U(low, high) (m).
+        ``moving_fraction``: expected share of threats that move (each threat moves with this
+        probability). ``threat_speed_range``: speeds ~ U(low, high) (m/s), heading U(-pi, pi].
+    Deployment
+        ``spawn_clearance``: free margin (m) between UAV start / target and any threat edge.
+        ``border_margin``: start and target keep this distance (m) from the world border.
+        ``min_start_target_distance``: minimum start-target distance (m).
+        ``initial_speed``: UAV speed at reset (m/s); heading U(-pi, pi], roll 0.
+    UAV (paper eqs. (1), (2))
+        ``v_max`` (m/s), ``phi_max`` (rad), low-pass factors ``lambda_v``, ``lambda_phi`` (per
+        control step), ``roll_limit_deg``: numerical guard |phi| <= limit (< 90 deg, tan is
+        singular at 90 deg), ``min_turn_speed``: speed floor (m/s) used only in g / v of the
+        heading rate. ``dt``: control period (s), ``substeps``: integration sub-steps per period.
+        ``sigma_xdot``, ``sigma_ydot`` (m/s) and ``sigma_psidot_deg`` (deg/s): disturbances of
+        eq. (1), drawn once per control period (zero-order hold).
+        ``discrete_actions``: DQN mode, action in {0, 1, 2} -> a_phi in {-1, 0, 1} at the
+        constant speed ``discrete_speed`` (m/s).
+    Sensor (Section 2.2.1)
+        ``num_rays`` rays over +-``sensor_half_angle_deg`` of the heading, range
+        ``sensor_range`` (m). ``sense_border``: rays also stop at the world border.
+    Reward (eqs. (4)-(8)) and episode
+        ``reward_weights``: mu_1..mu_4. ``front_half_angle_deg``: rays within this angle of the
+        heading define D_f, the distance of the threat ahead. ``reward_hit``, ``reward_crash``,
+        ``reward_lost``: terminal rewards added on the final step. ``target_radius`` (m): hit
+        when the UAV is this close to the target. ``max_steps``: T, truncation ("lost").
+    Input checks
+        ``check_actions``: raise on NaN/inf actions. This is the only host synchronisation on
+        the step path; turn it off for benchmarks or compiled steps.
+    """
+
+    x_range: tuple[float, float] = (-150.0, 150.0)
+    y_range: tuple[float, float] = (-200.0, 200.0)
+    num_threats: int = 24
+    threat_density: float | None = None
+    threat_radius_range: tuple[float, float] = (10.0, 20.0)
+    moving_fraction: float = 0.5
+    threat_speed_range: tuple[float, float] = (1.0, 6.0)
+
+    spawn_clearance: float = 10.0
+    border_margin: float = 20.0
+    min_start_target_distance: float = 150.0
+    initial_speed: float = 20.0
+
+    v_max: float = 45.0
+    phi_max: float = math.pi / 2
+    lambda_v: float = 0.2
+    lambda_phi: float = 0.3
+    roll_limit_deg: float = 80.0
+    min_turn_speed: float = 5.0
+    g: float = 9.81
+    dt: float = 0.1
+    substeps: int = 4
+    sigma_xdot: float = 0.0
+    sigma_ydot: float = 0.0
+    sigma_psidot_deg: float = 0.0
+    discrete_actions: bool = False
+    discrete_speed: float = 20.0
+
+    num_rays: int = 30
+    sensor_half_angle_deg: float = 45.0
+    sensor_range: float = 40.0
+    sense_border: bool = True
+
+    reward_weights: tuple[float, float, float, float] = (0.3, 0.4, 0.15, 0.15)
+    front_half_angle_deg: float = 15.0
+    reward_hit: float = 10.0
+    reward_crash: float = -10.0
+    reward_lost: float = 0.0
+    target_radius: float = 10.0
+    max_steps: int = 1000
+
+    check_actions: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("x_range", "y_range", "threat_radius_range", "threat_speed_range",
+                     "reward_weights"):
+            setattr(self, name, tuple(float(v) for v in getattr(self, name)))
+        self.validate()
+
+    # -- validation -------------------------------------------------------------------------
+    def validate(self) -> None:
+        """Raise ``ValueError`` naming the first invalid field and its value."""
+
+        def bad(name: str, why: str) -> None:
+            raise ValueError(f"UAVWorldConfig.{name}={getattr(self, name)!r}: {why}")
+
+        for name in ("x_range", "y_range", "threat_radius_range", "threat_speed_range"):
+            rng = getattr(self, name)
+            if len(rng) != 2 or not all(math.isfinite(v) for v in rng):
+                bad(name, "expected two finite numbers (low, high)")
+            if rng[0] > rng[1]:
+                bad(name, "low must not exceed high")
+        if self.x_range[0] == self.x_range[1] or self.y_range[0] == self.y_range[1]:
+            bad("x_range", "the world must have a positive area")
+        if self.threat_radius_range[0] < 0:
+            bad("threat_radius_range", "radii must be >= 0")
+        if self.threat_speed_range[0] < 0:
+            bad("threat_speed_range", "speeds must be >= 0")
+        if not isinstance(self.num_threats, int) or self.num_threats < 0:
+            bad("num_threats", "expected an integer >= 0")
+        if self.threat_density is not None and not (0.0 < self.threat_density < 1.0):
+            bad("threat_density", "a covered fraction must lie in (0, 1)")
+        if not 0.0 <= self.moving_fraction <= 1.0:
+            bad("moving_fraction", "expected a probability in [0, 1]")
+        for name in ("spawn_clearance", "border_margin", "min_start_target_distance",
+                     "initial_speed", "sigma_xdot", "sigma_ydot", "sigma_psidot_deg",
+                     "reward_lost"):
+            v = getattr(self, name)
+            if not math.isfinite(v) or (name != "reward_lost" and v < 0):
+                bad(name, "expected a finite number >= 0")
+        for name in ("v_max", "phi_max", "dt", "g", "sensor_range", "target_radius",
+                     "min_turn_speed", "discrete_speed"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                bad(name, "expected a finite number > 0")
+        for name in ("lambda_v", "lambda_phi"):
+            if not 0.0 < getattr(self, name) <= 1.0:
+                bad(name, "a low-pass factor must lie in (0, 1]")
+        if not 0.0 < self.roll_limit_deg < 90.0:
+            bad("roll_limit_deg", "the roll guard must lie in (0, 90) deg: tan(90 deg) is singular")
+        for name in ("substeps", "num_rays", "max_steps"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                bad(name, "expected an integer >= 1")
+        if not 0.0 < self.sensor_half_angle_deg <= 180.0:
+            bad("sensor_half_angle_deg", "expected an angle in (0, 180] deg")
+        if not 0.0 <= self.front_half_angle_deg <= self.sensor_half_angle_deg:
+            bad("front_half_angle_deg", "expected an angle in [0, sensor_half_angle_deg]")
+        if len(self.reward_weights) != 4 or not all(math.isfinite(w) for w in self.reward_weights):
+            bad("reward_weights", "expected four finite weights mu_1..mu_4")
+        if not (math.isfinite(self.reward_hit) and math.isfinite(self.reward_crash)):
+            bad("reward_hit", "terminal rewards must be finite")
+        if self.initial_speed > self.v_max:
+            bad("initial_speed", f"must not exceed v_max={self.v_max}")
+        if self.discrete_speed > self.v_max:
+            bad("discrete_speed", f"must not exceed v_max={self.v_max}")
+        width = self.x_range[1] - self.x_range[0]
+        height = self.y_range[1] - self.y_range[0]
+        if 2 * self.border_margin >= min(width, height):
+            bad("border_margin", "leaves no room to deploy the UAV and the target")
+        if self.min_start_target_distance >= math.hypot(width - 2 * self.border_margin,
+                                                        height - 2 * self.border_margin):
+            bad("min_start_target_distance", "no two deployable points are that far apart")
+
+    # -- derived quantities ---------------------------------------------------------------
+    @property
+    def world_area(self) -> float:
+        """Area of the world rectangle (m^2)."""
+        return (self.x_range[1] - self.x_range[0]) * (self.y_range[1] - self.y_range[0])
+
+    @property
+    def threat_count(self) -> int:
+        """Number of threats per world: from ``threat_density`` if set, else ``num_threats``."""
+        if self.threat_density is None:
+            return self.num_threats
+        return threats_for_density(self.threat_density, self.world_area, self.threat_radius_range)
+
+    @property
+    def roll_limit(self) -> float:
+        """Roll guard (rad)."""
+        return math.radians(self.roll_limit_deg)
+
+    @classmethod
+    def from_overrides(cls, base: "UAVWorldConfig | Mapping[str, Any] | None" = None,
+                       **overrides: Any) -> "UAVWorldConfig":
+        """Build a config from a base (config or mapping) and keyword overrides.
+
+        Unknown keys raise ``TypeError`` listing the allowed ones.
+        """
+        values: dict[str, Any] = {}
+        if isinstance(base, UAVWorldConfig):
+            values.update(dataclasses.asdict(base))
+        elif base is not None:
+            values.update(dict(base))
+        values.update(overrides)
+        allowed = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - allowed)
+        if unknown:
+            raise TypeError(
+                f"unknown UAVWorldConfig field(s) {unknown}; allowed: {sorted(allowed)}"
+            )
+        return cls(**values)
+
+
+def threats_for_density(density: float, area: float, radius_range: Sequence[float]) -> int:
+    """Number of threats whose expected covered fraction of ``area`` is ``density``.
+
+    Threat centres are uniform, so the covered fraction of n discs of mean area
+    ``a = pi * E[r^2]`` is ``1 - exp(-n a / area)`` (Boolean model, border effects ignored).
+    Solving for n gives ``n = -area * ln(1 - density) / a``, rounded to the nearest integer.
+    """
+    if not 0.0 < density < 1.0:
+        raise ValueError(f"threat_density={density!r}: a covered fraction must lie in (0, 1)")
+    lo, hi = float(radius_range[0]), float(radius_range[1])
+    mean_r2 = (lo * lo + lo * hi + hi * hi) / 3.0  # E[r^2] for r ~ U(lo, hi)
+    if mean_r2 <= 0:
+        raise ValueError(f"threat_radius_range={tuple(radius_range)!r}: radii must be > 0 "
+                         "to reach a density")
+    return max(1, round(-area * math.log1p(-density) / (math.pi * mean_r2)))
+
+
+@dataclass
+class Scenario:
+    """A fixed world layout replayed at every reset (same in every batch entry).
+
+    ``threat_centers``: (M, 2) m; ``threat_radii``: (M,) m; ``threat_velocities``: (M, 2) m/s
+    (zeros for static threats; default all static); ``start``: (2,) m; ``start_heading``: rad
+    (None: towards the target); ``target``: (2,) m; ``start_speed``: m/s (None: the config's
+    ``initial_speed``).
+    """
+
+    threat_centers: Sequence[Sequence[float]]
+    threat_radii: Sequence[float]
+    start: Sequence[float]
+    target: Sequence[float]
+    threat_velocities: Sequence[Sequence[float]] | None = None
+    start_heading: float | None = None
+    start_speed: float | None = None
+
+    def validate(self, config: UAVWorldConfig) -> None:
+        """Raise ``ValueError`` if the scenario is inconsistent or the start/target is unsafe."""
+        m = len(self.threat_radii)
+        if len(self.threat_centers) != m or any(len(c) != 2 for c in self.threat_centers):
+            raise ValueError(f"Scenario.threat_centers must have shape ({m}, 2), got "
+                             f"{[list(c) for c in self.threat_centers]!r}")
+        if self.threat_velocities is not None and (
+            len(self.threat_velocities) != m or any(len(v) != 2 for v in self.threat_velocities)
+        ):
+            raise ValueError(f"Scenario.threat_velocities must have shape ({m}, 2)")
+        for i, r in enumerate(self.threat_radii):
+            if not (math.isfinite(r) and r >= 0):
+                raise ValueError(f"Scenario.threat_radii[{i}]={r!r}: radii must be finite and >= 0")
+        for name in ("start", "target"):
+            p = getattr(self, name)
+            if len(p) != 2 or not all(math.isfinite(v) for v in p):
+                raise ValueError(f"Scenario.{name}={p!r}: expected two finite coordinates")
+            if not (config.x_range[0] < p[0] < config.x_range[1]
+                    and config.y_range[0] < p[1] < config.y_range[1]):
+                raise ValueError(f"Scenario.{name}={tuple(p)!r} lies outside the world "
+                                 f"x in {config.x_range}, y in {config.y_range}")
+            for i, (c, r) in enumerate(zip(self.threat_centers, self.threat_radii)):
+                if math.dist(p, c) <= r:
+                    raise ValueError(f"Scenario.{name}={tuple(p)!r} lies inside or on threat {i} "
+                                     f"(centre {tuple(c)!r}, radius {r!r})")
+        if self.start_speed is not None and not 0 <= self.start_speed <= config.v_max:
+            raise ValueError(f"Scenario.start_speed={self.start_speed!r}: expected [0, v_max]")

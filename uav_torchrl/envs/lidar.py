@@ -1,0 +1,67 @@
+"""The UAV's LiDAR: exact ray casting against circles and the world border (batched)."""
+
+from __future__ import annotations
+
+import torch
+
+__all__ = ["ray_directions", "cast_rays"]
+
+
+def ray_directions(heading: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
+    """Unit ray directions ``[..., R, 2]`` for headings ``[...]`` (rad) and ray offsets ``[R]``."""
+    angles = heading.unsqueeze(-1) + offsets
+    return torch.stack((torch.cos(angles), torch.sin(angles)), dim=-1)
+
+
+def cast_rays(
+    origin: torch.Tensor,
+    directions: torch.Tensor,
+    centres: torch.Tensor,
+    radii: torch.Tensor,
+    max_range,
+    bounds: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Distance (m) along each ray to its first hit, ``max_range`` when nothing is hit.
+
+    Args:
+        origin: ``[B, 2]`` ray origin (m).
+        directions: ``[B, R, 2]`` unit directions.
+        centres: ``[B, M, 2]`` circle centres (m); radii: ``[B, M]`` (m). ``M`` may be 0.
+        max_range: sensor range (m).
+        bounds: optional ``[4]`` world rectangle ``(x_min, x_max, y_min, y_max)``: rays also
+            stop where they leave it. An origin inside a circle, or outside the rectangle,
+            reads 0.
+
+    Returns:
+        ``[B, R]`` distances in ``[0, max_range]``.
+
+    A ray ``o + t u`` meets circle ``(c, r)`` where ``t^2 - 2 t b + |w|^2 - r^2 = 0`` with
+    ``w = c - o`` and ``b = w . u``; the first non-negative root is ``b - sqrt(b^2 - |w|^2 + r^2)``
+    clamped at 0 (0 when the origin is inside).
+    """
+    inf = torch.full((), float("inf"), dtype=origin.dtype, device=origin.device)
+    dist = torch.full(directions.shape[:-1], float(max_range), dtype=origin.dtype,
+                      device=origin.device)
+    if centres.shape[-2] > 0:
+        w = centres - origin.unsqueeze(-2)  # [B, M, 2]
+        b = torch.einsum("brk,bmk->brm", directions, w)  # [B, R, M]
+        c = (w * w).sum(-1) - radii * radii  # [B, M]
+        disc = b * b - c.unsqueeze(-2)
+        root = torch.sqrt(torch.clamp(disc, min=0.0))
+        far = b + root
+        t = torch.where((disc >= 0) & (far >= 0), torch.clamp(b - root, min=0.0), inf)
+        dist = torch.minimum(dist, t.amin(-1))
+    if bounds is not None:
+        ox, oy = origin[..., 0:1], origin[..., 1:2]  # [B, 1]
+        ux, uy = directions[..., 0], directions[..., 1]  # [B, R]
+        tx = _exit_time(ox, ux, bounds[0], bounds[1], inf)
+        ty = _exit_time(oy, uy, bounds[2], bounds[3], inf)
+        dist = torch.minimum(dist, torch.clamp(torch.minimum(tx, ty), min=0.0))
+    return dist
+
+
+def _exit_time(o: torch.Tensor, u: torch.Tensor, low, high, inf: torch.Tensor) -> torch.Tensor:
+    """Ray parameter at which coordinate ``o + t u`` leaves ``[low, high]`` (inf if never)."""
+    safe = torch.where(u == 0, torch.ones_like(u), u)
+    t = torch.where(u > 0, (high - o) / safe, (low - o) / safe)
+    return torch.where(u == 0, inf, t)
