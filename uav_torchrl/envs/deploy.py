@@ -44,6 +44,8 @@ def _first_true(valid: torch.Tensor, fallback_score: torch.Tensor) -> torch.Tens
     """Index of the first True along the last dim; where none, the argmax of ``fallback_score``."""
     k = valid.shape[-1]
     order = torch.arange(k, 0, -1, device=valid.device, dtype=fallback_score.dtype)
+    if fallback_score.numel() == 0:  # e.g. no threats: nothing to pick (amax needs elements)
+        return torch.zeros(valid.shape[:-1], dtype=torch.int64, device=valid.device)
     big = fallback_score.abs().amax() + 1.0 + k
     return torch.argmax(torch.where(valid, big + order, fallback_score), dim=-1)
 

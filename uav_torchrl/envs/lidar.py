@@ -61,7 +61,11 @@ def cast_rays(
 
 
 def _exit_time(o: torch.Tensor, u: torch.Tensor, low, high, inf: torch.Tensor) -> torch.Tensor:
-    """Ray parameter at which coordinate ``o + t u`` leaves ``[low, high]`` (inf if never)."""
+    """Ray parameter at which coordinate ``o + t u`` leaves ``[low, high]`` (inf if never).
+
+    0 when ``o`` already lies outside ``[low, high]`` (whatever the direction).
+    """
     safe = torch.where(u == 0, torch.ones_like(u), u)
     t = torch.where(u > 0, (high - o) / safe, (low - o) / safe)
-    return torch.where(u == 0, inf, t)
+    t = torch.where(u == 0, inf, t)
+    return torch.where((o < low) | (o > high), torch.zeros_like(t), t)

@@ -252,8 +252,8 @@ class MixedExploration(TensorDictModuleBase):
                 self._warned_is_init = True
             return prev
         batch_ndim = action.ndim - self._spec.ndim
-        is_init = is_init.reshape(*action.shape[:batch_ndim], -1).any(-1)
-        is_init = is_init.reshape(*is_init.shape, *([1] * self._spec.ndim))
+        is_init = is_init.reshape((*action.shape[:batch_ndim], -1)).any(-1)
+        is_init = is_init.reshape((*is_init.shape, *([1] * self._spec.ndim)))
         return torch.where(is_init, torch.zeros_like(prev), prev)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -284,10 +284,11 @@ class MixedExploration(TensorDictModuleBase):
             )
             tensordict.set(self.noise_key, noise)
             self._last_noise = noise.detach()
-            greedy = action + noise
-        greedy = spec.project(greedy)
+            greedy = spec.project(action + noise)
+        elif spec.dtype.is_floating_point:
+            greedy = spec.project(action)
 
-        mask = take_uniform.reshape(*batch_shape, *([1] * spec.ndim))
+        mask = take_uniform.reshape((*batch_shape, *([1] * spec.ndim)))
         tensordict.set(self.action_key, torch.where(mask, uniform.to(greedy.dtype), greedy))
         if self.uniform_key is not None:
             tensordict.set(self.uniform_key, take_uniform)

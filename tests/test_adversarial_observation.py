@@ -1,0 +1,270 @@
+"""AdversarialObservation (paper Algorithm 2) on stock TorchRL environments only."""
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.envs import (
+    Compose,
+    GymEnv,
+    InitTracker,
+    PendulumEnv,
+    SerialEnv,
+    StepCounter,
+    TransformedEnv,
+)
+from torchrl.envs.utils import ExplorationType, check_env_specs
+from torchrl.modules import MLP, Actor, ValueOperator
+from torchrl.objectives import DDPGLoss
+
+from uav_torchrl.transforms import (
+    AdversarialObservation,
+    restore_clean_observation,
+    target_critic_from_loss,
+)
+
+W = torch.tensor([[0.7, -1.3, 0.4]])  # linear actor a = W s, obs dim 3 -> action dim 1
+C = 0.25  # closed-form critic Q(s, a) = -(a - c(s))^2 with c(s) = C * s_0
+
+
+def linear_actor() -> TensorDictModule:
+    return TensorDictModule(lambda obs: obs @ W.T, in_keys=["observation"], out_keys=["action"])
+
+
+def closed_form_critic() -> TensorDictModule:
+    return TensorDictModule(
+        lambda obs, a: -((a - C * obs[..., :1]) ** 2),
+        in_keys=["observation", "action"],
+        out_keys=["state_action_value"],
+    )
+
+
+def q_ref(s_clean: torch.Tensor, s_in: torch.Tensor) -> torch.Tensor:
+    """Q'(s_clean, mu(s_in)) in closed form, shape [*B]."""
+    return -((s_in @ W.T - C * s_clean[..., :1]) ** 2).squeeze(-1)
+
+
+def make_attack(**kw) -> AdversarialObservation:
+    kw.setdefault("attack_from", 0)
+    return AdversarialObservation(linear_actor(), closed_form_critic(), **kw)
+
+
+def clone_gen(g: torch.Generator) -> torch.Generator:
+    h = torch.Generator()
+    h.set_state(g.get_state())
+    return h
+
+
+def pendulum_batch(n: int = 3) -> SerialEnv:
+    return SerialEnv(n, lambda: GymEnv("Pendulum-v1"))
+
+
+# ------------------------------------------------------------------- semantics
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_choice_is_minimiser_of_sequential_candidates(seed):
+    attack = make_attack(seed=seed, sigma=0.5, num_candidates=5)
+    s = torch.randn(64, 3, generator=torch.Generator().manual_seed(100 + seed))
+    td = TensorDict(observation=s, batch_size=[64])
+    # reproduce the transform's own draws from a clone of its generator
+    z = torch.randn(5, 64, 3, generator=clone_gen(attack.generator))
+    perturbed, q_clean, q_att = attack.attack(td)
+
+    # reference: Algorithm 2, sample by sample, each candidate perturbs the current best
+    for b in range(64):
+        best, q_best = s[b], q_ref(s[b], s[b])
+        candidates, qs = [s[b]], [q_best]
+        for i in range(5):
+            cand = best + 0.5 * z[i, b]
+            q = q_ref(s[b], cand)
+            candidates.append(cand)
+            qs.append(q)
+            if q < q_best:
+                best, q_best = cand, q
+        argmin = int(torch.stack(qs).argmin())
+        torch.testing.assert_close(perturbed["observation"][b], candidates[argmin])
+        torch.testing.assert_close(perturbed["observation"][b], best)
+        assert q_att[b].item() == pytest.approx(min(q.item() for q in qs), rel=1e-5, abs=1e-6)
+    torch.testing.assert_close(q_clean, q_ref(s, s))
+    torch.testing.assert_close(q_att, q_ref(s, perturbed["observation"]))
+    assert (perturbed["observation"] != s).any(dim=-1).float().mean() > 0.5  # it does attack
+
+
+def test_attacked_value_never_exceeds_clean():
+    attack = make_attack(seed=5, num_candidates=8, sigma=1.0)
+    s = torch.randn(4096, 3, generator=torch.Generator().manual_seed(0))
+    perturbed, q_clean, q_att = attack.attack(TensorDict(observation=s, batch_size=[4096]))
+    assert (q_att <= q_clean).all()
+    assert (q_att < q_clean).float().mean() > 0.5
+    # the critic is evaluated at the clean state, not the perturbed one
+    torch.testing.assert_close(q_att, q_ref(s, perturbed["observation"]))
+
+
+def test_batched_equals_per_sample():
+    attack = make_attack(seed=0)
+    s = torch.randn(16, 3, generator=torch.Generator().manual_seed(1))
+    z = attack.draw_noise(TensorDict(observation=s, batch_size=[16]))["observation"]
+    batched, qc, qa = attack.attack(TensorDict(observation=s, batch_size=[16]), noise=z)
+    for b in range(16):
+        one, qc1, qa1 = attack.attack(
+            TensorDict(observation=s[b : b + 1], batch_size=[1]), noise=z[:, b : b + 1]
+        )
+        torch.testing.assert_close(one["observation"][0], batched["observation"][b])
+        unb, _, qa0 = attack.attack(TensorDict(observation=s[b], batch_size=[]), noise=z[:, b])
+        torch.testing.assert_close(unb["observation"], batched["observation"][b])
+        torch.testing.assert_close(qa0, qa[b])
+        torch.testing.assert_close(qc1[0], qc[b])
+
+
+def test_seeded_generator_is_reproducible():
+    s = TensorDict(observation=torch.randn(8, 3), batch_size=[8])
+    a = make_attack(seed=11).attack(s)[0]["observation"]
+    b = make_attack(seed=11).attack(s)[0]["observation"]
+    c = make_attack(seed=12).attack(s)[0]["observation"]
+    torch.testing.assert_close(a, b)
+    assert not torch.equal(a, c)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(sigma=-1), "sigma must be > 0, got -1"),
+        (dict(num_candidates=0), "num_candidates must be an integer >= 1, got 0"),
+        (dict(attack_from=-2), "attack_from must be an integer >= 0, got -2"),
+        (dict(in_keys=["a", "b"], clean_keys=["a_c"]), "clean_keys must match in_keys"),
+    ],
+)
+def test_bad_arguments(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        make_attack(**kwargs)
+
+
+# ----------------------------------------------------------------- env & specs
+def test_check_env_specs_stateless_pendulum():
+    # TorchRL's PendulumEnv: observations "th", "thdot" are also the env state
+    actor = TensorDictModule(
+        lambda th, thdot: (0.5 * th - 0.1 * thdot).unsqueeze(-1),
+        in_keys=["th", "thdot"],
+        out_keys=["action"],
+    )
+    critic = TensorDictModule(
+        lambda th, thdot, a: -((a - th.unsqueeze(-1)) ** 2),
+        in_keys=["th", "thdot", "action"],
+        out_keys=["state_action_value"],
+    )
+    attack = AdversarialObservation(actor, critic, in_keys=["th", "thdot"], attack_from=0, seed=0)
+    env = TransformedEnv(PendulumEnv(), attack)
+    check_env_specs(env, seed=0)
+    assert "th_clean" in env.observation_spec.keys()
+    td = env.rollout(6, actor)
+    # the wrapped env stepped from the clean state: clean s_{t+1} follows clean s_t
+    torch.testing.assert_close(td["next", "th_clean"][:-1], td["th_clean"][1:])
+    assert (td["th"] != td["th_clean"]).any()
+
+
+def test_check_env_specs_batched_gym_pendulum_and_clean_obs_is_true_obs():
+    actor = linear_actor()
+    env = TransformedEnv(
+        pendulum_batch(3), Compose(StepCounter(4), InitTracker(), make_attack(seed=0))
+    )
+    check_env_specs(env, seed=0)
+    td = env.rollout(10, actor, break_when_any_done=False)
+    clean, seen = td["observation_clean"], td["observation"]
+    # Pendulum-v1 observation is (cos th, sin th, thdot): only the clean one is on the circle
+    torch.testing.assert_close(clean[..., 0] ** 2 + clean[..., 1] ** 2, torch.ones(3, 10))
+    assert ((seen[..., 0] ** 2 + seen[..., 1] ** 2 - 1).abs() > 1e-3).any()
+    # the policy acted on the perturbed observation
+    torch.testing.assert_close(td["action"], seen @ W.T)
+
+
+def test_activation_schedule_and_env_state_dict():
+    actor, critic = linear_actor(), closed_form_critic()
+    attack = AdversarialObservation(actor, critic, attack_from=3, seed=0)
+    env = TransformedEnv(pendulum_batch(2), attack)
+    assert not attack.active
+    td = env.reset()
+    torch.testing.assert_close(td["observation"], td["observation_clean"])
+    attack.step_episodes(1)
+    assert not attack.active  # now in episode 2 < A = 3
+    attack.step_episodes(torch.tensor(1))
+    assert attack.active and attack.episodes_done == 2
+    td = env.reset()
+    assert not torch.equal(td["observation"], td["observation_clean"])
+    attack.disable()
+    td = env.reset()
+    torch.testing.assert_close(td["observation"], td["observation_clean"])
+    attack.enable()
+    # actor / critic are not in the env's state dict; the transform's counter is
+    sd = env.state_dict()
+    assert all("_extra_state" in k for k in sd)
+    fresh = AdversarialObservation(actor, critic, attack_from=3)
+    fresh.load_state_dict(attack.state_dict())
+    assert fresh.episodes_done == 2 and fresh.active
+    s = TensorDict(observation=torch.randn(4, 3), batch_size=[4])
+    torch.testing.assert_close(fresh.attack(s)[0]["observation"], attack.attack(s)[0]["observation"])
+
+
+def test_default_attack_point_is_paper_value():
+    attack = AdversarialObservation(linear_actor(), closed_form_critic())
+    assert (attack.sigma, attack.num_candidates, attack.attack_from) == (0.5, 5, 4000)
+    attack.step_episodes(3998)
+    assert not attack.active
+    attack.step_episodes(1)  # episode e = 4000 >= A
+    assert attack.active
+
+
+# ------------------------------------------------------ replay buffer (Alg. 4)
+def test_buffer_stores_clean_observation_and_perturbed_action():
+    actor = linear_actor()
+    env = TransformedEnv(
+        pendulum_batch(2), Compose(StepCounter(5), InitTracker(), make_attack(seed=3))
+    )
+    collector = Collector(
+        env, actor, frames_per_batch=16, total_frames=16, exploration_type=ExplorationType.RANDOM
+    )
+    batch = next(iter(collector))
+    collector.shutdown()
+    rb = ReplayBuffer(storage=LazyTensorStorage(100))
+    rb.extend(restore_clean_observation(batch).reshape(-1))
+    stored = rb[:]
+    flat = batch.reshape(-1)
+    torch.testing.assert_close(stored["observation"], flat["observation_clean"])
+    torch.testing.assert_close(stored["next", "observation"], flat["next", "observation_clean"])
+    torch.testing.assert_close(stored["action"], flat["observation"] @ W.T)  # mu(s'_t)
+    assert not torch.equal(stored["observation"], flat["observation"])
+    assert "observation_clean" not in stored.keys()
+    # the input batch is left untouched; the attacked obs can be kept on request
+    assert "observation_clean" in batch.keys()
+    kept = restore_clean_observation(batch, perturbed_keys=["observation_attacked"])
+    torch.testing.assert_close(kept["observation_attacked"], batch["observation"])
+
+
+# -------------------------------------------------------------- target critic
+class _Q(nn.Module):
+    def __init__(self) -> None:
+        super().__init__()
+        self.net = MLP(in_features=4, out_features=1, num_cells=[8])
+
+    def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([obs, act], -1))
+
+
+def test_target_critic_from_ddpg_loss_uses_target_params():
+    actor = Actor(MLP(in_features=3, out_features=1, num_cells=[8]), in_keys=["observation"])
+    critic = ValueOperator(_Q(), in_keys=["observation", "action"])
+    loss = DDPGLoss(actor, critic, delay_actor=True, delay_value=True)
+    target_q = target_critic_from_loss(loss)
+    td = TensorDict(observation=torch.randn(5, 3), action=torch.randn(5, 1), batch_size=[5])
+    online = critic(td.clone())["state_action_value"]
+    torch.testing.assert_close(target_q(td.clone())["state_action_value"], online)
+    loss.target_value_network_params.apply(lambda p: p.data.zero_())  # make Q' == 0
+    torch.testing.assert_close(
+        target_q(td.clone())["state_action_value"], torch.zeros(5, 1)
+    )
+    torch.testing.assert_close(critic(td.clone())["state_action_value"], online)  # restored
+    attack = AdversarialObservation(actor, target_q, attack_from=0, seed=0)
+    assert not list(attack.parameters())  # nothing registered
+    attack.attack(td.exclude("action"))  # runs end to end

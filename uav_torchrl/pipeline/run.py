@@ -1,0 +1,404 @@
+"""The shared training pipeline: ``train(cfg)`` for every algorithm and trick combination.
+
+Env (``UAVWorldEnv`` + ``InitTracker`` [+ ``AdversarialObservation``]) -> ``Collector`` ->
+``ReplayBuffer`` -> :class:`~uav_torchrl.trainers.DelayedLearning` (``mode="episode"`` with the
+delayed-learning trick, ``mode="step"`` for per-step updates) -> per-episode bookkeeping,
+checkpoints, figures and the exported policy. The protocol is the paper's Experiment I:
+``trainer.learning_episodes`` with learning and exploration, then
+``trainer.exploiting_episodes`` flown by the deterministic policy under motion disturbances.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDictBase
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, RandomSampler, ReplayBuffer
+from torchrl.envs import InitTracker, TransformedEnv
+from torchrl.envs.utils import ExplorationType
+from torchrl.objectives import SoftUpdate
+
+from uav_torchrl.envs import UAVWorldConfig, UAVWorldEnv
+from uav_torchrl.pipeline.agent import Agent, build_agent
+from uav_torchrl.pipeline.episodes import EpisodeLog
+from uav_torchrl.pipeline.export import export_policy
+from uav_torchrl.pipeline.figures import plot_learning_curves
+from uav_torchrl.pipeline.schema import LoggerBackend, TrainConfig
+from uav_torchrl.trainers import DelayedLearning
+from uav_torchrl.transforms import AdversarialObservation
+from uav_torchrl.transforms.adversarial import restore_clean_observation
+
+__all__ = ["train", "RunResult", "resolve_config", "RUN_FORMAT"]
+
+log = logging.getLogger(__name__)
+
+RUN_FORMAT = "uav_torchrl.run/1"
+LEARNING, EXPLOITING = "learning", "exploiting"
+#: Transition entries kept in the replay buffer.
+BUFFER_KEYS = ["observation", "action", ("next", "observation"), ("next", "reward"),
+               ("next", "done"), ("next", "terminated"), ("next", "truncated")]
+
+
+@dataclass
+class RunResult:
+    """What :func:`train` returns: the run directory and the summary written there."""
+
+    run_dir: Path
+    summary: dict[str, Any]
+    records: list = field(default_factory=list)
+
+
+# -- configuration -----------------------------------------------------------------------------
+def resolve_config(cfg: DictConfig | TrainConfig | dict) -> DictConfig:
+    """Merge ``cfg`` onto the schema and check every value; raise before any work is done.
+
+    Raises ``omegaconf`` errors naming the key for unknown keys or wrong types / enum
+    values, and ``ValueError`` naming the key for out-of-range values.
+    """
+    merged = OmegaConf.merge(OmegaConf.structured(TrainConfig), cfg)
+    t = merged.trainer
+    for key in ("learning_episodes", "exploiting_episodes"):
+        if t[key] < 0:
+            raise ValueError(f"trainer.{key}={t[key]!r}: expected an integer >= 0")
+    if t.learning_episodes + t.exploiting_episodes < 1:
+        raise ValueError("trainer.learning_episodes + trainer.exploiting_episodes must be >= 1")
+    for key in ("rate_window", "checkpoint_every", "steps_per_batch"):
+        if t[key] < 1:
+            raise ValueError(f"trainer.{key}={t[key]!r}: expected an integer >= 1")
+    for key in ("exploit_sigma_xdot", "exploit_sigma_ydot", "exploit_sigma_psidot_deg"):
+        if not (math.isfinite(t[key]) and t[key] >= 0):
+            raise ValueError(f"trainer.{key}={t[key]!r}: expected a finite number >= 0")
+    a = merged.algo
+    for key in ("actor_lr", "critic_lr", "alpha_lr", "adam_eps"):
+        if not a[key] > 0:
+            raise ValueError(f"algo.{key}={a[key]!r}: expected a number > 0")
+    if not 0.0 <= a.gamma <= 1.0:
+        raise ValueError(f"algo.gamma={a.gamma!r}: expected a discount in [0, 1]")
+    if not 0.0 < a.tau <= 1.0:
+        raise ValueError(f"algo.tau={a.tau!r}: expected a soft-update factor in (0, 1]")
+    for key in ("batch_size", "buffer_size", "target_update_interval"):
+        if a[key] < 1:
+            raise ValueError(f"algo.{key}={a[key]!r}: expected an integer >= 1")
+    if a.learning_starts < 0:
+        raise ValueError(f"algo.learning_starts={a.learning_starts!r}: expected an integer >= 0")
+    if merged.env.batch_size < 1:
+        raise ValueError(f"env.batch_size={merged.env.batch_size!r}: expected an integer B >= 1")
+    if merged.attack.sigma <= 0 or merged.attack.num_candidates < 1 or merged.attack.attack_point < 0:
+        raise ValueError(f"attack={OmegaConf.to_container(merged.attack)!r}: expected sigma > 0, "
+                         "num_candidates >= 1, attack_point >= 0")
+    world_config(merged)  # UAVWorldConfig validates every world value
+    discrete = merged.env.world.discrete_actions
+    if (merged.algo.name.value == "dqn") != bool(discrete):
+        raise ValueError(f"algo.name={merged.algo.name.value} with env.world.discrete_actions="
+                         f"{discrete}: DQN needs discrete actions, the other algorithms continuous")
+    return merged
+
+
+def world_config(cfg: DictConfig) -> UAVWorldConfig:
+    values = OmegaConf.to_container(cfg.env.world, resolve=True)
+    values = {k: tuple(v) if isinstance(v, list) else v for k, v in values.items()}
+    return UAVWorldConfig.from_overrides(None, **values)
+
+
+def _run_dir(cfg: DictConfig) -> Path:
+    if cfg.output_dir:
+        return Path(cfg.output_dir)
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        return Path(HydraConfig.get().runtime.output_dir)
+    except (ImportError, ValueError):
+        stamp = datetime.now().strftime("%Y-%m-%d_%H-%M-%S-%f")
+        return Path("outputs") / cfg.experiment_name / stamp
+
+
+# -- the pipeline's pieces ------------------------------------------------------------------
+@dataclass
+class _Pipeline:
+    env: TransformedEnv
+    base: UAVWorldEnv
+    agent: Agent
+    attack: AdversarialObservation | None
+    buffer: ReplayBuffer
+    buffer_rng: torch.Generator
+    learner: DelayedLearning
+    collector: Collector
+
+
+def _build(cfg: DictConfig) -> _Pipeline:
+    device = torch.device(cfg.device)
+    base = UAVWorldEnv(world_config(cfg), batch_size=cfg.env.batch_size, device=device,
+                       seed=cfg.seed)
+    env = TransformedEnv(base, InitTracker())
+    obs_dim = env.observation_spec["observation"].shape[-1]
+    agent = build_agent(cfg, obs_dim, env.action_spec_unbatched, seed=cfg.seed, device=device)
+    attack = None
+    if cfg.tricks.adversarial_attack:
+        attack = AdversarialObservation(agent.actor, agent.target_critic, sigma=cfg.attack.sigma,
+                                        num_candidates=cfg.attack.num_candidates,
+                                        attack_from=cfg.attack.attack_point, seed=cfg.seed + 2)
+        env.append_transform(attack)
+    buffer_rng = torch.Generator().manual_seed(cfg.seed + 3)
+    buffer = ReplayBuffer(storage=LazyTensorStorage(cfg.algo.buffer_size, device=device),
+                          sampler=RandomSampler(), batch_size=cfg.algo.batch_size,
+                          generator=buffer_rng)
+    updater = SoftUpdate(agent.loss, tau=cfg.algo.tau)
+    learner = DelayedLearning(
+        agent.loss, list(agent.optimizers.values()), buffer, batch_size=cfg.algo.batch_size,
+        mode="episode" if cfg.tricks.delayed_learning else "step",
+        target_update_interval=cfg.algo.target_update_interval, target_updater=updater,
+        min_buffer_size=max(cfg.algo.learning_starts, 1),
+        max_updates_per_call=cfg.trainer.max_updates_per_batch, device=device,
+    )
+    collector = Collector(env, agent.policy, frames_per_batch=cfg.env.batch_size * cfg.trainer.steps_per_batch,
+                          total_frames=-1, exploration_type=ExplorationType.RANDOM)
+    return _Pipeline(env, base, agent, attack, buffer, buffer_rng, learner, collector)
+
+
+def _enter_exploiting(p: _Pipeline, cfg: DictConfig) -> None:
+    """Stop learning and exploring; switch the motion disturbances of Section 4.1 on."""
+    t = cfg.trainer
+    p.base.set_disturbance(t.exploit_sigma_xdot, t.exploit_sigma_ydot, t.exploit_sigma_psidot_deg)
+    p.collector.exploration_type = ExplorationType.DETERMINISTIC
+    if p.attack is not None:
+        p.attack.disable()
+
+
+# -- checkpoints -------------------------------------------------------------------------------
+def _checkpoint_state(p: _Pipeline, episodes: EpisodeLog, stage: str, extra: dict) -> dict:
+    base = p.base
+    return {
+        "format": RUN_FORMAT,
+        "stage": stage,
+        "episodes": episodes.state_dict(),
+        "loss": p.agent.loss.state_dict(),
+        "optimizers": {k: o.state_dict() for k, o in p.agent.optimizers.items()},
+        "exploration": None if p.agent.exploration is None else p.agent.exploration.state_dict(),
+        "attack": None if p.attack is None else p.attack.state_dict(),
+        "learner": p.learner.state_dict(),
+        "buffer": p.buffer.state_dict(),
+        "buffer_rng": p.buffer_rng.get_state(),
+        "env": {"state": base.state.clone(), "ranges": base._last_ranges.clone(),
+                "rng": base.rng.get_state(), "sigmas": (base.config.sigma_xdot,
+                                                        base.config.sigma_ydot,
+                                                        base.config.sigma_psidot_deg)},
+        # The collector's carrier holds the observation the policy acts on next (and the
+        # OU noise): the only way to continue mid-stream exactly.
+        "carrier": p.collector._carrier.clone(),
+        "collector": p.collector.state_dict(),
+        "torch_rng": torch.get_rng_state(),
+        **extra,
+    }
+
+
+def _restore(p: _Pipeline, state: dict, episodes: EpisodeLog) -> str:
+    p.agent.loss.load_state_dict(state["loss"])
+    for k, o in p.agent.optimizers.items():
+        o.load_state_dict(state["optimizers"][k])
+    if p.agent.exploration is not None:
+        p.agent.exploration.load_state_dict(state["exploration"])
+    if p.attack is not None:
+        p.attack.load_state_dict(state["attack"])
+    p.learner.load_state_dict(state["learner"])
+    p.buffer.load_state_dict(state["buffer"])
+    p.buffer_rng.set_state(state["buffer_rng"])
+    env = state["env"]
+    p.base.state, p.base._last_ranges = env["state"].clone(), env["ranges"].clone()
+    p.base.rng.set_state(env["rng"])
+    p.base.set_disturbance(*env["sigmas"])
+    p.collector.load_state_dict(state["collector"], strict=False)
+    p.collector._carrier = state["carrier"].clone()
+    torch.set_rng_state(state["torch_rng"])
+    episodes.load_state_dict(state["episodes"])
+    return state["stage"]
+
+
+def _save(path: Path, payload: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+
+
+# -- outputs -----------------------------------------------------------------------------------
+def _make_logger(cfg: DictConfig, run_dir: Path):
+    backend = LoggerBackend(cfg.logger.backend.value if hasattr(cfg.logger.backend, "value") else cfg.logger.backend)
+    if backend is LoggerBackend.tensorboard:
+        try:
+            import tensorboard  # noqa: F401
+        except ImportError as err:
+            raise ValueError("logger.backend=tensorboard needs the 'tensorboard' package: "
+                             "pip install 'uav_torchrl[tensorboard]'") from err
+        from torchrl.record.loggers import TensorboardLogger
+
+        return TensorboardLogger(exp_name="tensorboard", log_dir=str(run_dir / "logs"))
+    from torchrl.record.loggers import CSVLogger
+
+    return CSVLogger(exp_name="csv", log_dir=str(run_dir / "logs"))
+
+
+def _stage_rates(records: list, stage: str, window: int) -> dict[str, float]:
+    rows = [r for r in records if r.stage == stage]
+    if stage == LEARNING:
+        rows = rows[-window:]
+    n = len(rows)
+    out = {k: (sum(r.outcome == k for r in rows) / n if n else float("nan"))
+           for k in ("hit", "crash", "lost")}
+    out["episodes"] = n
+    out["mean_return"] = sum(r.ret for r in rows) / n if n else float("nan")
+    return out
+
+
+def _write_outputs(run_dir: Path, cfg: DictConfig, p: _Pipeline, episodes: EpisodeLog,
+                   wall: float) -> dict:
+    episodes.write_csv(run_dir / "metrics.csv")
+    recs = episodes.records
+    plot_learning_curves(
+        {cfg.experiment_name: {"outcome": [r.outcome for r in recs], "ret": [r.ret for r in recs]}},
+        run_dir / "learning_curves.png", window=cfg.trainer.rate_window,
+        stage_boundary=cfg.trainer.learning_episodes if cfg.trainer.exploiting_episodes else None,
+    )
+    export_policy(run_dir / "policy.pt", p.agent.actor, algorithm=cfg.algo.name,
+                  network=cfg.network, world=cfg.env.world)
+    summary = {
+        "experiment": cfg.experiment_name,
+        "episodes": episodes.episodes,
+        "updates": p.learner.updates_done,
+        "frames": p.learner.frames_seen,
+        "wall_clock_s": wall,
+        "seconds_per_100_episodes": 100 * wall / max(episodes.episodes, 1),
+        "learning": _stage_rates(recs, LEARNING, cfg.trainer.rate_window),
+        "exploiting": _stage_rates(recs, EXPLOITING, cfg.trainer.rate_window),
+    }
+    tmp = run_dir / "summary.json.tmp"
+    tmp.write_text(json.dumps(summary, indent=2))
+    os.replace(tmp, run_dir / "summary.json")
+    return summary
+
+
+# -- the loop ----------------------------------------------------------------------------------
+def train(cfg: DictConfig | TrainConfig | dict, *, stop_after_episodes: int | None = None) -> RunResult:
+    """Run (or with ``cfg.resume`` continue) one training run; return its directory and summary.
+
+    ``stop_after_episodes`` ends the run early after that many episodes in total, with a
+    checkpoint, as an interruption would (used to test resuming and to cap time budgets).
+    """
+    cfg = resolve_config(cfg)
+    resume_state = None
+    if cfg.resume:
+        run_dir = Path(cfg.resume)
+        cfg, resume_state = _open_resume(run_dir)
+    else:
+        run_dir = _run_dir(cfg)
+        if (run_dir / "run.json").exists() or (run_dir / "checkpoints").exists():
+            raise FileExistsError(f"{run_dir} already holds a uav_torchrl run; continue it with "
+                                  f"resume={run_dir} or choose another output_dir")
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+        (run_dir / "run.json").write_text(json.dumps({"format": RUN_FORMAT}))
+
+    p = _build(cfg)
+    episodes = EpisodeLog(cfg.env.batch_size, cfg.trainer.rate_window)
+    stage = LEARNING if cfg.trainer.learning_episodes > 0 else EXPLOITING
+    wall_before = 0.0
+    if resume_state is not None:
+        stage = _restore(p, resume_state, episodes)
+        wall_before = resume_state.get("wall_clock_s", 0.0)
+        episodes.write_csv(run_dir / "metrics.csv")  # drop rows written after the checkpoint
+        if stage == EXPLOITING:
+            _enter_exploiting(p, cfg)
+            p.base.set_disturbance(*resume_state["env"]["sigmas"])
+    elif stage == EXPLOITING:
+        _enter_exploiting(p, cfg)
+    else:
+        (run_dir / "metrics.csv").unlink(missing_ok=True)
+
+    total = cfg.trainer.learning_episodes + cfg.trainer.exploiting_episodes
+    stop_at = total if stop_after_episodes is None else min(total, stop_after_episodes)
+    logger = _make_logger(cfg, run_dir)
+    start = time.perf_counter()
+    bar = _progress(cfg, total, episodes.episodes)
+    next_ckpt = (episodes.episodes // cfg.trainer.checkpoint_every + 1) * cfg.trainer.checkpoint_every
+    metrics: dict[str, float] = {}
+    try:
+        for batch in ([] if episodes.episodes >= stop_at else p.collector):
+            epsilon = float(p.agent.exploration.eps) if p.agent.exploration is not None else 0.0
+            if stage == LEARNING:
+                data = restore_clean_observation(batch) if p.attack is not None else batch
+                p.buffer.extend(data.select(*BUFFER_KEYS).reshape(-1))
+                metrics = p.learner.on_batch(batch)
+                if p.agent.exploration is not None:
+                    p.agent.exploration.step(batch.numel())
+            finished = episodes.update(batch, stage, epsilon)
+            if not finished:
+                continue
+            finished = finished[: max(stop_at - (episodes.episodes - len(finished)), 0)]
+            if p.attack is not None:
+                p.attack.step_episodes(len(finished))
+            EpisodeLog.append_csv(run_dir / "metrics.csv", finished)
+            rates = episodes.rates()
+            last = finished[-1]
+            for name, value in {**{f"{k}_rate": v for k, v in rates.items()}, "return": last.ret,
+                                "epsilon": epsilon, **{k: v for k, v in metrics.items()
+                                                       if k.startswith("loss")}}.items():
+                logger.log_scalar(name, value, step=last.episode)
+            if bar is not None:
+                bar.update(len(finished))
+                bar.set_postfix(stage=stage, hit=f"{rates['hit']:.2f}", crash=f"{rates['crash']:.2f}",
+                                lost=f"{rates['lost']:.2f}", eps=f"{epsilon:.3f}")
+            if stage == LEARNING and episodes.episodes >= cfg.trainer.learning_episodes:
+                stage = EXPLOITING
+                _enter_exploiting(p, cfg)
+            if episodes.episodes >= next_ckpt or episodes.episodes >= stop_at:
+                wall = wall_before + time.perf_counter() - start
+                _save(run_dir / "checkpoints" / "last.pt",
+                      _checkpoint_state(p, episodes, stage, {"wall_clock_s": wall}))
+                episodes.write_csv(run_dir / "metrics.csv")
+                next_ckpt = (episodes.episodes // cfg.trainer.checkpoint_every + 1) * cfg.trainer.checkpoint_every
+            if episodes.episodes >= stop_at:
+                break
+    finally:
+        if bar is not None:
+            bar.close()
+        p.collector.shutdown()
+    del episodes.records[stop_at:]
+    summary = _write_outputs(run_dir, cfg, p, episodes, wall_before + time.perf_counter() - start)
+    summary["completed"] = episodes.episodes >= total
+    return RunResult(run_dir, summary, list(episodes.records))
+
+
+def _open_resume(run_dir: Path) -> tuple[DictConfig, dict]:
+    if not run_dir.is_dir():
+        raise FileNotFoundError(f"resume={run_dir}: no such run directory")
+    marker = run_dir / "run.json"
+    if not marker.exists() or json.loads(marker.read_text()).get("format") != RUN_FORMAT:
+        raise ValueError(f"resume={run_dir}: not a uav_torchrl run directory (no run.json of "
+                         f"format {RUN_FORMAT})")
+    ckpt = run_dir / "checkpoints" / "last.pt"
+    if not ckpt.exists():
+        raise FileNotFoundError(f"resume={run_dir}: the run has no checkpoint yet ({ckpt})")
+    cfg = resolve_config(OmegaConf.load(run_dir / "config.yaml"))
+    cfg.resume = None
+    state = torch.load(ckpt, map_location=cfg.device, weights_only=False)
+    if state.get("format") != RUN_FORMAT:
+        raise ValueError(f"{ckpt}: not a uav_torchrl checkpoint")
+    return cfg, state
+
+
+def _progress(cfg: DictConfig, total: int, initial: int):
+    if not cfg.trainer.progress:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, initial=initial, desc=cfg.experiment_name, unit="ep", dynamic_ncols=True)

@@ -1,0 +1,170 @@
+"""Structured configs of the training pipeline (Hydra / OmegaConf schema).
+
+Every key a run accepts is declared here with its type and paper default; Hydra merges the
+YAML files of ``conf/`` onto :class:`TrainConfig`, so a misspelt key or an enum value that is
+not allowed fails at composition, before any work, with a message naming the key.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+from typing import List, Optional
+
+from hydra.core.config_store import ConfigStore
+
+from uav_torchrl.envs.config import UAVWorldConfig
+
+__all__ = [
+    "Algorithm", "Noise", "LoggerBackend", "EnvConf", "NetworkConf", "AlgoConf", "TricksConf",
+    "AttackConf", "ExplorationConf", "TrainerConf", "LoggerConf", "TrainConfig", "register_configs",
+]
+
+
+class Algorithm(str, enum.Enum):
+    dqn = "dqn"
+    ddpg = "ddpg"
+    td3 = "td3"
+    sac = "sac"
+
+
+class Noise(str, enum.Enum):
+    """Temporally correlated action noise added to a deterministic actor."""
+
+    ou = "ou"
+    none = "none"
+
+
+class LoggerBackend(str, enum.Enum):
+    csv = "csv"
+    tensorboard = "tensorboard"
+
+
+class Activation(str, enum.Enum):
+    relu = "relu"
+    tanh = "tanh"
+    elu = "elu"
+
+
+@dataclass
+class EnvConf:
+    """The training world: ``batch_size`` worlds of :class:`UAVWorldConfig` on ``device``."""
+
+    batch_size: int = 1
+    device: str = "cpu"
+    world: UAVWorldConfig = field(default_factory=UAVWorldConfig)
+
+
+@dataclass
+class NetworkConf:
+    """Hidden layers of actor and critic (paper: 38 x 100 x 100 x 2 and 40 x 100 x 100 x 1)."""
+
+    hidden: List[int] = field(default_factory=lambda: [100, 100])
+    activation: Activation = Activation.relu
+
+
+@dataclass
+class AlgoConf:
+    """The off-policy learner: loss, optimiser and replay settings (paper Section 4.1)."""
+
+    name: Algorithm = Algorithm.ddpg
+    gamma: float = 0.9
+    actor_lr: float = 1e-4
+    critic_lr: float = 1e-4
+    adam_eps: float = 1e-8
+    batch_size: int = 256
+    buffer_size: int = 10_000
+    learning_starts: int = 256
+    updates_per_step: int = 1
+    tau: float = 0.01
+    target_update_interval: int = 200
+    loss_function: str = "l2"
+    exploration_noise: Noise = Noise.ou
+    epsilon_greedy: bool = False
+    # TD3 only: target policy smoothing and TD3's own *delayed policy update* (another idea
+    # than the paper's delayed learning).
+    policy_noise: float = 0.2
+    noise_clip: float = 0.5
+    policy_delay: int = 2
+    # SAC only.
+    alpha_init: float = 1.0
+    alpha_lr: float = 3e-4
+    # DQN only.
+    double_dqn: bool = False
+
+
+@dataclass
+class TricksConf:
+    """The paper's three tricks as independent switches (Section 3.2)."""
+
+    delayed_learning: bool = False
+    adversarial_attack: bool = False
+    mixed_exploration: bool = False
+
+
+@dataclass
+class AttackConf:
+    """Adversarial attack (Algorithm 2): from episode ``attack_point`` on, ``num_candidates``
+    Gaussian perturbations of std ``sigma`` (normalised observation units)."""
+
+    attack_point: int = 4000
+    sigma: float = 0.5
+    num_candidates: int = 5
+
+
+@dataclass
+class ExplorationConf:
+    """Epsilon schedule eps_t = max(eps_t - eps_lr * eps_grad, eps_min) and OU(mu, theta, sigma)."""
+
+    eps_init: float = 0.5
+    eps_min: float = 1e-4
+    eps_lr: float = 1e-4
+    eps_grad: float = 0.4
+    ou_mu: float = 0.0
+    ou_theta: float = 0.15
+    ou_sigma: float = 0.4
+
+
+@dataclass
+class TrainerConf:
+    """Protocol of Experiment I: learning, then exploiting with motion disturbances."""
+
+    learning_episodes: int = 5000
+    exploiting_episodes: int = 2000
+    exploit_sigma_xdot: float = 10.0
+    exploit_sigma_ydot: float = 10.0
+    exploit_sigma_psidot_deg: float = 5.0
+    rate_window: int = 500
+    checkpoint_every: int = 100
+    steps_per_batch: int = 1
+    progress: bool = True
+    max_updates_per_batch: Optional[int] = None
+
+
+@dataclass
+class LoggerConf:
+    backend: LoggerBackend = LoggerBackend.csv
+
+
+@dataclass
+class TrainConfig:
+    """Root config of ``python -m uav_torchrl.train``."""
+
+    env: EnvConf = field(default_factory=EnvConf)
+    algo: AlgoConf = field(default_factory=AlgoConf)
+    network: NetworkConf = field(default_factory=NetworkConf)
+    tricks: TricksConf = field(default_factory=TricksConf)
+    attack: AttackConf = field(default_factory=AttackConf)
+    exploration: ExplorationConf = field(default_factory=ExplorationConf)
+    trainer: TrainerConf = field(default_factory=TrainerConf)
+    logger: LoggerConf = field(default_factory=LoggerConf)
+    experiment_name: str = "ddpg"
+    seed: int = 0
+    device: str = "cpu"
+    resume: Optional[str] = None
+    output_dir: Optional[str] = None
+
+
+def register_configs() -> None:
+    """Register :class:`TrainConfig` as ``train_schema`` in Hydra's ConfigStore."""
+    ConfigStore.instance().store(name="train_schema", node=TrainConfig)

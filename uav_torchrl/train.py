@@ -1,0 +1,33 @@
+"""Command line: ``python -m uav_torchrl.train +experiment=robust_ddpg [key=value ...]``.
+
+A thin ``@hydra.main`` around :func:`uav_torchrl.pipeline.train`; see ``conf/`` and README.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig
+
+from uav_torchrl.pipeline import register_configs, train
+
+CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+
+register_configs()
+
+
+@hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="config")
+def main(cfg: DictConfig) -> dict:
+    result = train(cfg)
+    print(f"run directory: {result.run_dir}")
+    for stage in ("learning", "exploiting"):
+        s = result.summary[stage]
+        if s["episodes"]:
+            print(f"{stage:>10}: hit {s['hit']:.1%}  crash {s['crash']:.1%}  lost {s['lost']:.1%}"
+                  f"  ({s['episodes']} episodes)")
+    return result.summary
+
+
+if __name__ == "__main__":
+    main()
