@@ -19,7 +19,7 @@ from torchrl.envs import (
 )
 from torchrl.envs.utils import ExplorationType, check_env_specs
 from torchrl.modules import MLP, Actor, ValueOperator
-from torchrl.objectives import DDPGLoss
+from torchrl.objectives import DDPGLoss, SoftUpdate
 
 from uav_torchrl.transforms import (
     AdversarialObservation,
@@ -256,6 +256,7 @@ def test_target_critic_from_ddpg_loss_uses_target_params():
     actor = Actor(MLP(in_features=3, out_features=1, num_cells=[8]), in_keys=["observation"])
     critic = ValueOperator(_Q(), in_keys=["observation", "action"])
     loss = DDPGLoss(actor, critic, delay_actor=True, delay_value=True)
+    SoftUpdate(loss, tau=0.01)
     target_q = target_critic_from_loss(loss)
     td = TensorDict(observation=torch.randn(5, 3), action=torch.randn(5, 1), batch_size=[5])
     online = critic(td.clone())["state_action_value"]

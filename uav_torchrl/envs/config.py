@@ -268,5 +268,8 @@ class Scenario:
                 if math.dist(p, c) <= r:
                     raise ValueError(f"Scenario.{name}={tuple(p)!r} lies inside or on threat {i} "
                                      f"(centre {tuple(c)!r}, radius {r!r})")
+        if self.start_heading is not None and not math.isfinite(self.start_heading):
+            raise ValueError(f"Scenario.start_heading={self.start_heading!r}: expected a finite "
+                             "angle (rad)")
         if self.start_speed is not None and not 0 <= self.start_speed <= config.v_max:
             raise ValueError(f"Scenario.start_speed={self.start_speed!r}: expected [0, v_max]")

@@ -12,6 +12,7 @@ import torch
 from tensordict import TensorDict
 
 from uav_torchrl.envs.config import Scenario, UAVWorldConfig
+from uav_torchrl.envs.dynamics import wrap_angle
 
 __all__ = ["deploy_random", "deploy_scenario", "STATE_KEYS"]
 
@@ -139,7 +140,7 @@ def deploy_scenario(n: int, scenario: Scenario, config: UAVWorldConfig, device,
     if scenario.start_heading is None:
         heading = torch.atan2(target[1] - start[1], target[0] - start[0])
     else:
-        heading = torch.tensor(float(scenario.start_heading), **kw)
+        heading = wrap_angle(torch.tensor(float(scenario.start_heading), **kw))
     speed = config.initial_speed if scenario.start_speed is None else scenario.start_speed
     return _state(
         start.expand(n, 2).clone(),

@@ -83,7 +83,8 @@ def _world_axes(fig, config: UAVWorldConfig, rect=(0.0, 0.0, 1.0, 1.0), pad: flo
 
 def _draw_threats(ax, centres: np.ndarray, radii: np.ndarray, velocities: np.ndarray | None,
                   *, arrow_seconds: float = 3.0) -> None:
-    """Static threats grey, moving ones orange with a velocity arrow (``arrow_seconds`` of travel)."""
+    """Static threats grey; moving ones orange with an arrow along their velocity reaching
+    ``arrow_seconds`` of travel beyond the edge."""
     from matplotlib.patches import Circle
 
     for i, ((cx, cy), r) in enumerate(zip(centres, radii)):
@@ -91,8 +92,10 @@ def _draw_threats(ax, centres: np.ndarray, radii: np.ndarray, velocities: np.nda
         moving = bool(np.hypot(*v) > 1e-6)
         ax.add_patch(Circle((cx, cy), r, facecolor=_THREAT_MOVING if moving else _THREAT,
                             edgecolor="#3c4248", linewidth=0.8, alpha=0.85, zorder=2))
-        if moving:
-            ax.annotate("", xy=(cx + arrow_seconds * v[0], cy + arrow_seconds * v[1]),
+        if moving:  # arrow from the centre to the edge plus `arrow_seconds` of travel
+            speed = float(np.hypot(*v))
+            reach = r + arrow_seconds * speed
+            ax.annotate("", xy=(cx + reach * v[0] / speed, cy + reach * v[1] / speed),
                         xytext=(cx, cy), zorder=3,
                         arrowprops=dict(arrowstyle="->", color="#7a3e00", lw=1.2))
 
@@ -206,7 +209,7 @@ def render_frame(
         if outcome is not None and int(_np(outcome)) != 0:
             parts.append(_OUTCOMES[int(_np(outcome))])
         if parts:
-            ax.text(0.02, 0.985, "   ".join(parts), transform=ax.transAxes, ha="left", va="top",
+            ax.text(0.035, 0.975, "   ".join(parts), transform=ax.transAxes, ha="left", va="top",
                     fontsize=9, family="monospace", zorder=10,
                     bbox=dict(facecolor="white", alpha=0.8, edgecolor="none", pad=2))
     return _to_rgb(fig)
@@ -430,9 +433,13 @@ def write_gif(frames: Sequence[np.ndarray], path: str | os.PathLike, *, fps: flo
     if not frames:
         raise ValueError("write_gif: no frames")
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    images = [Image.fromarray(np.asarray(f, dtype=np.uint8)) for f in frames]
-    # one shared palette keeps colours stable between frames and the file small
-    pal = images[0].quantize(colors=128, method=Image.Quantize.MEDIANCUT)
+    arrays = [np.asarray(f, dtype=np.uint8) for f in frames]
+    images = [Image.fromarray(a) for a in arrays]
+    # one shared palette (from up to 8 frames spread over the episode) keeps colours stable
+    # between frames and the file small
+    pick = np.unique(np.linspace(0, len(arrays) - 1, min(8, len(arrays))).astype(int))
+    pal = Image.fromarray(np.concatenate([arrays[i] for i in pick], axis=0)).quantize(
+        colors=128, method=Image.Quantize.MEDIANCUT)
     images = [im.quantize(palette=pal, dither=Image.Dither.NONE) for im in images]
     ms = max(20, int(round(1000.0 / fps)))
     durations = [ms] * len(images)

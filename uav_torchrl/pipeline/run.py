@@ -92,6 +92,8 @@ def resolve_config(cfg: DictConfig | TrainConfig | dict) -> DictConfig:
             raise ValueError(f"algo.{key}={a[key]!r}: expected an integer >= 1")
     if a.learning_starts < 0:
         raise ValueError(f"algo.learning_starts={a.learning_starts!r}: expected an integer >= 0")
+    if merged.threads is not None and merged.threads < 1:
+        raise ValueError(f"threads={merged.threads!r}: expected an integer >= 1 or null")
     if merged.env.batch_size < 1:
         raise ValueError(f"env.batch_size={merged.env.batch_size!r}: expected an integer B >= 1")
     if merged.attack.sigma <= 0 or merged.attack.num_candidates < 1 or merged.attack.attack_point < 0:
@@ -160,6 +162,8 @@ def _build(cfg: DictConfig) -> _Pipeline:
         target_update_interval=cfg.algo.target_update_interval, target_updater=updater,
         min_buffer_size=max(cfg.algo.learning_starts, 1),
         max_updates_per_call=cfg.trainer.max_updates_per_batch, device=device,
+        optimizer_intervals=[cfg.algo.policy_delay if name == "actor" and cfg.algo.name.value == "td3"
+                             else 1 for name in agent.optimizers],
     )
     collector = Collector(env, agent.policy, frames_per_batch=cfg.env.batch_size * cfg.trainer.steps_per_batch,
                           total_frames=-1, exploration_type=ExplorationType.RANDOM)
@@ -308,6 +312,8 @@ def train(cfg: DictConfig | TrainConfig | dict, *, stop_after_episodes: int | No
         (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
         (run_dir / "run.json").write_text(json.dumps({"format": RUN_FORMAT}))
 
+    if cfg.threads is not None:
+        torch.set_num_threads(cfg.threads)
     p = _build(cfg)
     episodes = EpisodeLog(cfg.env.batch_size, cfg.trainer.rate_window)
     stage = LEARNING if cfg.trainer.learning_episodes > 0 else EXPLOITING

@@ -161,6 +161,9 @@ class TrainConfig:
     experiment_name: str = "ddpg"
     seed: int = 0
     device: str = "cpu"
+    #: torch intra-op threads; the paper's small MLPs run fastest single-threaded on CPU
+    #: (several threads per process oversubscribe a small machine). None: torch's default.
+    threads: Optional[int] = 1
     resume: Optional[str] = None
     output_dir: Optional[str] = None
 

@@ -68,8 +68,8 @@ class DelayedLearning(TrainerHookBase):
     Works with any TorchRL loss whose output has ``"loss*"`` entries (``DDPGLoss``,
     ``TD3Loss``, ``SACLoss``, ``DQNLoss``, ...).  TorchRL's actor losses use detached
     critic parameters, so one backward of the summed loss followed by all optimizer steps
-    is equivalent to separate actor / critic updates.  TD3's delayed policy update is not
-    performed (use another hook for it); ``DQNLoss`` wants ``target_updater=HardUpdate(
+    is equivalent to separate actor / critic updates.  TD3's delayed policy update (another
+    idea) is available through ``optimizer_intervals``; ``DQNLoss`` wants ``target_updater=HardUpdate(
     loss, value_network_update_interval=1)`` for a hard copy every ``K`` updates.
 
     Trainer usage: :meth:`register` adds the hook at ``"batch_process"`` (register the
@@ -102,6 +102,10 @@ class DelayedLearning(TrainerHookBase):
         device: move sampled mini-batches to this device.
         checkpoint_optimizers: include optimizer and target-updater states in
             :meth:`state_dict`.
+        optimizer_intervals: one integer per optimizer: optimizer ``i`` steps only at
+            every ``optimizer_intervals[i]``-th update (its gradients are discarded at the
+            others). This is how TD3's *delayed policy update* is expressed, e.g. ``(2, 1)``
+            for (actor, critic) optimisers; default: every optimizer at every update.
     """
 
     def __init__(
@@ -125,6 +129,7 @@ class DelayedLearning(TrainerHookBase):
         extend_buffer: bool = False,
         device: torch.device | str | None = None,
         checkpoint_optimizers: bool = True,
+        optimizer_intervals: Sequence[int] | None = None,
     ) -> None:
         if mode not in ("episode", "step"):
             raise ValueError(f"mode must be 'episode' or 'step', got {mode!r}")
@@ -146,6 +151,15 @@ class DelayedLearning(TrainerHookBase):
             raise ValueError(f"clip_grad_norm must be > 0 or None, got {clip_grad_norm}")
         self.loss_module = loss_module
         self.optimizers = _as_optimizers(optimizer)
+        intervals = [1] * len(self.optimizers) if optimizer_intervals is None else list(optimizer_intervals)
+        if len(intervals) != len(self.optimizers) or any(
+            isinstance(i, bool) or int(i) != i or i < 1 for i in intervals
+        ):
+            raise ValueError(
+                f"optimizer_intervals must hold one integer >= 1 per optimizer "
+                f"({len(self.optimizers)}), got {optimizer_intervals!r}"
+            )
+        self.optimizer_intervals = [int(i) for i in intervals]
         self.replay_buffer = replay_buffer
         self.batch_size = batch_size
         self.mode = mode
@@ -247,8 +261,10 @@ class DelayedLearning(TrainerHookBase):
         total.backward()
         if self.clip_grad_norm is not None:
             torch.nn.utils.clip_grad_norm_(list(self._params()), self.clip_grad_norm)
-        for opt in self.optimizers:
-            opt.step()
+        step_number = self.updates_done + 1
+        for opt, every in zip(self.optimizers, self.optimizer_intervals):
+            if step_number % every == 0:
+                opt.step()
         for opt in self.optimizers:
             opt.zero_grad(set_to_none=True)
         update_priority = getattr(self.replay_buffer, "update_tensordict_priority", None)

@@ -1,0 +1,102 @@
+"""Rendering: frames (Figure 6 style), trajectory figures (Figure 8 style) and GIFs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from uav_torchrl.envs import Scenario, UAVWorldEnv
+from uav_torchrl.envs.render import (
+    fly_episode,
+    plot_trajectory,
+    render_frame,
+    save_episode_gif,
+    write_gif,
+)
+
+
+def _red_pixels(frame: np.ndarray) -> int:
+    r, g, b = (frame[..., i].astype(int) for i in range(3))
+    return int(((r > 180) & (g < 90) & (b < 90)).sum())
+
+
+def _blue_beam_pixels(frame: np.ndarray) -> int:
+    r, g, b = (frame[..., i].astype(int) for i in range(3))
+    return int(((b > 200) & (r < 140) & (g > 100) & (g < 170)).sum())
+
+
+def _env(threat_ahead: bool) -> UAVWorldEnv:
+    centre = [0.0, 25.0] if threat_ahead else [100.0, -150.0]
+    scenario = Scenario(threat_centers=[centre], threat_radii=[8.0], start=[0.0, 0.0],
+                        target=[0.0, -150.0], start_heading=np.pi / 2)
+    return UAVWorldEnv(scenario=scenario, seed=0)
+
+
+def test_frame_shape_dtype_and_size() -> None:
+    env = UAVWorldEnv(batch_size=2, seed=0)
+    env.reset()
+    frame = env.render(1)
+    assert frame.shape == (600, 450, 3) and frame.dtype == np.uint8
+    small = env.render(0, size=(200, 160))
+    assert small.shape == (200, 160, 3)
+
+
+def test_red_beams_iff_something_in_range() -> None:
+    env = _env(threat_ahead=True)
+    env.reset()
+    assert (env._last_ranges < env.config.sensor_range).any()
+    hit = env.render(0, show_info=False)
+    assert _red_pixels(hit) > 50
+
+    env = _env(threat_ahead=False)
+    env.reset()
+    assert (env._last_ranges == env.config.sensor_range).all()
+    clear = env.render(0, show_info=False)
+    assert _red_pixels(clear) == 0
+    assert _blue_beam_pixels(clear) > 50
+
+
+def test_render_frame_accepts_numpy_world_and_checks_ranges() -> None:
+    env = _env(threat_ahead=True)
+    env.reset()
+    world = {k: v[0].numpy() for k, v in env.state.items()}
+    frame = render_frame(world, env._last_ranges[0].numpy(), env.config, size=(120, 90),
+                         trail=np.zeros((3, 2)))
+    assert frame.shape == (120, 90, 3)
+    with pytest.raises(ValueError):
+        render_frame(world, np.zeros(5), env.config)
+
+
+def test_trajectory_png(tmp_path) -> None:
+    env = UAVWorldEnv(batch_size=3, seed=2)
+    rollout, _ = fly_episode(env, None, index=1, max_steps=25)
+    assert rollout.batch_size == torch.Size([len(rollout)]) and len(rollout) <= 25
+    path = tmp_path / "sub" / "trajectory.png"
+    fig = plot_trajectory(rollout, env.config, threats=env, index=1, path=path)
+    assert path.exists() and Image.open(path).size[0] > 100
+    assert fig.axes  # main axes + colour bar
+    # explicit threat arrays, and a batched [B, T] env.rollout
+    td = env.rollout(10, break_when_any_done=False)
+    st = env.state[0]
+    fig = plot_trajectory(td, env.config, threats=(st["threat_centres"], st["threat_radii"]),
+                          arrows=False)
+    assert len(fig.axes) == 2
+
+
+def test_gif_has_several_frames(tmp_path) -> None:
+    env = UAVWorldEnv(batch_size=2, seed=0, num_threats=3)
+
+    def policy(td):
+        td["action"] = torch.tensor([[0.5, 0.0]]).expand(2, 2).clone()
+        return td
+
+    path = save_episode_gif(env, policy, tmp_path / "ep.gif", max_steps=4, index=1,
+                            size=(150, 120))
+    with Image.open(path) as im:
+        assert im.n_frames > 1
+        assert im.size == (120, 150)
+    frames = [np.zeros((10, 12, 3), np.uint8), np.full((10, 12, 3), 255, np.uint8)]
+    with Image.open(write_gif(frames, tmp_path / "two.gif", fps=5)) as im:
+        assert im.n_frames == 2
