@@ -40,8 +40,9 @@ def cast_rays(
     clamped at 0 (0 when the origin is inside).
     """
     inf = torch.full((), float("inf"), dtype=origin.dtype, device=origin.device)
-    dist = torch.full(directions.shape[:-1], float(max_range), dtype=origin.dtype,
-                      device=origin.device)
+    # ``+ max_range`` rather than ``float(max_range)``: a tensor range stays on the device
+    # (no host sync, no torch.compile graph break)
+    dist = torch.zeros(directions.shape[:-1], dtype=origin.dtype, device=origin.device) + max_range
     if centres.shape[-2] > 0:
         w = centres - origin.unsqueeze(-2)  # [B, M, 2]
         b = torch.einsum("brk,bmk->brm", directions, w)  # [B, R, M]

@@ -1,0 +1,125 @@
+"""Hydra composition of every experiment, structured-config errors, agent instantiation."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.errors import ConfigCompositionException
+from omegaconf import OmegaConf
+from omegaconf.errors import ConfigAttributeError, ConfigKeyError, ValidationError
+
+from uav_torchrl.envs import UAVWorldEnv
+from uav_torchrl.pipeline import register_configs, resolve_config
+from uav_torchrl.pipeline.agent import build_agent
+from uav_torchrl.pipeline.run import world_config
+
+CONF = Path(__file__).resolve().parent.parent / "conf"
+EXPERIMENTS = sorted(p.stem for p in (CONF / "experiment").glob("*.yaml"))
+
+register_configs()
+
+
+def _compose(*overrides: str):
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        return compose(config_name="config", overrides=list(overrides))
+
+
+def test_every_experiment_file_is_tested():
+    assert {"dqn", "ddpg", "robust_ddpg", "td3", "sac", "robust_td3"} <= set(EXPERIMENTS)
+
+
+@pytest.mark.parametrize("name", EXPERIMENTS)
+def test_experiment_composes_and_instantiates(name):
+    cfg = resolve_config(_compose(f"+experiment={name}"))
+    assert cfg.experiment_name == name
+    world = world_config(cfg)
+    env = UAVWorldEnv(world, batch_size=2, seed=0)
+    agent = build_agent(cfg, 38, env.action_spec_unbatched, seed=0)
+    td = agent.policy(env.reset())
+    assert env.action_spec.is_in(td["action"])
+
+
+def test_paper_defaults():
+    cfg = resolve_config(_compose("+experiment=robust_ddpg"))
+    assert cfg.algo.gamma == pytest.approx(0.9)
+    assert (cfg.algo.actor_lr, cfg.algo.critic_lr) == (pytest.approx(1e-4), pytest.approx(1e-4))
+    assert (cfg.algo.batch_size, cfg.algo.buffer_size, cfg.algo.target_update_interval) == (256, 10_000, 200)
+    assert cfg.algo.tau == pytest.approx(0.01)
+    assert (cfg.attack.attack_point, cfg.attack.num_candidates) == (4000, 5)
+    assert cfg.attack.sigma == pytest.approx(0.5)
+    e = cfg.exploration
+    assert (e.eps_init, e.eps_min, e.eps_lr, e.eps_grad) == tuple(map(pytest.approx, (0.5, 1e-4, 1e-4, 0.4)))
+    assert (e.ou_mu, e.ou_theta, e.ou_sigma) == tuple(map(pytest.approx, (0.0, 0.15, 0.4)))
+    assert cfg.env.world.max_steps == 1000 and cfg.env.batch_size == 1
+    assert (cfg.trainer.learning_episodes, cfg.trainer.exploiting_episodes) == (5000, 2000)
+    assert (cfg.trainer.exploit_sigma_xdot, cfg.trainer.exploit_sigma_psidot_deg) == (10.0, 5.0)
+    assert cfg.network.hidden == [100, 100]
+    assert all(cfg.tricks[k] for k in ("delayed_learning", "adversarial_attack", "mixed_exploration"))
+
+
+def test_network_shapes_match_the_paper():
+    cfg = resolve_config(_compose("+experiment=ddpg"))
+    env = UAVWorldEnv(batch_size=1, seed=0)
+    agent = build_agent(cfg, 38, env.action_spec_unbatched, seed=0)
+    actor_shapes = [tuple(p.shape) for p in agent.loss.actor_network_params.values(True, True)]
+    critic_shapes = [tuple(p.shape) for p in agent.loss.value_network_params.values(True, True)]
+    assert [s for s in actor_shapes if len(s) == 2] == [(100, 38), (100, 100), (2, 100)]
+    assert [s for s in critic_shapes if len(s) == 2] == [(100, 40), (100, 100), (1, 100)]
+
+
+def test_dqn_flies_discrete_at_constant_speed():
+    cfg = resolve_config(_compose("+experiment=dqn"))
+    assert cfg.env.world.discrete_actions and cfg.env.world.discrete_speed == 20.0
+
+
+def test_tricks_compose_with_every_algorithm():
+    for name in ("ddpg", "td3", "sac", "dqn"):
+        cfg = resolve_config(_compose(f"+experiment={name}", "tricks.delayed_learning=true",
+                                      "tricks.adversarial_attack=true", "tricks.mixed_exploration=true"))
+        env = UAVWorldEnv(world_config(cfg), batch_size=2, seed=0)
+        agent = build_agent(cfg, 38, env.action_spec_unbatched, seed=0)
+        assert agent.exploration is not None and agent.exploration.eps_init == pytest.approx(0.5)
+
+
+def test_misspelt_key_fails_naming_it():
+    with pytest.raises((ConfigAttributeError, ConfigKeyError, ConfigCompositionException),
+                       match="learning_episode"):
+        _compose("+experiment=ddpg", "trainer.learning_episode=3")
+
+
+def test_bad_enum_value_names_allowed_values():
+    with pytest.raises(ConfigCompositionException, match="algo.name=ppo") as info:
+        _compose("algo.name=ppo")
+    cause = str(info.value.__cause__)
+    assert "ppo" in cause and all(name in cause for name in ("dqn", "ddpg", "td3", "sac"))
+
+
+def test_wrong_type_fails():
+    with pytest.raises(ConfigCompositionException, match="env.batch_size=many") as info:
+        _compose("env.batch_size=many")
+    assert isinstance(info.value.__cause__, ValidationError)
+    assert "env.batch_size" in str(info.value.__cause__)
+
+
+@pytest.mark.parametrize("override, key", [
+    ("env.batch_size=0", "env.batch_size"),
+    ("algo.gamma=1.5", "algo.gamma"),
+    ("algo.tau=0", "algo.tau"),
+    ("trainer.learning_episodes=-1", "trainer.learning_episodes"),
+    ("env.world.threat_density=1.5", "threat_density"),
+    ("env.world.threat_radius_range=[-1,5]", "threat_radius_range"),
+    ("env.world.discrete_actions=true", "discrete_actions"),
+])
+def test_out_of_range_values_fail_naming_the_key(override, key):
+    with pytest.raises(ValueError, match=key):
+        resolve_config(_compose("+experiment=ddpg", override))
+
+
+def test_schema_round_trip_through_yaml(tmp_path):
+    cfg = resolve_config(_compose("+experiment=robust_td3"))
+    path = tmp_path / "c.yaml"
+    path.write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    again = resolve_config(OmegaConf.load(path))
+    assert OmegaConf.to_container(again) == OmegaConf.to_container(cfg)
