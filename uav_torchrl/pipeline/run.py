@@ -339,7 +339,8 @@ def train(cfg: DictConfig | TrainConfig | dict, *, stop_after_episodes: int | No
     metrics: dict[str, float] = {}
     try:
         for batch in ([] if episodes.episodes >= stop_at else p.collector):
-            epsilon = float(p.agent.exploration.eps) if p.agent.exploration is not None else 0.0
+            explores = stage == LEARNING and p.agent.exploration is not None
+            epsilon = float(p.agent.exploration.eps) if explores else 0.0
             if stage == LEARNING:
                 data = restore_clean_observation(batch) if p.attack is not None else batch
                 p.buffer.extend(data.select(*BUFFER_KEYS).reshape(-1))

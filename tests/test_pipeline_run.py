@@ -1,0 +1,107 @@
+"""Short runs of every experiment, their artifacts, resume equivalence, run-dir safety."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from uav_torchrl.pipeline import load_policy, register_configs, train
+
+CONF = Path(__file__).resolve().parent.parent / "conf"
+EXPERIMENTS = sorted(p.stem for p in (CONF / "experiment").glob("*.yaml"))
+register_configs()
+
+#: A small, fast world and protocol so a run takes seconds.
+FAST = [
+    "env.world.num_threats=4", "env.world.max_steps=40", "trainer.learning_episodes=3",
+    "trainer.exploiting_episodes=2", "trainer.progress=false", "trainer.checkpoint_every=2",
+    "algo.batch_size=16", "algo.learning_starts=16", "attack.attack_point=2",
+    "algo.target_update_interval=5", "trainer.rate_window=3",
+]
+
+
+def _cfg(tmp_path: Path, *overrides: str, name: str = "ddpg"):
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        return compose(config_name="config", overrides=[f"+experiment={name}", *FAST,
+                                                        f"output_dir={tmp_path}", *overrides])
+
+
+def _rows(run_dir: Path) -> list[dict]:
+    with open(run_dir / "metrics.csv") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.parametrize("name", EXPERIMENTS)
+def test_short_run_writes_every_artifact(tmp_path, name):
+    result = train(_cfg(tmp_path / "run", name=name))
+    run = result.run_dir
+    for artifact in ("config.yaml", "run.json", "metrics.csv", "summary.json", "learning_curves.png",
+                     "policy.pt", "checkpoints/last.pt"):
+        assert (run / artifact).is_file(), artifact
+    assert any((run / "logs").rglob("*")), "the TorchRL logger wrote nothing"
+    rows = _rows(run)
+    assert [int(r["episode"]) for r in rows] == [1, 2, 3, 4, 5]
+    assert [r["stage"] for r in rows] == ["learning"] * 3 + ["exploiting"] * 2
+    assert {r["outcome"] for r in rows} <= {"hit", "crash", "lost"}
+    assert set(rows[0]) == {"episode", "stage", "outcome", "ret", "length", "path_length",
+                            "flight_time", "epsilon", "world"}
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["learning"]["episodes"] == 3 and summary["exploiting"]["episodes"] == 2
+    assert sum(summary["learning"][k] for k in ("hit", "crash", "lost")) == pytest.approx(1.0)
+    actor, world = load_policy(run / "policy.pt")
+    assert world.discrete_actions == (name == "dqn")
+
+
+def test_exploiting_stage_flies_deterministic_with_disturbances(tmp_path):
+    result = train(_cfg(tmp_path / "run", name="robust_ddpg"))
+    rows = _rows(result.run_dir)
+    assert all(0.0 < float(r["epsilon"]) < 0.5 for r in rows[:3])
+    assert all(float(r["epsilon"]) == 0.0 for r in rows[3:])
+    cfg = (result.run_dir / "config.yaml").read_text()
+    assert "exploit_sigma_xdot: 10.0" in cfg
+
+
+def _same_run(a: Path, b: Path) -> None:
+    assert _rows(a) == _rows(b)
+    pa = torch.load(a / "policy.pt", weights_only=False)["state_dict"]
+    pb = torch.load(b / "policy.pt", weights_only=False)["state_dict"]
+    assert pa.keys() == pb.keys()
+    for k in pa:
+        assert torch.equal(pa[k], pb[k]), k
+
+
+@pytest.mark.parametrize("name, extra", [("robust_ddpg", []), ("ddpg", ["env.batch_size=3"]),
+                                         ("sac", []), ("dqn", [])])
+def test_resume_equals_uninterrupted_run(tmp_path, name, extra):
+    full = train(_cfg(tmp_path / "full", *extra, name=name))
+    cut = train(_cfg(tmp_path / "cut", *extra, name=name), stop_after_episodes=2)
+    assert cut.summary["completed"] is False and len(_rows(cut.run_dir)) == 2
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        resume_cfg = compose(config_name="config", overrides=[f"resume={cut.run_dir}"])
+    resumed = train(resume_cfg)
+    assert resumed.run_dir == cut.run_dir and resumed.summary["completed"] is True
+    _same_run(full.run_dir, resumed.run_dir)
+
+
+def test_new_run_refuses_an_existing_run_dir(tmp_path):
+    first = train(_cfg(tmp_path / "run"))
+    before = (first.run_dir / "metrics.csv").read_bytes()
+    with pytest.raises(FileExistsError, match="resume="):
+        train(_cfg(tmp_path / "run"))
+    assert (first.run_dir / "metrics.csv").read_bytes() == before
+
+
+def test_resume_of_missing_or_foreign_directory(tmp_path):
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        missing = compose(config_name="config", overrides=[f"resume={tmp_path / 'nope'}"])
+        (tmp_path / "foreign").mkdir()
+        foreign = compose(config_name="config", overrides=[f"resume={tmp_path / 'foreign'}"])
+    with pytest.raises(FileNotFoundError, match="no such run directory"):
+        train(missing)
+    with pytest.raises(ValueError, match="not a uav_torchrl run directory"):
+        train(foreign)
