@@ -100,3 +100,20 @@ def test_gif_has_several_frames(tmp_path) -> None:
     frames = [np.zeros((10, 12, 3), np.uint8), np.full((10, 12, 3), 255, np.uint8)]
     with Image.open(write_gif(frames, tmp_path / "two.gif", fps=5)) as im:
         assert im.n_frames == 2
+
+
+def test_demo_writes_pictures(tmp_path, capsys) -> None:
+    from uav_torchrl.demo import heuristic_policy, main
+
+    result = main(["--out", str(tmp_path), "--seed", "1", "--max-steps", "6",
+                   "--frame-every", "3"])
+    for name in ("frame.png", "trajectory.png", "episode.gif"):
+        assert (tmp_path / name).exists()
+    assert result["steps"] <= 6 and "outcome" in capsys.readouterr().out
+    # the heuristic is vectorised: one call for a batch of worlds, actions in bounds
+    env = UAVWorldEnv(batch_size=5, seed=0)
+    td = heuristic_policy(env)(env.reset())
+    assert td["action"].shape == (5, 2) and env.action_spec.is_in(td["action"])
+    env_d = UAVWorldEnv(batch_size=5, seed=0, discrete_actions=True)
+    td = heuristic_policy(env_d)(env_d.reset())
+    assert env_d.action_spec.is_in(td["action"])

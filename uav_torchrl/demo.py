@@ -29,8 +29,8 @@ from uav_torchrl.envs.render import fly_episode, plot_trajectory, write_gif
 __all__ = ["heuristic_policy", "random_policy", "main"]
 
 
-def heuristic_policy(env: UAVWorldEnv, *, goal_gain: float = 1.2, cruise: float = 0.35,
-                     caution: float = 0.55, look_deg: float = 35.0) -> Callable:
+def heuristic_policy(env: UAVWorldEnv, *, goal_gain: float = 1.5, cruise: float = 0.35,
+                     caution: float = 0.4, look_deg: float = 25.0) -> Callable:
     """A reactive controller for ``env`` as a callable ``td -> td`` writing ``"action"`` [B, 2].
 
     Per world (units m, rad): ``err`` = target bearing - heading (wrapped, > 0: target on the

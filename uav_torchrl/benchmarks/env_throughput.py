@@ -10,7 +10,9 @@ For each batch size B it measures, after a warm-up:
 * ``torchrl``: ``env.step_and_maybe_reset`` of ``UAVWorldEnv(batch_size=B)`` with a fixed
   action tensor and ``check_actions=False`` (no host synchronisation on the step path), the
   path a collector takes (finished worlds are re-deployed);
-* ``torchrl+check``: the same with ``check_actions=True`` (one ``isfinite`` host sync per step);
+* ``+check``: the same with ``check_actions=True`` (one ``isfinite`` host sync per step);
+* ``no-reset``: plain ``env.step`` without auto-reset (finished worlds fly on): the gap to
+  ``torchrl`` is the cost of re-deploying finished worlds (``_reset`` samples all B worlds);
 * ``raw``: the pure :func:`~uav_torchrl.envs.world_step.world_step` function on the state, no
   TensorDict env plumbing and no resets (an upper bound for the model's tensor code);
 * ``compiled`` (``--compile`` only): ``torch.compile(world_step)`` in the same loop;
@@ -19,7 +21,9 @@ For each batch size B it measures, after a warm-up:
   world-steps and expressed per world-step: its cost per world does not depend on B.
 
 Throughputs are world-steps per second (B x steps / s); ``ratio`` = torchrl / numpy. Timings on
-a shared machine are noisy: the load average is printed with the table.
+a shared machine are noisy: the load average is printed with the table. On a loaded machine
+with few cores, torch's intra-op threads can slow small ops down by one or two orders of
+magnitude (a parallel region waits for a descheduled thread): use ``--threads 1`` there.
 """
 
 from __future__ import annotations
@@ -55,20 +59,30 @@ def _action(env: UAVWorldEnv) -> torch.Tensor:
 
 
 def bench_torchrl(batch_size: int, steps: int, device: str = "cpu", *, check_actions: bool = False,
-                  warmup: int = 10, seed: int = 0, **config: Any) -> float:
-    """World-steps/s of ``env.step_and_maybe_reset`` (fixed action) for B = ``batch_size``."""
+                  auto_reset: bool = True, warmup: int = 10, seed: int = 0,
+                  **config: Any) -> float:
+    """World-steps/s of ``env.step_and_maybe_reset`` (fixed action) for B = ``batch_size``.
+
+    ``auto_reset=False``: plain ``env.step`` (finished worlds keep flying, never re-deployed),
+    which isolates the cost of the partial resets.
+    """
     env = UAVWorldEnv(batch_size=batch_size, device=device, seed=seed,
                       check_actions=check_actions, **config)
     action = _action(env)
     td = env.reset()
-    for _ in range(warmup):
+
+    def one(td):
         td.set("action", action)
-        _, td = env.step_and_maybe_reset(td)
+        if auto_reset:
+            return env.step_and_maybe_reset(td)[1]
+        return env.step(td)["next"]
+
+    for _ in range(warmup):
+        td = one(td)
     _sync(env.device)
     t0 = time.perf_counter()
     for _ in range(steps):
-        td.set("action", action)
-        _, td = env.step_and_maybe_reset(td)
+        td = one(td)
     _sync(env.device)
     return batch_size * steps / (time.perf_counter() - t0)
 
@@ -127,6 +141,7 @@ def run(batch_sizes=(1, 64, 1024, 4096), steps: int = 100, device: str = "cpu",
         if check:
             row["torchrl_check"] = bench_torchrl(b, max(10, steps // 2), device,
                                                  check_actions=True)
+        row["torchrl_noreset"] = bench_torchrl(b, max(10, steps // 2), device, auto_reset=False)
         row["raw"] = bench_raw(b, max(10, steps // 2), device)
         if compile:
             try:
@@ -146,6 +161,7 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     cols = [("batch_size", "B", "{:>6d}")] + [
         (k, h, "{:>14,.0f}") for k, h in (("torchrl", "torchrl ws/s"),
                                           ("torchrl_check", "+check ws/s"),
+                                          ("torchrl_noreset", "no-reset ws/s"),
                                           ("raw", "raw fn ws/s"),
                                           ("compiled", "compiled ws/s"),
                                           ("numpy", "numpy ws/s"))
@@ -185,6 +201,8 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
               f"cpus={os.cpu_count()}")
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"UAV world throughput: {desc}, load avg {load:.1f}")
+    if load > (os.cpu_count() or 1) - 0.5 and torch.get_num_threads() > 1:
+        print("warning: the machine is loaded; intra-op threads may stall, consider --threads 1")
     print(f"torchrl: step_and_maybe_reset x {args.steps} steps after 10 warm-up steps, "
           f"check_actions=False (+check: True); numpy: {args.numpy_world_steps} world-steps")
     t0 = time.perf_counter()

@@ -28,8 +28,8 @@ __all__ = ["render_frame", "plot_trajectory", "fly_episode", "save_episode_gif",
 _BG = "#f4f6f8"
 _THREAT = "#9aa3ad"
 _THREAT_MOVING = "#d9822b"
-_UAV = "#1f4fd1"
-_BEAM = "#4f86f7"
+_UAV = "#0a2a8c"
+_BEAM = "#5b9cff"
 _HIT = "#e02020"
 _TARGET = "#1aa340"
 _OUTCOMES = ("RUNNING", "HIT", "CRASH", "LOST")
@@ -116,11 +116,11 @@ def _uav_triangle(position: np.ndarray, heading: float, length: float) -> np.nda
     return position + local @ rot.T
 
 
-def _draw_uav(ax, position: np.ndarray, heading: float, length: float = 10.0) -> None:
+def _draw_uav(ax, position: np.ndarray, heading: float, length: float = 14.0) -> None:
     from matplotlib.patches import Polygon
 
     ax.add_patch(Polygon(_uav_triangle(position, heading, length), closed=True,
-                         facecolor=_UAV, edgecolor="#0b1f5c", linewidth=0.8, zorder=6))
+                         facecolor=_UAV, edgecolor="white", linewidth=1.0, zorder=6))
 
 
 def _to_rgb(fig) -> np.ndarray:
@@ -192,7 +192,7 @@ def render_frame(
     ends = pos + length[:, None] * np.stack((np.cos(angles), np.sin(angles)), axis=-1)
     segs = np.stack((np.broadcast_to(pos, ends.shape), ends), axis=1)  # [R, 2, 2]
     colours = [_HIT if h else _BEAM for h in hit]
-    ax.add_collection(LineCollection(segs, colors=colours, linewidths=0.9, alpha=0.9, zorder=5))
+    ax.add_collection(LineCollection(segs, colors=colours, linewidths=0.8, alpha=0.75, zorder=5))
     if hit.any():
         ax.scatter(ends[hit, 0], ends[hit, 1], s=4, c=_HIT, zorder=5)
     _draw_uav(ax, pos, heading)
