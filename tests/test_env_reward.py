@@ -198,3 +198,15 @@ def test_lost_reward(value):
         prev = out
     assert out["outcome"].item() == Outcome.LOST
     assert out["truncated"].item() and not out["terminated"].item()
+
+
+def test_front_distance_is_sensor_range_when_no_ray_is_in_front():
+    """A front cone narrower than the ray spacing holds no ray: D_f = D_s, reward finite."""
+    import torch
+
+    from uav_torchrl.envs import UAVWorldEnv
+
+    env = UAVWorldEnv(batch_size=2, seed=0, front_half_angle_deg=0.0, num_threats=3)
+    env.reset()
+    td = env.rand_step(env.reset())
+    assert torch.isfinite(td["next", "reward"]).all()

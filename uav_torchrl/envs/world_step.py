@@ -90,7 +90,9 @@ def world_step(
     })
 
     ranges = sense(nxt, p, sense_border)
+    # D_f: nearest return among the front rays, D_s when nothing (or no ray) is ahead.
     front = torch.where(p["front_rays"], ranges, torch.full_like(ranges, math.inf)).amin(-1)
+    front = torch.minimum(front, p["sensor_range"])
     dist = torch.linalg.vector_norm(state["target"] - position, dim=-1)
     terms = reward_terms(state["dist_target"], dist, speed,
                          heading_error(position, heading, state["target"]), front,
