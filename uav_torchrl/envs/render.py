@@ -111,7 +111,7 @@ def _draw_target(ax, target: np.ndarray, radius: float) -> None:
 def _uav_triangle(position: np.ndarray, heading: float, length: float) -> np.ndarray:
     """Vertices ``[3, 2]`` (m) of an isosceles triangle pointing along ``heading``."""
     c, s = math.cos(heading), math.sin(heading)
-    local = np.array([[0.6, 0.0], [-0.4, 0.35], [-0.4, -0.35]]) * length
+    local = np.array([[0.7, 0.0], [-0.4, 0.25], [-0.4, -0.25]]) * length
     rot = np.array([[c, -s], [s, c]])
     return position + local @ rot.T
 
