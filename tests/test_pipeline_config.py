@@ -123,3 +123,18 @@ def test_schema_round_trip_through_yaml(tmp_path):
     path.write_text(OmegaConf.to_yaml(cfg, resolve=True))
     again = resolve_config(OmegaConf.load(path))
     assert OmegaConf.to_container(again) == OmegaConf.to_container(cfg)
+
+
+def test_tensorboard_backend_without_the_package_fails_before_work(tmp_path):
+    try:
+        import tensorboard  # noqa: F401
+    except ImportError:
+        pass
+    else:
+        pytest.skip("tensorboard is installed")
+    from uav_torchrl.pipeline import train
+
+    cfg = _compose("+experiment=ddpg", "logger.backend=tensorboard", f"output_dir={tmp_path / 'run'}")
+    with pytest.raises(ValueError, match="logger.backend=tensorboard"):
+        train(cfg)
+    assert not (tmp_path / "run").exists()

@@ -100,6 +100,7 @@ def resolve_config(cfg: DictConfig | TrainConfig | dict) -> DictConfig:
         raise ValueError(f"attack={OmegaConf.to_container(merged.attack)!r}: expected sigma > 0, "
                          "num_candidates >= 1, attack_point >= 0")
     world_config(merged)  # UAVWorldConfig validates every world value
+    _logger_backend(merged)
     discrete = merged.env.world.discrete_actions
     if (merged.algo.name.value == "dqn") != bool(discrete):
         raise ValueError(f"algo.name={merged.algo.name.value} with env.world.discrete_actions="
@@ -237,19 +238,24 @@ def _save(path: Path, payload: dict) -> None:
 
 # -- outputs -----------------------------------------------------------------------------------
 def _make_logger(cfg: DictConfig, run_dir: Path):
-    backend = LoggerBackend(cfg.logger.backend.value if hasattr(cfg.logger.backend, "value") else cfg.logger.backend)
-    if backend is LoggerBackend.tensorboard:
-        try:
-            import tensorboard  # noqa: F401
-        except ImportError as err:
-            raise ValueError("logger.backend=tensorboard needs the 'tensorboard' package: "
-                             "pip install 'uav_torchrl[tensorboard]'") from err
+    if _logger_backend(cfg) is LoggerBackend.tensorboard:
         from torchrl.record.loggers import TensorboardLogger
 
         return TensorboardLogger(exp_name="tensorboard", log_dir=str(run_dir / "logs"))
     from torchrl.record.loggers import CSVLogger
 
     return CSVLogger(exp_name="csv", log_dir=str(run_dir / "logs"))
+
+
+def _logger_backend(cfg: DictConfig) -> LoggerBackend:
+    backend = LoggerBackend(getattr(cfg.logger.backend, "value", cfg.logger.backend))
+    if backend is LoggerBackend.tensorboard:
+        try:
+            import tensorboard  # noqa: F401
+        except ImportError as err:
+            raise ValueError("logger.backend=tensorboard needs the 'tensorboard' package: "
+                             "pip install 'uav_torchrl[tensorboard]'") from err
+    return backend
 
 
 def _stage_rates(records: list, stage: str, window: int) -> dict[str, float]:
