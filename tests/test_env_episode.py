@@ -342,3 +342,30 @@ def test_seed_is_local_to_the_env():
     torch.rand(100)
     b = _trajectory(UAVWorldEnv(batch_size=2, seed=8))
     assert torch.equal(a, b)
+
+
+def test_runtime_state_round_trip_continues_bit_identically():
+    import torch
+    from tensordict import TensorDict
+
+    from uav_torchrl.envs import UAVWorldEnv
+
+    kw = dict(batch_size=4, num_threats=6, sigma_xdot=3.0, sigma_psidot_deg=2.0)
+    env = UAVWorldEnv(seed=3, **kw)
+    actions = torch.rand(12, 4, 2) * torch.tensor([1.0, 2.0]) - torch.tensor([0.0, 1.0])
+    td = env.reset()
+    for a in actions[:6]:
+        td = env.step_and_maybe_reset(td.set("action", a))[1]
+    saved = env.runtime_state()
+    rest = []
+    for a in actions[6:]:
+        out, td = env.step_and_maybe_reset(td.set("action", a))
+        rest.append(out["next"].clone())
+    other = UAVWorldEnv(seed=99, **kw)
+    other.reset()
+    other.load_runtime_state(saved)
+    td2 = TensorDict({}, [4])  # the env reads only the action: its state is restored
+    for a, expected in zip(actions[6:], rest):
+        out, td2 = other.step_and_maybe_reset(td2.set("action", a))
+        assert torch.equal(out["next", "observation"], expected["observation"])
+        assert torch.equal(out["next", "reward"], expected["reward"])

@@ -267,6 +267,28 @@ class UAVWorldEnv(EnvBase):
             device=self.device,
         )
 
+    # -- checkpointing ------------------------------------------------------------------------
+    def runtime_state(self) -> dict:
+        """Everything needed to continue the worlds exactly: world state, last LiDAR ranges,
+        generator state and disturbances (for checkpoints; see :meth:`load_runtime_state`)."""
+        if self.state is None:
+            raise RuntimeError("UAVWorldEnv.runtime_state() called before reset()")
+        c = self.config
+        return {"state": self.state.clone(), "ranges": self._last_ranges.clone(),
+                "rng": self.rng.get_state(),
+                "disturbance": (c.sigma_xdot, c.sigma_ydot, c.sigma_psidot_deg)}
+
+    def load_runtime_state(self, runtime: dict) -> None:
+        """Restore what :meth:`runtime_state` returned (same batch size and config)."""
+        state = runtime["state"]
+        if tuple(state.batch_size) != tuple(self.batch_size):
+            raise ValueError(f"runtime state of batch size {tuple(state.batch_size)} does not fit "
+                             f"an env of batch size {tuple(self.batch_size)}")
+        self.state = state.clone().to(self.device)
+        self._last_ranges = runtime["ranges"].clone().to(self.device)
+        self.rng.set_state(runtime["rng"])
+        self.set_disturbance(*runtime["disturbance"])
+
     # -- pictures -----------------------------------------------------------------------------
     def render(self, index: int = 0, **kwargs):
         """RGB frame ``[H, W, 3]`` uint8 of world ``index`` (see :mod:`uav_torchrl.envs.render`)."""

@@ -182,7 +182,6 @@ def _enter_exploiting(p: _Pipeline, cfg: DictConfig) -> None:
 
 # -- checkpoints -------------------------------------------------------------------------------
 def _checkpoint_state(p: _Pipeline, episodes: EpisodeLog, stage: str, extra: dict) -> dict:
-    base = p.base
     return {
         "format": RUN_FORMAT,
         "stage": stage,
@@ -194,10 +193,7 @@ def _checkpoint_state(p: _Pipeline, episodes: EpisodeLog, stage: str, extra: dic
         "learner": p.learner.state_dict(),
         "buffer": p.buffer.state_dict(),
         "buffer_rng": p.buffer_rng.get_state(),
-        "env": {"state": base.state.clone(), "ranges": base._last_ranges.clone(),
-                "rng": base.rng.get_state(), "sigmas": (base.config.sigma_xdot,
-                                                        base.config.sigma_ydot,
-                                                        base.config.sigma_psidot_deg)},
+        "env": p.base.runtime_state(),
         # The collector's carrier holds the observation the policy acts on next (and the
         # OU noise): the only way to continue mid-stream exactly.
         "carrier": p.collector._carrier.clone(),
@@ -218,10 +214,7 @@ def _restore(p: _Pipeline, state: dict, episodes: EpisodeLog) -> str:
     p.learner.load_state_dict(state["learner"])
     p.buffer.load_state_dict(state["buffer"])
     p.buffer_rng.set_state(state["buffer_rng"])
-    env = state["env"]
-    p.base.state, p.base._last_ranges = env["state"].clone(), env["ranges"].clone()
-    p.base.rng.set_state(env["rng"])
-    p.base.set_disturbance(*env["sigmas"])
+    p.base.load_runtime_state(state["env"])
     p.collector.load_state_dict(state["collector"], strict=False)
     p.collector._carrier = state["carrier"].clone()
     torch.set_rng_state(state["torch_rng"])
@@ -330,7 +323,6 @@ def train(cfg: DictConfig | TrainConfig | dict, *, stop_after_episodes: int | No
         episodes.write_csv(run_dir / "metrics.csv")  # drop rows written after the checkpoint
         if stage == EXPLOITING:
             _enter_exploiting(p, cfg)
-            p.base.set_disturbance(*resume_state["env"]["sigmas"])
     elif stage == EXPLOITING:
         _enter_exploiting(p, cfg)
     else:
