@@ -80,7 +80,7 @@ def _same_run(a: Path, b: Path) -> None:
 def test_resume_equals_uninterrupted_run(tmp_path, name, extra):
     full = train(_cfg(tmp_path / "full", *extra, name=name))
     cut = train(_cfg(tmp_path / "cut", *extra, name=name), stop_after_episodes=2)
-    assert cut.summary["completed"] is False and len(_rows(cut.run_dir)) == 2
+    assert cut.summary["completed"] is False and 2 <= len(_rows(cut.run_dir)) < 5
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         resume_cfg = compose(config_name="config", overrides=[f"resume={cut.run_dir}"])
     resumed = train(resume_cfg)

@@ -264,7 +264,7 @@ def _stage_rates(records: list, stage: str, window: int) -> dict[str, float]:
 
 
 def _write_outputs(run_dir: Path, cfg: DictConfig, p: _Pipeline, episodes: EpisodeLog,
-                   wall: float) -> dict:
+                   wall: float, completed: bool) -> dict:
     episodes.write_csv(run_dir / "metrics.csv")
     recs = episodes.records
     plot_learning_curves(
@@ -276,6 +276,7 @@ def _write_outputs(run_dir: Path, cfg: DictConfig, p: _Pipeline, episodes: Episo
                   network=cfg.network, world=cfg.env.world)
     summary = {
         "experiment": cfg.experiment_name,
+        "completed": completed,
         "episodes": episodes.episodes,
         "updates": p.learner.updates_done,
         "frames": p.learner.frames_seen,
@@ -348,7 +349,8 @@ def train(cfg: DictConfig | TrainConfig | dict, *, stop_after_episodes: int | No
             finished = episodes.update(batch, stage, epsilon)
             if not finished:
                 continue
-            finished = finished[: max(stop_at - (episodes.episodes - len(finished)), 0)]
+            # With B > 1 worlds the last batch may finish more episodes than the protocol has.
+            finished = finished[: max(total - (episodes.episodes - len(finished)), 0)]
             if p.attack is not None:
                 p.attack.step_episodes(len(finished))
             EpisodeLog.append_csv(run_dir / "metrics.csv", finished)
@@ -377,9 +379,9 @@ def train(cfg: DictConfig | TrainConfig | dict, *, stop_after_episodes: int | No
         if bar is not None:
             bar.close()
         p.collector.shutdown()
-    del episodes.records[stop_at:]
-    summary = _write_outputs(run_dir, cfg, p, episodes, wall_before + time.perf_counter() - start)
-    summary["completed"] = episodes.episodes >= total
+    del episodes.records[total:]
+    summary = _write_outputs(run_dir, cfg, p, episodes, wall_before + time.perf_counter() - start,
+                             completed=episodes.episodes >= total)
     return RunResult(run_dir, summary, list(episodes.records))
 
 
