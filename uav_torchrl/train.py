@@ -13,6 +13,9 @@ from omegaconf import DictConfig
 from uav_torchrl.pipeline import register_configs, train
 
 CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+if not Path(CONFIG_DIR).is_dir():  # pragma: no cover - only for non-editable installs
+    raise ImportError(f"uav_torchrl.train needs the project's conf/ directory at {CONFIG_DIR}: "
+                      "install from a checkout with `pip install -e .`")
 
 register_configs()
 
