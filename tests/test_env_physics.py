@@ -375,3 +375,28 @@ def test_moving_fraction_extremes():
         speed = torch.linalg.vector_norm(env.state["threat_velocities"], dim=-1)
         assert bool((speed > 0).all()) is expect
         assert bool((speed > 0).any()) is expect
+
+
+def test_min_speed_floors_the_flight_speed_but_defaults_to_the_paper():
+    """min_speed (a stall speed) keeps a_v = 1 from stopping the UAV; default 0 lets it stop."""
+    import torch
+
+    from uav_torchrl.envs import Scenario, UAVWorldEnv
+
+    scenario = Scenario(threat_centers=[], threat_radii=[], start=[0.0, 0.0], target=[0.0, -150.0],
+                        start_heading=math.pi / 2)
+    for floor, expected in ((0.0, 0.0), (10.0, 10.0)):
+        env = UAVWorldEnv(batch_size=2, seed=0, scenario=scenario, min_speed=floor)
+        td = env.reset()
+        for _ in range(80):
+            td = env.step_and_maybe_reset(td.set("action", torch.tensor([[1.0, 0.0]] * 2)))[1]
+        assert env.state["speed"] == pytest.approx(torch.full((2,), expected), abs=1e-3)
+
+
+def test_min_speed_is_validated():
+    from uav_torchrl.envs import UAVWorldConfig
+
+    with pytest.raises(ValueError, match="min_speed"):
+        UAVWorldConfig(min_speed=50.0)
+    with pytest.raises(ValueError, match="min_speed"):
+        UAVWorldConfig(min_speed=-1.0)

@@ -64,10 +64,11 @@ def _assert_world_close(ref: dict, got: dict, *, rtol: float, atol: float) -> No
     assert int(got["steps"]) == int(ref["steps"])
 
 
-@pytest.mark.parametrize("discrete", [False, True])
-def test_world_step_matches_reference_float64(discrete: bool) -> None:
+@pytest.mark.parametrize("discrete, min_speed", [(False, 0.0), (True, 0.0), (False, 12.0)])
+def test_world_step_matches_reference_float64(discrete: bool, min_speed: float) -> None:
     """Pure world_step in float64 vs the reference over 320 random world-steps (with noise)."""
-    config = UAVWorldConfig(num_threats=40, discrete_actions=discrete, max_steps=50)
+    config = UAVWorldConfig(num_threats=40, discrete_actions=discrete, max_steps=50,
+                            min_speed=min_speed)
     env = UAVWorldEnv(config, seed=0)  # only for its params
     params = _f64(env.params)
     n, rng = 32, np.random.default_rng(1 + discrete)

@@ -36,7 +36,8 @@ class UAVWorldConfig:
         ``v_max`` (m/s), ``phi_max`` (rad), low-pass factors ``lambda_v``, ``lambda_phi`` (per
         control step), ``roll_limit_deg``: numerical guard |phi| <= limit (< 90 deg, tan is
         singular at 90 deg), ``min_turn_speed``: speed floor (m/s) used only in g / v of the
-        heading rate. ``dt``: control period (s), ``substeps``: integration sub-steps per period.
+        heading rate. ``min_speed``: floor (m/s) on the flight speed itself (a stall speed;
+        0 = the paper's eq. (2), which lets the UAV slow down to a standstill). ``dt``: control period (s), ``substeps``: integration sub-steps per period.
         ``sigma_xdot``, ``sigma_ydot`` (m/s) and ``sigma_psidot_deg`` (deg/s): disturbances of
         eq. (1), drawn once per control period (zero-order hold).
         ``discrete_actions``: DQN mode, action in {0, 1, 2} -> a_phi in {-1, 0, 1} at the
@@ -73,6 +74,7 @@ class UAVWorldConfig:
     lambda_phi: float = 0.3
     roll_limit_deg: float = 80.0
     min_turn_speed: float = 5.0
+    min_speed: float = 0.0
     g: float = 9.81
     dt: float = 0.1
     substeps: int = 4
@@ -158,6 +160,8 @@ class UAVWorldConfig:
             bad("reward_hit", "terminal rewards must be finite")
         if self.initial_speed > self.v_max:
             bad("initial_speed", f"must not exceed v_max={self.v_max}")
+        if not (math.isfinite(self.min_speed) and 0.0 <= self.min_speed <= self.v_max):
+            bad("min_speed", f"expected a speed in [0, v_max={self.v_max}]")
         if self.discrete_speed > self.v_max:
             bad("discrete_speed", f"must not exceed v_max={self.v_max}")
         width = self.x_range[1] - self.x_range[0]

@@ -157,6 +157,7 @@ def reference_step(
         a_phi = min(max(float(a[1]), -1.0), 1.0)
         v_prev = float(world["speed"])
         speed = (1.0 - c.lambda_v) * v_prev + c.lambda_v * (1.0 - a_v) * c.v_max
+        speed = max(speed, c.min_speed)
     phi_prev = float(world["roll"])
     roll = (1.0 - c.lambda_phi) * phi_prev + c.lambda_phi * a_phi * c.phi_max
     roll = min(max(roll, -c.roll_limit), c.roll_limit)

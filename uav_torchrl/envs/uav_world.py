@@ -98,6 +98,7 @@ class UAVWorldEnv(EnvBase):
                 "g": t(c.g), "v_max": t(c.v_max), "phi_max": t(c.phi_max),
                 "lambda_v": t(c.lambda_v), "lambda_phi": t(c.lambda_phi),
                 "roll_limit": t(c.roll_limit), "min_turn_speed": t(c.min_turn_speed),
+                "min_speed": t(c.min_speed),
                 "fixed_speed": t(c.discrete_speed),
                 "sigma_xy": t([c.sigma_xdot, c.sigma_ydot]),
                 "sigma_psi": t(math.radians(c.sigma_psidot_deg)),

@@ -74,6 +74,7 @@ def world_step(
         speed = torch.full_like(state["speed"], 1.0) * p["fixed_speed"]
     else:
         speed = low_pass(state["speed"], (1 - a_v) * p["v_max"], p["lambda_v"])
+        speed = torch.maximum(speed, p["min_speed"])
     roll = low_pass(state["roll"], a_phi * p["phi_max"], p["lambda_phi"])
     roll = torch.clamp(roll, -p["roll_limit"], p["roll_limit"])
     position, heading, path, velocity = integrate_uav(
