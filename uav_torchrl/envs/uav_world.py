@@ -184,12 +184,14 @@ class UAVWorldEnv(EnvBase):
         reset = None if tensordict is None else tensordict.get("_reset", None)
         if self.state is None or reset is None:
             state = fresh
+            ranges = sense(state, self.params, self.config.sense_border)
         else:
             mask = reset.reshape(self.num_worlds)
             state = fresh.apply(lambda new, old: torch.where(_expand(mask, new), new, old), self.state)
-        ranges = sense(state, self.params, self.config.sense_border)
-        if self._last_ranges is not None and reset is not None and self.state is not None:
-            ranges = torch.where(_expand(mask, ranges), ranges, self._last_ranges)
+            # untouched worlds keep their last ranges bit for bit
+            ranges = torch.where(_expand(mask, self._last_ranges),
+                                 sense(state, self.params, self.config.sense_border),
+                                 self._last_ranges)
         self.state, self._last_ranges = state, ranges
         out = self._output(state, ranges)
         false = torch.zeros((*self.batch_size, 1), dtype=torch.bool, device=self.device)

@@ -75,7 +75,6 @@ class AlgoConf:
     batch_size: int = 256
     buffer_size: int = 10_000
     learning_starts: int = 256
-    updates_per_step: int = 1
     tau: float = 0.01
     target_update_interval: int = 200
     loss_function: str = "l2"
