@@ -1,0 +1,36 @@
+"""The ``python -m uav_torchrl.bench`` dispatcher: lazy subcommands and the shared JSON file."""
+
+import json
+import sys
+import types
+
+from uav_torchrl import bench
+from uav_torchrl.bench.__main__ import main
+
+
+def _fake_module(monkeypatch, name, figures):
+    mod = types.ModuleType(name)
+    mod.add_arguments = lambda p: p.add_argument("--n", type=int, default=1)
+    mod.run = lambda args: (f"table n={args.n}", {**figures, "n": args.n})
+    monkeypatch.setitem(sys.modules, name, mod)
+
+
+def test_missing_subcommand_module_says_not_available(monkeypatch, capsys):
+    monkeypatch.setitem(bench.SUBCOMMANDS, "learner", "uav_torchrl.bench._no_such_module")
+    assert main(["learner", "--whatever"]) == 2
+    assert "not available yet" in capsys.readouterr().out
+
+
+def test_subcommand_runs_and_json_keeps_other_keys(monkeypatch, tmp_path, capsys):
+    _fake_module(monkeypatch, "fake_bench_a", {"a": 1})
+    _fake_module(monkeypatch, "fake_bench_b", {"b": 2})
+    monkeypatch.setattr(bench, "SUBCOMMANDS", {"env": "fake_bench_a", "learner": "fake_bench_b"})
+    monkeypatch.setattr(sys.modules["uav_torchrl.bench.__main__"], "SUBCOMMANDS", bench.SUBCOMMANDS)
+    out = tmp_path / "b.json"
+    assert main(["env", "--n", "3", "--json", str(out)]) == 0
+    assert "table n=3" in capsys.readouterr().out
+    assert main(["learner", "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert data["env"] == {"a": 1, "n": 3}
+    assert data["learner"] == {"b": 2, "n": 1}
+    assert set(data["machine"]) == {"env", "learner"}

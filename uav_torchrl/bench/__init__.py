@@ -1,0 +1,13 @@
+"""Benchmarks of uav_torchrl: ``python -m uav_torchrl.bench {env,learner,train} [--json FILE]``.
+
+Each subcommand lives in its own module of this package (``env.py``, ``learner.py``,
+``train.py``) that defines ``add_arguments(parser)`` and ``run(args) -> (table: str, figures)``;
+``figures`` is what goes under the subcommand's key of the JSON file. See :mod:`.__main__`.
+"""
+
+#: Subcommand -> module of this package that implements it (imported lazily).
+SUBCOMMANDS = {
+    "env": "uav_torchrl.bench.env",
+    "learner": "uav_torchrl.bench.learner",
+    "train": "uav_torchrl.bench.train",
+}
