@@ -304,8 +304,12 @@ def test_trainer_hook_and_checkpoint():
     buf = io.BytesIO()
     torch.save(hook.state_dict(), buf)
     buf.seek(0)
-    opt2 = torch.optim.Adam(loss.parameters(), lr=1e-3)
-    resumed = DelayedLearning(loss, opt2, rb, batch_size=16, target_update_interval=5)
+    # a restarted run: fresh networks and learner, then the saved weights and learner state
+    # (in this order: building a target updater copies online weights onto the targets)
+    loss2, _ = make_loss("ddpg", env.action_spec_unbatched)
+    opt2 = torch.optim.Adam(loss2.parameters(), lr=1e-3)
+    resumed = DelayedLearning(loss2, opt2, rb, batch_size=16, target_update_interval=5)
+    loss2.load_state_dict(loss.state_dict())
     resumed.load_state_dict(torch.load(buf, weights_only=False))
     for name in ("updates_done", "target_updates", "episodes_done", "frames_seen",
                  "pending_updates", "pending_steps"):
@@ -315,10 +319,16 @@ def test_trainer_hook_and_checkpoint():
     assert s1.keys() == s2.keys()
     for k in s1:
         torch.testing.assert_close(s1[k]["exp_avg"], s2[k]["exp_avg"])
-    # both continue identically: the next burst happens at the same update count
+    # both continue identically: the next burst (7 updates, crossing the K = 5 boundary at
+    # update 40) leaves the same online and target weights and the same counters
     nxt = synthetic_batch(done=[[0, 1]], step_count=[[6, 7]])
-    assert hook.schedule(nxt.clone()) == resumed.schedule(nxt.clone()) == 7
-    assert (hook.updates_done + 7) % 5 == (resumed.updates_done + 7) % 5
+    for learner in (hook, resumed):
+        torch.manual_seed(1)  # the same mini-batches for both
+        assert learner.on_batch(nxt.clone())["updates"] == 7
+    assert (resumed.updates_done, resumed.target_updates) == (hook.updates_done, hook.target_updates)
+    assert hook.updates_done == 46 and hook.target_updates == 9
+    for (k, a), b in zip(loss.state_dict().items(), loss2.state_dict().values()):
+        torch.testing.assert_close(a, b, rtol=0, atol=0, msg=k)
 
 
 def test_optimizer_intervals_step_actor_every_second_update():

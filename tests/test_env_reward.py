@@ -201,12 +201,22 @@ def test_lost_reward(value):
 
 
 def test_front_distance_is_sensor_range_when_no_ray_is_in_front():
-    """A front cone narrower than the ray spacing holds no ray: D_f = D_s, reward finite."""
-    import torch
-
-    from uav_torchrl.envs import UAVWorldEnv
-
-    env = UAVWorldEnv(batch_size=2, seed=0, front_half_angle_deg=0.0, num_threats=3)
-    env.reset()
-    td = env.rand_step(env.reset())
-    assert torch.isfinite(td["next", "reward"]).all()
+    """A front cone narrower than the ray spacing holds no ray: D_f = D_s, so r_D = 0 even
+    with a threat straight ahead; the same world with the default cone pays for it."""
+    reward = {}
+    for half_angle in (0.0, 15.0):
+        env = _env(threats=[(0.0, 30.0)], radii=[5.0], heading=math.pi / 2,
+                   front_half_angle_deg=half_angle)
+        prev = env.reset()
+        out = _step(env, 0.2, 0.0)
+        assert out["outcome"].item() == Outcome.RUNNING
+        assert float(out["ranges"].min()) < 30.0  # the central rays see the threat
+        expected, terms = _hand_reward(prev, out, env)
+        assert out["reward"].item() == pytest.approx(expected, rel=1e-5, abs=1e-6)
+        reward[half_angle] = out["reward"].item()
+        if half_angle == 0.0:
+            assert int(env.params["front_rays"].sum()) == 0 and terms[3] == 0.0
+        else:
+            assert terms[3] < -0.1
+    # the threat ahead costs mu_4 * |r_D| only when a ray defines D_f
+    assert reward[0.0] - reward[15.0] == pytest.approx(-MU[3] * terms[3], rel=1e-4)

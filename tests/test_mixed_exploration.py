@@ -183,13 +183,20 @@ def test_ou_resets_at_episode_start_with_collector():
     "etype", [ExplorationType.DETERMINISTIC, ExplorationType.MODE, ExplorationType.MEAN]
 )
 def test_non_random_modes_pass_through(etype):
-    m = MixedExploration(SPEC, eps_init=1.0, seed=0)
+    m = MixedExploration(SPEC, eps_init=0.2, seed=0)
+    twin = MixedExploration(SPEC, eps_init=0.2, seed=0)
     td = _td(64, action=0.7, is_init=True)
     with set_exploration_type(etype):
         out = m(td.clone())
     assert (out["action"] == 0.7).all()
-    assert "_mixed_ou_noise" not in out.keys()
-    assert m.frames.item() == 0
+    assert set(out.keys()) == set(td.keys())
+    # nothing advanced: no random draw, no OU step. The module explores afterwards exactly
+    # as an untouched twin with the same seed does.
+    td = _td(64, action=0.7, is_init=False)
+    with set_exploration_type(RANDOM):
+        for _ in range(3):
+            torch.testing.assert_close(m(td.clone())["action"], twin(td.clone())["action"],
+                                       rtol=0, atol=0)
 
 
 # ---------------------------------------------------------------------- state

@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
 from omegaconf.errors import ConfigAttributeError, ConfigKeyError, ValidationError
+from torchrl.envs import InitTracker, TransformedEnv
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from uav_torchrl.envs import UAVWorldEnv
 from uav_torchrl.pipeline import register_configs, resolve_config
@@ -70,8 +74,24 @@ def test_network_shapes_match_the_paper():
 
 
 def test_dqn_flies_discrete_at_constant_speed():
-    cfg = resolve_config(_compose("+experiment=dqn"))
-    assert cfg.env.world.discrete_actions and cfg.env.world.discrete_speed == 20.0
+    """The dqn experiment's agent, exploring in the world its config builds, commands rolls
+    in {-1, 0, 1} (actions {0, 1, 2}) and flies at 20 m/s whatever it commands."""
+    cfg = resolve_config(_compose("+experiment=dqn", "env.world.num_threats=0"))
+    env = TransformedEnv(UAVWorldEnv(world_config(cfg), batch_size=8, seed=0), InitTracker())
+    agent = build_agent(cfg, 38, env.action_spec_unbatched, seed=0)
+    with set_exploration_type(ExplorationType.RANDOM):
+        data = env.rollout(12, agent.policy, break_when_any_done=False)
+    action = data["action"]
+    assert not action.is_floating_point()
+    assert set(action.unique().tolist()) == {0, 1, 2}  # eps-greedy visits every command
+    speed = data["next", "speed"]
+    torch.testing.assert_close(speed, torch.full_like(speed, 20.0))
+    # each command is a roll: a_phi = action - 1, low-passed with lambda_phi = 0.3
+    roll = data["next", "roll"].squeeze(-1)
+    prev = torch.cat((torch.zeros_like(roll[:, :1]), roll[:, :-1]), dim=1)
+    expected = prev + 0.3 * ((action - 1).float() * math.pi / 2 - prev)
+    limit = math.radians(80.0)
+    torch.testing.assert_close(roll, expected.clamp(-limit, limit), rtol=1e-5, atol=1e-6)
 
 
 def test_tricks_compose_with_every_algorithm():
