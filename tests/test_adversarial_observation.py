@@ -135,6 +135,7 @@ def test_seeded_generator_is_reproducible():
         (dict(num_candidates=0), "num_candidates must be an integer >= 1, got 0"),
         (dict(attack_from=-2), "attack_from must be an integer >= 0, got -2"),
         (dict(in_keys=["a", "b"], clean_keys=["a_c"]), "clean_keys must match in_keys"),
+        (dict(candidates_per_pass=0), "candidates_per_pass must be an integer >= 1 or None, got 0"),
     ],
 )
 def test_bad_arguments(kwargs, match):
@@ -180,40 +181,102 @@ def test_check_env_specs_batched_gym_pendulum_and_clean_obs_is_true_obs():
     torch.testing.assert_close(td["action"], seen @ W.T)
 
 
-def test_activation_schedule_and_env_state_dict():
+def uneven_pendulums(lengths=(3, 5)) -> SerialEnv:
+    """Worlds whose episodes last ``lengths`` steps: they reset at different steps."""
+    return SerialEnv(
+        len(lengths),
+        [lambda n=n: TransformedEnv(GymEnv("Pendulum-v1"), StepCounter(n)) for n in lengths],
+    )
+
+
+def reference_episode_numbers(lengths, steps):
+    """Episode number of each world at each step, numbered by start over all worlds."""
+    started, current = len(lengths), list(range(1, len(lengths) + 1))
+    out = []
+    for t in range(steps):
+        out.append(list(current))
+        for w, n in enumerate(lengths):
+            if (t + 1) % n == 0:  # world w's episode ends at this step: it restarts
+                started += 1
+                current[w] = started
+    return torch.tensor(out).T  # [worlds, steps]
+
+
+def test_episodes_counted_from_partial_resets_inside_a_batch():
+    # The first state of episode A must be attacked even when it starts inside a batch.
+    lengths, steps = (3, 5), 16
+    attack = make_attack(seed=0, attack_from=4)
+    env = TransformedEnv(uneven_pendulums(lengths), Compose(InitTracker(), attack))
+    collector = Collector(env, linear_actor(), frames_per_batch=2 * steps, total_frames=2 * steps)
+    batch = next(iter(collector))
+    collector.shutdown()
+    episode = batch["episode_index"].squeeze(-1)
+    expected = reference_episode_numbers(lengths, steps)
+    assert torch.equal(episode, expected)
+    attacked = (batch["observation"] != batch["observation_clean"]).any(-1)
+    assert torch.equal(attacked, expected >= 4)
+    first_of_a = (expected == 4).int().argmax(-1)  # step where episode 4 starts, per world
+    world = int((expected == 4).any(-1).int().argmax())
+    assert attacked[world, first_of_a[world]]
+    assert int(attack.episodes_started) == int(expected.max())
+
+
+def test_disable_and_state_dict_keep_the_episode_count():
     actor, critic = linear_actor(), closed_form_critic()
     attack = AdversarialObservation(actor, critic, attack_from=3, seed=0)
     env = TransformedEnv(pendulum_batch(2), attack)
-    assert not attack.active
-    td = env.reset()
+    td = env.reset()  # episodes 1, 2
     torch.testing.assert_close(td["observation"], td["observation_clean"])
-    attack.step_episodes(1)
-    assert not attack.active  # now in episode 2 < A = 3
-    attack.step_episodes(torch.tensor(1))
-    assert attack.active and attack.episodes_done == 2
-    td = env.reset()
+    td = env.reset()  # a full reset starts episodes 3, 4
+    assert td["episode_index"].flatten().tolist() == [3, 4]
     assert not torch.equal(td["observation"], td["observation_clean"])
     attack.disable()
     td = env.reset()
     torch.testing.assert_close(td["observation"], td["observation_clean"])
     attack.enable()
-    # actor / critic are not in the env's state dict; the transform's counter is
+    # actor / critic are not in the env's state dict; the episode count and generator are
     sd = env.state_dict()
-    assert all("_extra_state" in k for k in sd)
+    assert sorted(k.split(".")[-1] for k in sd) == ["_extra_state", "episodes_started"]
     fresh = AdversarialObservation(actor, critic, attack_from=3)
     fresh.load_state_dict(attack.state_dict())
-    assert fresh.episodes_done == 2 and fresh.active
+    assert int(fresh.episodes_started) == 6
     s = TensorDict(observation=torch.randn(4, 3), batch_size=[4])
     torch.testing.assert_close(fresh.attack(s)[0]["observation"], attack.attack(s)[0]["observation"])
+    env2 = TransformedEnv(pendulum_batch(2), fresh)
+    fresh.episodes_started.copy_(attack.episodes_started)
+    assert env2.reset()["episode_index"].flatten().tolist() == [7, 8]
 
 
 def test_default_attack_point_is_paper_value():
-    attack = AdversarialObservation(linear_actor(), closed_form_critic())
+    attack = AdversarialObservation(linear_actor(), closed_form_critic(), seed=0)
     assert (attack.sigma, attack.num_candidates, attack.attack_from) == (0.5, 5, 4000)
-    attack.step_episodes(3998)
-    assert not attack.active
-    attack.step_episodes(1)  # episode e = 4000 >= A
-    assert attack.active
+    env = TransformedEnv(GymEnv("Pendulum-v1"), attack)
+    attack.episodes_started.fill_(3998)
+    td = env.reset()  # episode e = 3999 < A
+    assert td["episode_index"].item() == 3999
+    torch.testing.assert_close(td["observation"], td["observation_clean"])
+    td = env.reset()  # episode e = 4000 >= A
+    assert not torch.equal(td["observation"], td["observation_clean"])
+
+
+@pytest.mark.parametrize("per_pass", [1, 2, 3, 5, None])
+@pytest.mark.parametrize("batch", [1, 7, 300])
+def test_any_pass_size_is_the_sequential_algorithm(per_pass, batch):
+    attack = make_attack(seed=0, num_candidates=5, candidates_per_pass=per_pass)
+    s = torch.randn(batch, 3, generator=torch.Generator().manual_seed(batch))
+    z = torch.randn(5, batch, 3, generator=torch.Generator().manual_seed(7))
+    perturbed, q_clean, q_att = attack.attack(TensorDict(observation=s, batch_size=[batch]), noise=z)
+    # reference: Algorithm 2 written as the paper's loop over candidates, all rows at once
+    best, q_best = s.clone(), q_ref(s, s)
+    for i in range(5):
+        cand = best + 0.5 * z[i]
+        q = q_ref(s, cand)
+        accept = q < q_best
+        q_best = torch.where(accept, q, q_best)
+        best = torch.where(accept[:, None], cand, best)
+    torch.testing.assert_close(perturbed["observation"], best)
+    torch.testing.assert_close(q_att, q_best)
+    torch.testing.assert_close(q_clean, q_ref(s, s))
 
 
 # ------------------------------------------------------ replay buffer (Alg. 4)
@@ -269,3 +332,23 @@ def test_target_critic_from_ddpg_loss_uses_target_params():
     attack = AdversarialObservation(actor, target_q, attack_from=0, seed=0)
     assert not list(attack.parameters())  # nothing registered
     attack.attack(td.exclude("action"))  # runs end to end
+
+
+def test_target_critic_of_twin_critics_is_their_minimum():
+    from torchrl.data import Bounded
+    from torchrl.objectives import TD3Loss
+
+    spec = Bounded(-1.0, 1.0, (1,))
+    actor = Actor(MLP(in_features=3, out_features=1, num_cells=[8]), in_keys=["observation"], spec=spec)
+    critic = ValueOperator(_Q(), in_keys=["observation", "action"])
+    loss = TD3Loss(actor, critic, action_spec=spec, num_qvalue_nets=2)
+    params = loss.target_qvalue_network_params
+    params[1].apply(lambda p: p.data.mul_(-3.0))  # make the two members differ
+    td = TensorDict(observation=torch.randn(2, 6, 3), action=torch.rand(2, 6, 1), batch_size=[2, 6])
+    members = []
+    for i in range(2):  # reference: each member on its own, by a plain parameter swap
+        with params[i].to_module(loss.qvalue_network):
+            members.append(loss.qvalue_network(td.clone())["state_action_value"])
+    assert not torch.allclose(members[0], members[1])
+    got = target_critic_from_loss(loss)(td.clone())["state_action_value"]
+    torch.testing.assert_close(got, torch.minimum(*members))

@@ -150,7 +150,8 @@ def _build(cfg: DictConfig) -> _Pipeline:
     if cfg.tricks.adversarial_attack:
         attack = AdversarialObservation(agent.actor, agent.target_critic, sigma=cfg.attack.sigma,
                                         num_candidates=cfg.attack.num_candidates,
-                                        attack_from=cfg.attack.attack_point, seed=cfg.seed + 2)
+                                        attack_from=cfg.attack.attack_point, seed=cfg.seed + 2,
+                                        device=device)
         env.append_transform(attack)
     buffer_rng = torch.Generator().manual_seed(cfg.seed + 3)
     buffer = ReplayBuffer(storage=LazyTensorStorage(cfg.algo.buffer_size, device=device),
@@ -351,8 +352,6 @@ def train(cfg: DictConfig | TrainConfig | dict, *, stop_after_episodes: int | No
                 continue
             # With B > 1 worlds the last batch may finish more episodes than the protocol has.
             finished = finished[: max(total - (episodes.episodes - len(finished)), 0)]
-            if p.attack is not None:
-                p.attack.step_episodes(len(finished))
             EpisodeLog.append_csv(run_dir / "metrics.csv", finished)
             rates = episodes.rates()
             last = finished[-1]

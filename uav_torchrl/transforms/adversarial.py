@@ -1,7 +1,7 @@
 """Adversarial observation attack (paper Algorithm 2) as a TorchRL transform.
 
-For each observation ``s`` the transform searches ``N_a`` Gaussian perturbations one
-after another, keeps the one whose action ``mu(s_noise)`` has the lowest target value
+For each observation ``s`` the transform searches ``N_a`` Gaussian perturbations, each
+perturbing the best one so far (all of them evaluated in one batched pass), keeps the one whose action ``mu(s_noise)`` has the lowest target value
 ``Q'(s, mu(s_noise))`` (critic evaluated at the *clean* state), and writes it where the
 policy reads its observation.  The clean observation stays under its own key so that the
 replay buffer can store the clean ``s_t`` (Algorithm 4, lines 7-14); see
@@ -13,10 +13,10 @@ from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey, unravel_key
-from torchrl.data import Bounded, Composite, TensorSpec, Unbounded
+from torchrl.data import Bounded, TensorSpec, Unbounded
 from torchrl.envs.transforms import Transform
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
@@ -119,7 +119,9 @@ class TargetCritic(TensorDictModuleBase):
     TorchRL losses hold one critic module and separate parameter sets; this wrapper
     swaps the target set in for the call (``params.to_module(network)``) and restores the
     online parameters afterwards, so it always sees the latest soft-updated target.  For
-    critic ensembles (TD3's / SAC's ``num_qvalue_nets``) the element-wise minimum over
+    critic ensembles (TD3's / SAC's ``num_qvalue_nets``, parameters stacked along a
+    leading dim ``E``) all members are evaluated in one ``torch.vmap`` call over the
+    stacked parameters, as the losses themselves do, and the element-wise minimum over
     the ensemble is returned (the pessimistic estimate those losses use).
 
     The loss is stored without registering it as a submodule, so an env transform that
@@ -156,6 +158,18 @@ class TargetCritic(TensorDictModuleBase):
         network = getattr(loss, network_name)
         self.in_keys = list(network.in_keys)
         self.out_keys = list(network.out_keys)
+        self._ensemble_call: Callable | None = None
+
+    def _ensemble(self) -> Callable:
+        if self._ensemble_call is None:
+            network = getattr(self.__dict__["_loss"], self.network_name)
+
+            def member(td: TensorDictBase, params: TensorDictBase) -> TensorDictBase:
+                with params.to_module(network, preserve_module_state=False):
+                    return network(td)
+
+            self._ensemble_call = torch.vmap(member, (None, 0), randomness="different")
+        return self._ensemble_call
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         loss = self.__dict__["_loss"]
@@ -164,20 +178,31 @@ class TargetCritic(TensorDictModuleBase):
         if params.batch_dims == 0:
             with params.to_module(network):
                 return network(tensordict)
-        # ensemble: evaluate each member, keep the minimum of every output entry
-        outs = []
-        for i in range(params.batch_size[0]):
-            with params[i].to_module(network):
-                outs.append(network(tensordict.copy()).select(*self.out_keys))
-        result = outs[0]
-        for other in outs[1:]:
-            result = result.apply(torch.minimum, other)
-        return tensordict.update(result)
+        out = self._ensemble()(tensordict.select(*self.in_keys, strict=False), params)
+        for key in self.out_keys:
+            tensordict.set(key, out.get(key).amin(0))
+        return tensordict
 
 
 def target_critic_from_loss(loss: torch.nn.Module, network_name: str | None = None) -> TargetCritic:
     """Return a module computing ``Q'(s, a)`` with ``loss``'s target critic parameters."""
     return TargetCritic(loss, network_name)
+
+
+def _search_tree(depth: int, device: torch.device) -> torch.Tensor:
+    """0/1 matrix ``[2**depth, depth]``: which of ``depth`` noises each node of the search holds.
+
+    Row 0 is the root (the current best). Row ``2**(i-1) + h`` is candidate ``i`` (1-based)
+    when the acceptances of candidates ``1..i-1`` are the bits of ``h``: it holds noise ``i``
+    and every earlier noise that was accepted.
+    """
+    rows = [[0.0] * depth]
+    for i in range(1, depth + 1):
+        for h in range(2 ** (i - 1)):
+            row = [float((h >> j) & 1) for j in range(depth)]
+            row[i - 1] = 1.0
+            rows.append(row)
+    return torch.tensor(rows, device=device)
 
 
 class AdversarialObservation(Transform):
@@ -201,6 +226,15 @@ class AdversarialObservation(Transform):
     lowers ``Q'``), which is what the text describes ("until the state that makes the agent
     select the worst action is finally found").  Hence ``Q'(s, mu(s_best)) <= Q'(s, mu(s))``.
 
+    Batched evaluation, same algorithm.  The walk is sequential, but candidate ``i`` can
+    only be ``s + sigma * (z_i + sum of the accepted z_j, j < i)``: with all ``N_a`` noises
+    drawn at once, the ``2**d - 1`` candidates of every possible acceptance history of ``d``
+    consecutive steps are known in advance.  They are evaluated in one actor call and one
+    critic call (batch ``[*B, 2**d]``), then the realised history is followed by cheap
+    indexing.  The result is the sequential algorithm's, up to float rounding of the
+    summed noises.  ``d = candidates_per_pass`` (default: all ``N_a`` while
+    ``B * 2**N_a <= 1024`` rows, fewer for large ``B``, down to 1 = one pass per candidate).
+
     Keys.  The attacked observation replaces ``in_keys`` (what the policy reads); the
     clean one goes to ``clean_keys``, at reset and at every step.  Before the wrapped env
     steps, the clean values are put back into ``in_keys`` of the input (``_inv_call``), so
@@ -210,19 +244,24 @@ class AdversarialObservation(Transform):
     The attacked keys' specs become ``Unbounded`` (Gaussian noise leaves any box); the
     clean keys get the original specs.
 
-    Activation.  Inactive transforms still copy the clean observation to ``clean_keys``
-    and leave ``in_keys`` untouched.  The attack is on when ``enabled`` (see
-    :meth:`enable` / :meth:`disable`) and the current episode index
-    ``episodes_done + 1 >= attack_from`` (the paper's ``e >= A``, ``A = 4000``, with
-    episodes numbered from 1).  The training loop reports finished episodes with
-    :meth:`step_episodes` (with ``B`` worlds: every finished episode of every world
-    counts).  For a robustness evaluation of a trained policy use ``attack_from=0``.
+    Activation, per episode.  The transform numbers episodes itself, in the order they
+    start over all worlds (1-based, the paper's ``e``), and writes each world's current
+    number to ``episode_key`` (``[*B, 1]`` int64; carried from step to step like
+    ``StepCounter``'s ``step_count``).  Every (partial) reset gives the reset worlds the
+    next numbers, so an episode is attacked from its first state to its last when its
+    number is ``>= attack_from`` (paper ``A = 4000``) and the transform is
+    :meth:`enable`\ d; an episode never switches mid-way.  With one world this is the
+    paper's ``e >= A``.  Until every world is past ``A`` each step reads one boolean on
+    the host to skip the search; afterwards none.  For a robustness evaluation of a
+    trained policy use ``attack_from=0``; :meth:`forward` (outside an env) attacks every
+    row.
 
     Actor and critic are held without registering them as submodules, so the env's
-    ``state_dict`` holds only this transform's own state (episode counter, generator).
+    ``state_dict`` holds only this transform's own state (episode count, generator).
     Pass the *deterministic* actor (not the exploration policy) and the *target* critic,
     e.g. :func:`target_critic_from_loss` ``(loss)``.  They are called under
-    ``ExplorationType.DETERMINISTIC``.
+    ``ExplorationType.DETERMINISTIC`` on tensordicts of batch ``[*B, n]`` holding their
+    ``in_keys``.
 
     Args:
         actor: TensorDict module reading the observation keys (and possibly others from
@@ -235,14 +274,22 @@ class AdversarialObservation(Transform):
         clean_keys: where to keep the clean observations. Default ``"<key>_clean"``.
         action_key: actor output / critic input key. Default ``"action"``.
         value_key: critic output key. Default ``"state_action_value"``.
+        episode_key: where each world's episode number is written. Default
+            ``"episode_index"``.
         sigma: ``sigma_s``, std of each perturbation, in observation units. Default 0.5.
         num_candidates: ``N_a``, the adversarial depth. Default 5.
         attack_from: ``A``, first (1-based) episode attacked. Default 4000.
         enabled: master switch. Default ``True``.
-        generator: ``torch.Generator`` for the perturbations (default: private one seeded
-            with ``seed``, or the global RNG if ``seed`` is ``None``).
+        candidates_per_pass: ``d`` above; ``None`` chooses from the batch size.
+        generator: ``torch.Generator`` for the perturbations (default: a private one
+            seeded with ``seed`` on ``device``, or the global RNG if ``seed`` is ``None``).
         seed: seed of the private generator (exclusive with ``generator``).
+        device: device of the private generator: the env's device, so that the noise is
+            drawn where the observations are. Default ``"cpu"``.
     """
+
+    #: rows per pass under which the whole search tree is evaluated at once
+    MAX_ROWS_PER_PASS = 1024
 
     def __init__(
         self,
@@ -253,12 +300,15 @@ class AdversarialObservation(Transform):
         clean_keys: NestedKey | Sequence[NestedKey] | None = None,
         action_key: NestedKey = "action",
         value_key: NestedKey = "state_action_value",
+        episode_key: NestedKey = "episode_index",
         sigma: float = 0.5,
         num_candidates: int = 5,
         attack_from: int = 4000,
         enabled: bool = True,
+        candidates_per_pass: int | None = None,
         generator: torch.Generator | None = None,
         seed: int | None = None,
+        device: torch.device | str | None = None,
     ) -> None:
         if not sigma > 0:
             raise ValueError(f"sigma must be > 0, got {sigma}")
@@ -266,6 +316,13 @@ class AdversarialObservation(Transform):
             raise ValueError(f"num_candidates must be an integer >= 1, got {num_candidates}")
         if isinstance(attack_from, bool) or int(attack_from) != attack_from or attack_from < 0:
             raise ValueError(f"attack_from must be an integer >= 0, got {attack_from}")
+        if candidates_per_pass is not None and (
+            isinstance(candidates_per_pass, bool) or int(candidates_per_pass) != candidates_per_pass
+            or candidates_per_pass < 1
+        ):
+            raise ValueError(
+                f"candidates_per_pass must be an integer >= 1 or None, got {candidates_per_pass}"
+            )
         if generator is not None and seed is not None:
             raise ValueError(f"pass either generator or seed, not both (got seed={seed})")
         in_keys = _as_key_list(in_keys)
@@ -286,14 +343,18 @@ class AdversarialObservation(Transform):
         self.clean_keys = clean_keys
         self.action_key = action_key
         self.value_key = value_key
+        self.episode_key = unravel_key(episode_key)
         self.sigma = float(sigma)
         self.num_candidates = int(num_candidates)
         self.attack_from = int(attack_from)
         self.enabled = bool(enabled)
-        self.episodes_done = 0
+        self.candidates_per_pass = None if candidates_per_pass is None else int(candidates_per_pass)
+        self.register_buffer("episodes_started", torch.zeros((), dtype=torch.int64))
         if generator is None and seed is not None:
-            generator = torch.Generator().manual_seed(int(seed))
+            generator = torch.Generator(device=device or "cpu").manual_seed(int(seed))
         self.generator = generator
+        self._trees: dict[tuple[int, torch.device], torch.Tensor] = {}
+        self._all_attacked = False  # every running episode is >= attack_from: no host check
 
     # -------------------------------------------------------------- modules
     @property
@@ -313,47 +374,87 @@ class AdversarialObservation(Transform):
         self.__dict__["_critic"] = value
 
     # ----------------------------------------------------------- activation
-    @property
-    def active(self) -> bool:
-        """Whether observations are attacked now (``enabled and e >= attack_from``)."""
-        return self.enabled and self.episodes_done + 1 >= self.attack_from
-
     def enable(self) -> None:
         self.enabled = True
 
     def disable(self) -> None:
         self.enabled = False
 
-    def step_episodes(self, n: int | torch.Tensor = 1) -> None:
-        """Report ``n`` finished episodes (all worlds together)."""
-        n = int(n)
-        if n < 0:
-            raise ValueError(f"n must be >= 0, got {n}")
-        self.episodes_done += n
+    def _attacked_rows(self, episode: torch.Tensor) -> torch.Tensor | None:
+        """Mask ``[*B, 1]`` of the worlds to attack, or ``None`` when there are none."""
+        if not self.enabled:
+            return None
+        mask = episode >= self.attack_from
+        if self._all_attacked:
+            return mask
+        if not bool(mask.any()):  # host read, only until every world is past attack_from
+            return None
+        self._all_attacked = bool(mask.all())
+        return mask
 
     # --------------------------------------------------------------- attack
     def draw_noise(self, tensordict: TensorDictBase) -> dict[NestedKey, torch.Tensor]:
         """Standard-normal draws for all candidates: ``{key: [N_a, *B, *obs_shape]}``.
 
-        One ``randn`` call per key, in ``in_keys`` order, from the transform's generator.
+        One ``randn`` call per key, in ``in_keys`` order, from the transform's generator, on
+        the observations' device.
         """
         out = {}
-        g = self.generator
         for key in self.in_keys:
             obs = tensordict.get(key)
+            g = self.generator
             dev = g.device if g is not None else obs.device
             z = torch.randn(
                 (self.num_candidates, *obs.shape), generator=g, device=dev, dtype=obs.dtype
             )
-            out[key] = z.to(obs.device)
+            out[key] = z if z.device == obs.device else z.to(obs.device)
         return out
 
-    def _q(self, td: TensorDictBase, batch_shape: torch.Size) -> torch.Tensor:
-        q = self.critic(td).get(self.value_key)
-        return q.reshape((*batch_shape, -1)).amin(-1)
+    def _depth(self, batch_numel: int) -> int:
+        if self.candidates_per_pass is not None:
+            return min(self.candidates_per_pass, self.num_candidates)
+        d = 1
+        while d < self.num_candidates and batch_numel * 2 ** (d + 1) <= self.MAX_ROWS_PER_PASS:
+            d += 1
+        return d
 
-    def _action(self, td: TensorDictBase) -> torch.Tensor:
-        return self.actor(td).get(self.action_key)
+    def _tree(self, depth: int, device: torch.device) -> torch.Tensor:
+        key = (depth, device)
+        if key not in self._trees:
+            self._trees[key] = _search_tree(depth, device)
+        return self._trees[key]
+
+    @staticmethod
+    def _module_keys(module: TDCallable, base: TensorDictBase) -> list[NestedKey]:
+        keys = getattr(module, "in_keys", None)
+        return list(base.keys(True, True)) if keys is None else list(keys)
+
+    def _evaluate(
+        self, base: TensorDictBase, cands: dict[NestedKey, torch.Tensor], n: int
+    ) -> torch.Tensor:
+        """``Q'(s, mu(cand))`` for ``n`` candidates per world: ``[*B, n]``."""
+        nb = base.batch_dims
+        shape = (*base.batch_size, n)
+
+        def expanded(keys: list[NestedKey], skip: set) -> TensorDictBase:
+            td = TensorDict({}, batch_size=shape, device=base.device)
+            for k in keys:
+                k = unravel_key(k)
+                if k in skip:
+                    continue
+                v = base.get(k, None)
+                if v is not None:
+                    td.set(k, v.unsqueeze(nb).expand(*shape, *v.shape[nb:]))
+            return td
+
+        actor_td = expanded(self._module_keys(self.actor, base), set(cands))
+        for k, v in cands.items():
+            actor_td.set(k, v)
+        action = self.actor(actor_td).get(self.action_key)
+        critic_td = expanded(self._module_keys(self.critic, base), {unravel_key(self.action_key)})
+        critic_td.set(self.action_key, action)
+        q = self.critic(critic_td).get(self.value_key)
+        return q.reshape(*shape, -1).amin(-1)
 
     @torch.no_grad()
     def attack(
@@ -381,42 +482,87 @@ class AdversarialObservation(Transform):
                     f"a tensor noise needs a single in_key, got in_keys={self.in_keys}"
                 )
             noise = {self.in_keys[0]: noise}
-        batch_shape = tensordict.batch_size
-        base = tensordict.exclude("next") if "next" in tensordict.keys() else tensordict.copy()
-        clean = {k: base.get(k) for k in self.in_keys}
+        base = tensordict.exclude("next") if "next" in tensordict.keys() else tensordict
+        nb = base.batch_dims
+        batch = base.batch_size
+        best = {k: base.get(k) for k in self.in_keys}
+        depth = self._depth(batch.numel())
+        q_best = q_clean = None
         with set_exploration_type(ExplorationType.DETERMINISTIC):
-            q_best = self._q(base.copy().set(self.action_key, self._action(base.copy())), batch_shape)
-            q_clean = q_best
-            best = dict(clean)
-            for i in range(self.num_candidates):
-                cand_td = base.copy()
-                cand = {}
-                for k in self.in_keys:
-                    cand[k] = best[k] + self.sigma * noise[k][i]
-                    cand_td.set(k, cand[k])
-                a = self._action(cand_td)
-                q = self._q(base.copy().set(self.action_key, a), batch_shape)
-                accept = q < q_best
-                q_best = torch.where(accept, q, q_best)
-                for k in self.in_keys:
-                    mask = accept.reshape((*batch_shape, *([1] * (cand[k].ndim - len(batch_shape)))))
-                    best[k] = torch.where(mask, cand[k], best[k])
+            for first in range(0, self.num_candidates, depth):
+                d = min(depth, self.num_candidates - first)
+                tree = self._tree(d, best[self.in_keys[0]].device)
+                start = 0 if q_best is None else 1  # later passes: the root is known
+                cands = {}
+                for k, s in best.items():
+                    z = noise[k][first : first + d]  # [d, *B, *obs]
+                    z = z.movedim(0, nb).reshape(*batch, d, -1)
+                    offsets = (tree[start:] @ z).reshape(*batch, tree.shape[0] - start, *s.shape[nb:])
+                    cands[k] = s.unsqueeze(nb) + self.sigma * offsets
+                q = self._evaluate(base, cands, tree.shape[0] - start)
+                if q_best is None:
+                    q_best = q_clean = q[..., 0]
+                else:
+                    q = torch.cat([q_best.unsqueeze(-1), q], -1)
+                    cands = {k: torch.cat([best[k].unsqueeze(nb), c], nb) for k, c in cands.items()}
+                # follow the realised acceptance history through the tree
+                history = torch.zeros(batch, dtype=torch.long, device=q.device)
+                best_node = torch.zeros_like(history)
+                for i in range(d):
+                    node = history + (1 << i)
+                    q_i = q.gather(-1, node.unsqueeze(-1)).squeeze(-1)
+                    accept = q_i < q_best
+                    q_best = torch.where(accept, q_i, q_best)
+                    best_node = torch.where(accept, node, best_node)
+                    history = history + (accept.long() << i)
+                for k, c in cands.items():
+                    idx = best_node.reshape(*batch, 1, *([1] * (c.ndim - nb - 1)))
+                    best[k] = c.gather(nb, idx.expand(*batch, 1, *c.shape[nb + 1 :])).squeeze(nb)
         return best, q_clean, q_best
 
-    # ---------------------------------------------------------- env hooks
-    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+    def _attack_rows(self, next_tensordict: TensorDictBase, mask: torch.Tensor | None) -> None:
         for key, ckey in zip(self.in_keys, self.clean_keys):
             next_tensordict.set(ckey, next_tensordict.get(key))
-        if self.active:
-            perturbed, _, _ = self.attack(next_tensordict)
-            for key, value in perturbed.items():
-                next_tensordict.set(key, value)
+        if mask is None:
+            return
+        perturbed, _, _ = self.attack(next_tensordict)
+        nb = next_tensordict.batch_dims
+        for key, value in perturbed.items():
+            m = mask.reshape((*mask.shape[:nb], *([1] * (value.ndim - nb))))
+            next_tensordict.set(key, torch.where(m, value, next_tensordict.get(key)))
+
+    # ---------------------------------------------------------- env hooks
+    def _step(
+        self, tensordict: TensorDictBase, next_tensordict: TensorDictBase
+    ) -> TensorDictBase:
+        episode = tensordict.get(self.episode_key, None)
+        if episode is None:
+            raise KeyError(
+                f"{type(self).__name__}: no {self.episode_key!r} entry in the step input; "
+                "step the env from the output of its reset() (or a collector)"
+            )
+        next_tensordict.set(self.episode_key, episode)
+        self._attack_rows(next_tensordict, self._attacked_rows(episode))
         return next_tensordict
 
     def _reset(
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
     ) -> TensorDictBase:
-        return self._call(tensordict_reset)
+        shape = (*tensordict_reset.batch_size, 1)
+        reset = None if tensordict is None else tensordict.get("_reset", None)
+        if reset is None:  # first or full reset: every world starts an episode
+            reset = torch.ones(shape, dtype=torch.bool, device=tensordict_reset.device)
+        else:
+            reset = reset.reshape(shape)
+        counter = self.episodes_started.to(reset.device)
+        # new numbers in world order, after every episode started so far; the rows that
+        # are not reset are dropped by the env's masked update (as for StepCounter)
+        numbers = counter + reset.reshape(-1).cumsum(0).reshape(shape)
+        episode = torch.where(reset, numbers, 0)
+        self.episodes_started.copy_(counter + reset.sum())
+        tensordict_reset.set(self.episode_key, episode)
+        self._attack_rows(tensordict_reset, self._attacked_rows(episode))
+        return tensordict_reset
 
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
         # give the wrapped env its true state back (matters for stateless envs)
@@ -427,8 +573,9 @@ class AdversarialObservation(Transform):
         return tensordict
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """Attack a tensordict outside an env (same as a step's output processing)."""
-        return self._call(tensordict)
+        """Attack every row of a tensordict outside an env (if :attr:`enabled`)."""
+        self._attack_rows(tensordict, torch.ones((), dtype=torch.bool) if self.enabled else None)
+        return tensordict
 
     def transform_observation_spec(self, observation_spec: TensorSpec) -> TensorSpec:
         for key, ckey in zip(self.in_keys, self.clean_keys):
@@ -438,6 +585,9 @@ class AdversarialObservation(Transform):
                 observation_spec[key] = Unbounded(
                     shape=spec.shape, device=spec.device, dtype=spec.dtype
                 )
+        observation_spec[self.episode_key] = Unbounded(
+            shape=(*observation_spec.shape, 1), dtype=torch.int64, device=observation_spec.device
+        )
         return observation_spec
 
     def restore_clean(self, tensordict: TensorDictBase, **kwargs: Any) -> TensorDictBase:
@@ -452,15 +602,14 @@ class AdversarialObservation(Transform):
     def get_extra_state(self) -> dict[str, Any]:
         g = self.generator
         return {
-            "episodes_done": self.episodes_done,
             "enabled": self.enabled,
             "generator": None if g is None else g.get_state(),
             "generator_device": None if g is None else str(g.device),
         }
 
     def set_extra_state(self, state: dict[str, Any]) -> None:
-        self.episodes_done = int(state.get("episodes_done", 0))
         self.enabled = bool(state.get("enabled", self.enabled))
+        self._all_attacked = False
         gen_state = state.get("generator")
         if gen_state is not None:
             if self.generator is None:
@@ -471,5 +620,5 @@ class AdversarialObservation(Transform):
         return (
             f"{type(self).__name__}(in_keys={self.in_keys}, clean_keys={self.clean_keys}, "
             f"sigma={self.sigma}, num_candidates={self.num_candidates}, "
-            f"attack_from={self.attack_from}, active={self.active})"
+            f"attack_from={self.attack_from}, enabled={self.enabled})"
         )
