@@ -99,8 +99,8 @@ def test_exploiting_stage_flies_deterministic_with_disturbances(tmp_path, monkey
 
 def _same_run(a: Path, b: Path) -> None:
     assert _rows(a) == _rows(b)
-    pa = torch.load(a / "policy.pt", weights_only=False)["state_dict"]
-    pb = torch.load(b / "policy.pt", weights_only=False)["state_dict"]
+    pa = load_policy(a / "policy.pt")[0].state_dict()
+    pb = load_policy(b / "policy.pt")[0].state_dict()
     assert pa.keys() == pb.keys()
     for k in pa:
         assert torch.equal(pa[k], pb[k]), k

@@ -13,9 +13,8 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -31,7 +30,9 @@ from torchrl.objectives import SoftUpdate
 
 from uav_torchrl.envs import UAVWorldConfig, UAVWorldEnv
 from uav_torchrl.pipeline.agent import Agent, build_agent
-from uav_torchrl.pipeline.episodes import EpisodeLog
+from uav_torchrl.pipeline.checkpoint import (atomic_write_text, load_latest_checkpoint,
+                                             reconcile_metrics_csv, save_checkpoint)
+from uav_torchrl.pipeline.episodes import CSV_FIELDS, EpisodeLog
 from uav_torchrl.pipeline.export import export_policy
 from uav_torchrl.pipeline.figures import plot_learning_curves
 from uav_torchrl.pipeline.schema import LoggerBackend, TrainConfig
@@ -223,13 +224,6 @@ def _restore(p: _Pipeline, state: dict, episodes: EpisodeLog) -> str:
     return state["stage"]
 
 
-def _save(path: Path, payload: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
-
-
 # -- outputs -----------------------------------------------------------------------------------
 def _make_logger(cfg: DictConfig, run_dir: Path):
     if _logger_backend(cfg) is LoggerBackend.tensorboard:
@@ -286,9 +280,7 @@ def _write_outputs(run_dir: Path, cfg: DictConfig, p: _Pipeline, episodes: Episo
         "learning": _stage_rates(recs, LEARNING, cfg.trainer.rate_window),
         "exploiting": _stage_rates(recs, EXPLOITING, cfg.trainer.rate_window),
     }
-    tmp = run_dir / "summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=2))
-    os.replace(tmp, run_dir / "summary.json")
+    atomic_write_text(run_dir / "summary.json", json.dumps(summary, indent=2))
     return summary
 
 
@@ -310,8 +302,8 @@ def train(cfg: DictConfig | TrainConfig | dict, *, stop_after_episodes: int | No
             raise FileExistsError(f"{run_dir} already holds a uav_torchrl run; continue it with "
                                   f"resume={run_dir} or choose another output_dir")
         run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
-        (run_dir / "run.json").write_text(json.dumps({"format": RUN_FORMAT}))
+        atomic_write_text(run_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
+        atomic_write_text(run_dir / "run.json", json.dumps({"format": RUN_FORMAT}))
 
     if cfg.threads is not None:
         torch.set_num_threads(cfg.threads)
@@ -322,6 +314,7 @@ def train(cfg: DictConfig | TrainConfig | dict, *, stop_after_episodes: int | No
     if resume_state is not None:
         stage = _restore(p, resume_state, episodes)
         wall_before = resume_state.get("wall_clock_s", 0.0)
+        reconcile_metrics_csv(run_dir / "metrics.csv", CSV_FIELDS, [asdict(r) for r in episodes.records])
         episodes.write_csv(run_dir / "metrics.csv")  # drop rows written after the checkpoint
         if stage == EXPLOITING:
             _enter_exploiting(p, cfg)
@@ -368,8 +361,8 @@ def train(cfg: DictConfig | TrainConfig | dict, *, stop_after_episodes: int | No
                 _enter_exploiting(p, cfg)
             if episodes.episodes >= next_ckpt or episodes.episodes >= stop_at:
                 wall = wall_before + time.perf_counter() - start
-                _save(run_dir / "checkpoints" / "last.pt",
-                      _checkpoint_state(p, episodes, stage, {"wall_clock_s": wall}))
+                save_checkpoint(run_dir / "checkpoints",
+                                _checkpoint_state(p, episodes, stage, {"wall_clock_s": wall}))
                 episodes.write_csv(run_dir / "metrics.csv")
                 next_ckpt = (episodes.episodes // cfg.trainer.checkpoint_every + 1) * cfg.trainer.checkpoint_every
             if episodes.episodes >= stop_at:
@@ -391,14 +384,16 @@ def _open_resume(run_dir: Path) -> tuple[DictConfig, dict]:
     if not marker.exists() or json.loads(marker.read_text()).get("format") != RUN_FORMAT:
         raise ValueError(f"resume={run_dir}: not a uav_torchrl run directory (no run.json of "
                          f"format {RUN_FORMAT})")
-    ckpt = run_dir / "checkpoints" / "last.pt"
-    if not ckpt.exists():
-        raise FileNotFoundError(f"resume={run_dir}: the run has no checkpoint yet ({ckpt})")
     cfg = resolve_config(OmegaConf.load(run_dir / "config.yaml"))
     cfg.resume = None
-    state = torch.load(ckpt, map_location=cfg.device, weights_only=False)
-    if state.get("format") != RUN_FORMAT:
-        raise ValueError(f"{ckpt}: not a uav_torchrl checkpoint")
+    try:
+        state, ckpt = load_latest_checkpoint(run_dir / "checkpoints", map_location=cfg.device)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"resume={run_dir}: the run has no checkpoint yet "
+                                f"({run_dir / 'checkpoints'})") from None
+    if not isinstance(state, dict) or state.get("format") != RUN_FORMAT:
+        raise ValueError(f"{ckpt}: not a uav_torchrl checkpoint of format {RUN_FORMAT}")
+    log.info("resuming %s from %s", run_dir, ckpt)
     return cfg, state
 
 

@@ -1,0 +1,89 @@
+"""The files of a run under damage: fallback to the previous checkpoint, damaged metrics.csv,
+malicious checkpoints, and what a resumed run then produces."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from uav_torchrl.pipeline import load_policy, register_configs, train
+from uav_torchrl.pipeline.checkpoint import NoGoodCheckpointError
+
+CONF = Path(__file__).resolve().parent.parent / "conf"
+register_configs()
+
+FAST = [
+    "env.world.num_threats=4", "env.world.max_steps=30", "trainer.learning_episodes=4",
+    "trainer.exploiting_episodes=2", "trainer.progress=false", "trainer.checkpoint_every=2",
+    "algo.batch_size=16", "algo.learning_starts=16", "attack.attack_point=2",
+    "algo.target_update_interval=5", "trainer.rate_window=3",
+]
+
+
+def _cfg(run_dir: Path, *overrides: str, name: str = "robust_ddpg"):
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        return compose(config_name="config",
+                       overrides=[f"+experiment={name}", *FAST, f"output_dir={run_dir}", *overrides])
+
+
+def _resume(run_dir: Path):
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        return train(compose(config_name="config", overrides=[f"resume={run_dir}"]))
+
+
+def _assert_same_run(a: Path, b: Path) -> None:
+    assert (a / "metrics.csv").read_text() == (b / "metrics.csv").read_text()
+    pa, pb = load_policy(a / "policy.pt")[0].state_dict(), load_policy(b / "policy.pt")[0].state_dict()
+    assert pa.keys() == pb.keys() and all(torch.equal(pa[k], pb[k]) for k in pa)
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory):
+    return train(_cfg(tmp_path_factory.mktemp("full") / "run")).run_dir
+
+
+def test_truncated_last_checkpoint_falls_back_to_prev(tmp_path, full_run, caplog):
+    cut = train(_cfg(tmp_path / "run"), stop_after_episodes=4).run_dir
+    ckpts = cut / "checkpoints"
+    assert sorted(p.name for p in ckpts.iterdir()) == ["last.pt", "prev.pt"]
+    last = ckpts / "last.pt"
+    last.write_bytes(last.read_bytes()[: last.stat().st_size // 3])
+    with caplog.at_level(logging.WARNING):
+        resumed = _resume(cut)
+    assert f"{last}: truncated or corrupt" in caplog.text
+    assert "resuming from the previous checkpoint" in caplog.text and "prev.pt" in caplog.text
+    assert (ckpts / "last.pt.corrupt").exists()
+    assert resumed.summary["completed"] is True
+    _assert_same_run(full_run, cut)
+
+
+def test_truncated_metrics_csv_is_reported_and_rewritten(tmp_path, full_run, caplog):
+    cut = train(_cfg(tmp_path / "run"), stop_after_episodes=2).run_dir
+    metrics = cut / "metrics.csv"
+    damaged = metrics.read_text()[:-7]
+    metrics.write_text(damaged)
+    with caplog.at_level(logging.WARNING):
+        _resume(cut)
+    [line] = [r.getMessage() for r in caplog.records if "metrics.csv" in r.getMessage()]
+    assert line.startswith(f"{metrics}: truncated") and "kept as metrics.csv.corrupt" in line
+    assert (cut / "metrics.csv.corrupt").read_text() == damaged
+    _assert_same_run(full_run, cut)
+
+
+def test_resume_refuses_a_checkpoint_that_carries_code(tmp_path):
+    cut = train(_cfg(tmp_path / "run", "trainer.checkpoint_every=100"), stop_after_episodes=1).run_dir
+    marker = tmp_path / "pwned"
+
+    class Payload:
+        def __reduce__(self):
+            return (open, (str(marker), "w"))
+
+    last = cut / "checkpoints" / "last.pt"
+    torch.save({"format": "uav_torchrl.run/1", "x": Payload()}, last)
+    with pytest.raises(NoGoodCheckpointError, match=rf"{last}: refused"):
+        _resume(cut)
+    assert not marker.exists()
