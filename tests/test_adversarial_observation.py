@@ -136,6 +136,7 @@ def test_seeded_generator_is_reproducible():
         (dict(attack_from=-2), "attack_from must be an integer >= 0, got -2"),
         (dict(in_keys=["a", "b"], clean_keys=["a_c"]), "clean_keys must match in_keys"),
         (dict(candidates_per_pass=0), "candidates_per_pass must be an integer >= 1 or None, got 0"),
+        (dict(attack_until=-1), "attack_until must be an integer >= 0 or None, got -1"),
     ],
 )
 def test_bad_arguments(kwargs, match):
@@ -205,7 +206,10 @@ def reference_episode_numbers(lengths, steps):
 def test_episodes_counted_from_partial_resets_inside_a_batch():
     # The first state of episode A must be attacked even when it starts inside a batch.
     lengths, steps = (3, 5), 16
-    attack = make_attack(seed=0, attack_from=4)
+    # Q'(s, mu(s')) = -|W (s' - s)|^2 < Q'(s, mu(s)) = 0: every perturbation is accepted
+    exact = TensorDictModule(lambda obs, a: -((a - obs @ W.T) ** 2),
+                             in_keys=["observation", "action"], out_keys=["state_action_value"])
+    attack = AdversarialObservation(linear_actor(), exact, seed=0, attack_from=4, attack_until=8)
     env = TransformedEnv(uneven_pendulums(lengths), Compose(InitTracker(), attack))
     collector = Collector(env, linear_actor(), frames_per_batch=2 * steps, total_frames=2 * steps)
     batch = next(iter(collector))
@@ -214,7 +218,7 @@ def test_episodes_counted_from_partial_resets_inside_a_batch():
     expected = reference_episode_numbers(lengths, steps)
     assert torch.equal(episode, expected)
     attacked = (batch["observation"] != batch["observation_clean"]).any(-1)
-    assert torch.equal(attacked, expected >= 4)
+    assert torch.equal(attacked, (expected >= 4) & (expected <= 8))
     first_of_a = (expected == 4).int().argmax(-1)  # step where episode 4 starts, per world
     world = int((expected == 4).any(-1).int().argmax())
     assert attacked[world, first_of_a[world]]

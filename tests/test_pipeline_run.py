@@ -90,11 +90,8 @@ def test_exploiting_stage_flies_deterministic_with_disturbances(tmp_path, monkey
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         greedy = actor(TensorDict({"observation": obs}, [obs.shape[0]]))["action"]
     action = stacked(exploiting, lambda s: s.action)
-    torch.testing.assert_close(action[1:], greedy[1:], rtol=1e-5, atol=1e-6)
-    if not torch.allclose(action[0], greedy[0], rtol=1e-5, atol=1e-6):
-        # The first observation of the stage was produced (and attacked) by the reset that
-        # ended the last learning episode, before the attack was switched off.
-        pytest.xfail("known issue: the first exploiting step acts on an attacked observation")
+    # the first one too: the attack ends with the last learning episode (attack_until)
+    torch.testing.assert_close(action, greedy, rtol=1e-5, atol=1e-6)
 
 
 def _same_run(a: Path, b: Path) -> None:

@@ -151,7 +151,8 @@ def _build(cfg: DictConfig) -> _Pipeline:
     if cfg.tricks.adversarial_attack:
         attack = AdversarialObservation(agent.actor, agent.target_critic, sigma=cfg.attack.sigma,
                                         num_candidates=cfg.attack.num_candidates,
-                                        attack_from=cfg.attack.attack_point, seed=cfg.seed + 2,
+                                        attack_from=cfg.attack.attack_point,
+                                        attack_until=cfg.trainer.learning_episodes, seed=cfg.seed + 2,
                                         device=device)
         env.append_transform(attack)
     buffer_rng = torch.Generator().manual_seed(cfg.seed + 3)

@@ -249,10 +249,11 @@ class AdversarialObservation(Transform):
     number to ``episode_key`` (``[*B, 1]`` int64; carried from step to step like
     ``StepCounter``'s ``step_count``).  Every (partial) reset gives the reset worlds the
     next numbers, so an episode is attacked from its first state to its last when its
-    number is ``>= attack_from`` (paper ``A = 4000``) and the transform is
-    :meth:`enable`\ d; an episode never switches mid-way.  With one world this is the
-    paper's ``e >= A``.  Until every world is past ``A`` each step reads one boolean on
-    the host to skip the search; afterwards none.  For a robustness evaluation of a
+    number is ``>= attack_from`` (paper ``A = 4000``) and ``<= attack_until`` (if set)
+    and the transform is :meth:`enable`\ d; an episode never switches mid-way, unless
+    :meth:`disable` is called.  With one world this is the paper's ``e >= A``.  Until every
+    world is past ``A`` each step reads one boolean on the host to skip the search;
+    afterwards none (with ``attack_until`` set: one per step).  For a robustness evaluation of a
     trained policy use ``attack_from=0``; :meth:`forward` (outside an env) attacks every
     row.
 
@@ -279,6 +280,8 @@ class AdversarialObservation(Transform):
         sigma: ``sigma_s``, std of each perturbation, in observation units. Default 0.5.
         num_candidates: ``N_a``, the adversarial depth. Default 5.
         attack_from: ``A``, first (1-based) episode attacked. Default 4000.
+        attack_until: last (1-based) episode attacked, e.g. the last learning episode so
+            that the first state of the next stage is clean. Default ``None`` (no end).
         enabled: master switch. Default ``True``.
         candidates_per_pass: ``d`` above; ``None`` chooses from the batch size.
         generator: ``torch.Generator`` for the perturbations (default: a private one
@@ -304,6 +307,7 @@ class AdversarialObservation(Transform):
         sigma: float = 0.5,
         num_candidates: int = 5,
         attack_from: int = 4000,
+        attack_until: int | None = None,
         enabled: bool = True,
         candidates_per_pass: int | None = None,
         generator: torch.Generator | None = None,
@@ -316,6 +320,10 @@ class AdversarialObservation(Transform):
             raise ValueError(f"num_candidates must be an integer >= 1, got {num_candidates}")
         if isinstance(attack_from, bool) or int(attack_from) != attack_from or attack_from < 0:
             raise ValueError(f"attack_from must be an integer >= 0, got {attack_from}")
+        if attack_until is not None and (
+            isinstance(attack_until, bool) or int(attack_until) != attack_until or attack_until < 0
+        ):
+            raise ValueError(f"attack_until must be an integer >= 0 or None, got {attack_until}")
         if candidates_per_pass is not None and (
             isinstance(candidates_per_pass, bool) or int(candidates_per_pass) != candidates_per_pass
             or candidates_per_pass < 1
@@ -347,6 +355,7 @@ class AdversarialObservation(Transform):
         self.sigma = float(sigma)
         self.num_candidates = int(num_candidates)
         self.attack_from = int(attack_from)
+        self.attack_until = None if attack_until is None else int(attack_until)
         self.enabled = bool(enabled)
         self.candidates_per_pass = None if candidates_per_pass is None else int(candidates_per_pass)
         self.register_buffer("episodes_started", torch.zeros((), dtype=torch.int64))
@@ -385,11 +394,13 @@ class AdversarialObservation(Transform):
         if not self.enabled:
             return None
         mask = episode >= self.attack_from
-        if self._all_attacked:
+        if self.attack_until is not None:
+            mask = mask & (episode <= self.attack_until)
+        elif self._all_attacked:
             return mask
         if not bool(mask.any()):  # host read, only until every world is past attack_from
             return None
-        self._all_attacked = bool(mask.all())
+        self._all_attacked = self.attack_until is None and bool(mask.all())
         return mask
 
     # --------------------------------------------------------------- attack
@@ -620,5 +631,5 @@ class AdversarialObservation(Transform):
         return (
             f"{type(self).__name__}(in_keys={self.in_keys}, clean_keys={self.clean_keys}, "
             f"sigma={self.sigma}, num_candidates={self.num_candidates}, "
-            f"attack_from={self.attack_from}, enabled={self.enabled})"
+            f"attack_from={self.attack_from}, attack_until={self.attack_until}, enabled={self.enabled})"
         )
