@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import torch
 from torch import nn
+from torchrl.envs import TransformedEnv
 
 from uav_torchrl.envs import UAVWorldEnv
 
@@ -66,6 +67,28 @@ class EnvTrace:
 
         monkeypatch.setattr(UAVWorldEnv, "_reset", _reset)
         monkeypatch.setattr(UAVWorldEnv, "_step", _step)
+        return self
+
+
+@dataclass
+class InEnv:
+    """``depth > 0`` while a ``TransformedEnv`` steps or resets: the env's transforms (e.g.
+    the adversarial attack) run then, the policy and the learner outside."""
+
+    depth: int = 0
+
+    def install(self, monkeypatch) -> "InEnv":
+        for name in ("_step", "_reset"):
+            method = getattr(TransformedEnv, name)
+
+            def wrapped(env, *args, __method=method, **kwargs):
+                self.depth += 1
+                try:
+                    return __method(env, *args, **kwargs)
+                finally:
+                    self.depth -= 1
+
+            monkeypatch.setattr(TransformedEnv, name, wrapped)
         return self
 
 

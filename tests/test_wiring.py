@@ -25,7 +25,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from _spies import OBS_DIM, EnvTrace, LinearInputs, ParamMoves, capture_losses, row_keys
+from _spies import OBS_DIM, EnvTrace, InEnv, LinearInputs, ParamMoves, capture_losses, row_keys
 from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
 from torchrl.objectives import DQNLoss, SACLoss, TD3Loss
@@ -43,7 +43,7 @@ FAST = [
     "algo.batch_size=16", "algo.learning_starts=16", "algo.target_update_interval=5",
     "trainer.rate_window=3",
 ]
-BATCH = 16  # algo.batch_size above: loss calls see 16 rows, rollout calls (B = 1) fewer
+BATCH = 16  # algo.batch_size above
 
 
 def _cfg(tmp_path: Path, name: str, *overrides: str):
@@ -90,7 +90,7 @@ def test_attack_is_on_from_episode_A_until_the_exploiting_stage(robust_run):
     trace, nets = robust_run
     attacked = [False] * len(trace.steps)
     for n_steps, width, x, _ in nets.calls:
-        if width == OBS_DIM and x.shape[0] < BATCH and n_steps < len(trace.steps):
+        if width == OBS_DIM and n_steps < len(trace.steps):
             attacked[n_steps] |= bool(row_keys(x) - trace.clean)
     by_episode: dict[int, list[bool]] = {}
     for step, hit in zip(trace.steps, attacked):
@@ -129,23 +129,24 @@ def test_td3_actor_moves_once_every_policy_delay_critic_updates(tmp_path, monkey
 
 # -- DQN: the attack's critic is the target Q-network ----------------------------------------
 def test_dqn_attack_scores_candidates_with_the_target_q_network(tmp_path, monkeypatch):
-    """While the attack runs (rollout calls, fewer rows than a mini-batch), the Q-network is
-    evaluated with its target weights -- Q'(s, .) -- besides the online greedy choices."""
+    """Inside the env's step (where the attack runs; the policy and the learner run outside)
+    the Q-network is evaluated with its target weights -- Q'(s, .) -- at every attacked
+    step, besides the online greedy choices mu(s_i) of the candidates."""
     losses = capture_losses(monkeypatch, DQNLoss)
     trace = EnvTrace().install(monkeypatch)
-    used: list[tuple[int, str]] = []  # (env steps so far, which weights) for rollout calls
+    in_env = InEnv().install(monkeypatch)
+    used: list[tuple[int, str]] = []  # (env steps so far, which weights) of in-env calls
 
     def first_weight(params):
         (w,) = [v for v in params.flatten_keys().values() if tuple(v.shape) == (100, OBS_DIM)]
-        return w
+        return w.detach()
 
     def hook(module, args):
-        if not losses or not isinstance(module, torch.nn.Linear) or module.in_features != OBS_DIM:
+        if not (losses and in_env.depth and isinstance(module, torch.nn.Linear)
+                and module.in_features == OBS_DIM):
             return
-        if args[0].reshape(-1, OBS_DIM).shape[0] >= BATCH:
-            return  # a learner call
-        online = first_weight(losses[-1].value_network_params).detach()
-        target = first_weight(losses[-1].target_value_network_params).detach()
+        online = first_weight(losses[-1].value_network_params)
+        target = first_weight(losses[-1].target_value_network_params)
         if torch.equal(online, target):
             return  # undecidable before the first update
         w = module.weight.detach()
@@ -159,13 +160,17 @@ def test_dqn_attack_scores_candidates_with_the_target_q_network(tmp_path, monkey
     finally:
         handle.remove()
     learning_steps = {n for n, s in enumerate(trace.steps) if s.episode <= 3}
-    # the first recorded step straddles the first update: its attack ran before (undecidable)
-    first = min(n for n, _ in used)
-    during_attack = [(n, w) for n, w in used if n in learning_steps and n > first]
-    assert len({n for n, _ in during_attack}) > 20, "too few attacked steps after the first update"
+    during_attack = [(n, w) for n, w in used if n in learning_steps]
+    attacked_steps = {n for n, _ in during_attack}
+    assert len(attacked_steps) > 20, "too few attacked steps after the first update"
     assert {w for _, w in during_attack} <= {"online", "target"}
-    with_target = {n for n, w in during_attack if w == "target"}
-    assert with_target == {n for n, _ in during_attack}, "attacked steps scored without Q'"
+    assert {n for n, w in during_attack if w == "target"} == attacked_steps, \
+        "some attacked steps were scored without Q'"
+    # the first exploiting observation comes from the reset that ended the learning stage,
+    # before the attack was switched off (known issue, see test_pipeline_run)
+    first_exploiting = min(set(range(len(trace.steps))) - learning_steps)
+    late = {n for n, _ in used if n not in learning_steps} - {first_exploiting}
+    assert not late, f"attack in the exploiting stage at steps {sorted(late)}"
 
 
 # -- SAC: learned temperature ---------------------------------------------------------------
