@@ -136,6 +136,7 @@ def _exploration(cfg: TrainConfig, name: Algorithm, action_spec: TensorSpec, *, 
         eps_init=e.eps_init if use_eps else 0.0,
         eps_min=e.eps_min if use_eps else 0.0,
         eps_lr=e.eps_lr, eps_grad=e.eps_grad,
-        ou_mu=e.ou_mu, ou_theta=e.ou_theta, ou_sigma=e.ou_sigma, ou_enabled=use_ou,
+        ou_mu=e.ou_mu, ou_theta=e.ou_theta, ou_sigma=e.ou_sigma, ou_dt=e.ou_dt,
+        ou_enabled=use_ou,
         seed=seed, device=device,
     )

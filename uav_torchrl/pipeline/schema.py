@@ -122,6 +122,8 @@ class ExplorationConf:
     ou_mu: float = 0.0
     ou_theta: float = 0.15
     ou_sigma: float = 0.4
+    #: OU time step per env step (N <- N + theta (mu - N) dt + sigma sqrt(dt) W).
+    ou_dt: float = 1.0
 
 
 @dataclass

@@ -1,0 +1,152 @@
+"""Fly a fixed policy on a batch of fresh worlds and count outcomes (re-flown evaluation).
+
+``fly_policy(policy, world, num_worlds=N, seed=s)`` deploys ``N`` worlds at once from ``seed``
+(one ``UAVWorldEnv`` of batch ``N``), flies each world's *first* episode with ``policy`` under
+``ExplorationType.DETERMINISTIC`` and returns per-world outcomes, returns, lengths, path lengths
+and flight times. The same ``(world, N, seed)`` always gives the same worlds, whatever the
+policy, so two policies flown with the same arguments are compared on identical worlds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
+
+from uav_torchrl.envs import Outcome, UAVWorldConfig, UAVWorldEnv
+
+__all__ = ["FlightResults", "fly_policy", "EXPLOITING_DISTURBANCE"]
+
+#: Section 4.1's motion disturbances (sigma_xdot, sigma_ydot in m/s, sigma_psidot in deg/s).
+EXPLOITING_DISTURBANCE = (10.0, 10.0, 5.0)
+
+
+@dataclass
+class FlightResults:
+    """Per-world results of :func:`fly_policy` (tensors of shape ``[N]``)."""
+
+    outcome: torch.Tensor  #: :class:`~uav_torchrl.envs.Outcome` codes (int64)
+    ret: torch.Tensor  #: undiscounted episode return
+    length: torch.Tensor  #: control steps
+    path_length: torch.Tensor  #: m
+    flight_time: torch.Tensor  #: s
+
+    def rate(self, outcome: Outcome | str) -> float:
+        """Fraction of worlds that ended with ``outcome`` (``"hit"``, ``"crash"``, ``"lost"``)."""
+        code = Outcome[outcome.upper()] if isinstance(outcome, str) else outcome
+        return float((self.outcome == int(code)).float().mean())
+
+    def rates(self) -> dict[str, float]:
+        return {k: self.rate(k) for k in ("hit", "crash", "lost")}
+
+
+def fly_policy(
+    policy: Callable[[TensorDictBase], TensorDictBase],
+    world: UAVWorldConfig,
+    *,
+    num_worlds: int,
+    seed: int,
+    disturbance: tuple[float, float, float] | None = None,
+    device: torch.device | str = "cpu",
+) -> FlightResults:
+    """Fly one episode in each of ``num_worlds`` fresh worlds; return :class:`FlightResults`.
+
+    Args:
+        policy: ``td -> td`` writing ``"action"`` (an exported actor, or a hand-written
+            controller); run under ``ExplorationType.DETERMINISTIC`` and ``torch.no_grad``.
+        world: the world's config (e.g. the one :func:`~uav_torchrl.pipeline.load_policy`
+            returns). Its own disturbance fields are replaced by ``disturbance`` when given.
+        num_worlds: ``N >= 1`` worlds, flown as one batch.
+        seed: seed of the env's generator (deployments and disturbances).
+        disturbance: ``(sigma_xdot, sigma_ydot, sigma_psidot_deg)``, e.g.
+            :data:`EXPLOITING_DISTURBANCE`; ``None`` keeps ``world``'s.
+    """
+    if not isinstance(num_worlds, int) or num_worlds < 1:
+        raise ValueError(f"num_worlds={num_worlds!r}: expected an integer >= 1")
+    if disturbance is not None:
+        if len(disturbance) != 3 or not all(math.isfinite(v) and v >= 0 for v in disturbance):
+            raise ValueError(f"disturbance={disturbance!r}: expected three finite numbers >= 0 "
+                             "(sigma_xdot, sigma_ydot in m/s, sigma_psidot in deg/s)")
+        world = dataclasses.replace(world, sigma_xdot=float(disturbance[0]),
+                                    sigma_ydot=float(disturbance[1]),
+                                    sigma_psidot_deg=float(disturbance[2]))
+    env = UAVWorldEnv(world, batch_size=num_worlds, seed=seed, device=device)
+    n, dev = num_worlds, env.device
+    running = torch.ones(n, dtype=torch.bool, device=dev)
+    outcome = torch.zeros(n, dtype=torch.int64, device=dev)
+    ret = torch.zeros(n, dtype=torch.float64, device=dev)
+    length = torch.zeros(n, dtype=torch.int64, device=dev)
+    path = torch.zeros(n, dtype=torch.float32, device=dev)
+    flight = torch.zeros(n, dtype=torch.float32, device=dev)
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        td = env.reset()
+        for _ in range(world.max_steps):
+            td = env.step(policy(td))
+            nxt = td["next"]
+            ret += torch.where(running, nxt["reward"].squeeze(-1).double(), 0.0)
+            length += running.long()
+            ended = running & nxt["done"].squeeze(-1)
+            outcome = torch.where(ended, nxt["outcome"].squeeze(-1), outcome)
+            path = torch.where(ended, nxt["path_length"].squeeze(-1), path)
+            flight = torch.where(ended, nxt["flight_time"].squeeze(-1), flight)
+            running &= ~ended
+            if not bool(running.any()):
+                break
+            td = step_mdp(td)
+    return FlightResults(outcome.cpu(), ret.cpu(), length.cpu(), path.cpu(), flight.cpu())
+
+
+def reflight(policy_path, *, num_worlds: int, seed: int, device: str = "cpu") -> dict:
+    """Re-fly an exported ``policy.pt`` on fresh worlds, clean and with the exploiting
+    disturbances; return ``{"clean": rates, "disturbed": rates, "worlds": N, "seed": s}``."""
+    from uav_torchrl.pipeline.export import load_policy
+
+    actor, world = load_policy(policy_path, device=device)
+    out: dict = {"policy": str(policy_path), "worlds": num_worlds, "seed": seed}
+    for name, dist in (("clean", (0.0, 0.0, 0.0)), ("disturbed", EXPLOITING_DISTURBANCE)):
+        res = fly_policy(actor, world, num_worlds=num_worlds, seed=seed, disturbance=dist,
+                         device=device)
+        out[name] = {**res.rates(), "mean_length": float(res.length.float().mean())}
+    return out
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    """``python -m uav_torchrl.pipeline.evaluation RUN_DIR_OR_POLICY... [--worlds N] [--seed S]``
+
+    Re-flies each policy (a ``policy.pt`` or a run directory holding one) on ``N`` fresh
+    worlds, clean and disturbed, prints the rates and writes ``reflight.json`` beside it.
+    """
+    import argparse
+    import json
+    from pathlib import Path
+
+    ap = argparse.ArgumentParser(description=main.__doc__)
+    ap.add_argument("paths", nargs="+")
+    ap.add_argument("--worlds", type=int, default=1000)
+    ap.add_argument("--seed", type=int, default=10_000,
+                    help="world seed; keep it away from training seeds (default 10000)")
+    ap.add_argument("--threads", type=int, default=1)
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    results = []
+    for p in map(Path, args.paths):
+        policy = p / "policy.pt" if p.is_dir() else p
+        if not policy.exists():
+            raise FileNotFoundError(f"{policy}: no exported policy there")
+        res = reflight(policy, num_worlds=args.worlds, seed=args.seed)
+        (policy.parent / "reflight.json").write_text(json.dumps(res, indent=2))
+        c, d = res["clean"], res["disturbed"]
+        print(f"{policy}: clean hit {100 * c['hit']:.1f}% crash {100 * c['crash']:.1f}% "
+              f"lost {100 * c['lost']:.1f}% | disturbed hit {100 * d['hit']:.1f}% "
+              f"crash {100 * d['crash']:.1f}% lost {100 * d['lost']:.1f}% ({args.worlds} worlds)")
+        results.append(res)
+    return results
+
+
+if __name__ == "__main__":
+    main()
