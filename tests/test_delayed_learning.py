@@ -352,7 +352,8 @@ def test_optimizer_intervals_step_actor_every_second_update():
     snapshots = []
     for _ in range(4):
         before_a, before_c = actor.weight.clone(), critic.weight.clone()
-        learner._update()
+        learner.pending_updates = 1
+        learner.run_updates(1)
         snapshots.append((not torch.equal(before_a, actor.weight),
                           not torch.equal(before_c, critic.weight)))
     assert snapshots == [(False, True), (True, True), (False, True), (True, True)]

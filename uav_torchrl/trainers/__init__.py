@@ -1,4 +1,22 @@
-"""Trainer hooks: the paper's delayed learning trick (Algorithm 1)."""
+"""The learner: one shared update, its replay storage, and the paper's delayed-learning schedule."""
 from uav_torchrl.trainers.delayed_learning import DelayedLearning
+from uav_torchrl.trainers.replay import TransitionReplay
+from uav_torchrl.trainers.update import (
+    DDPGObjective,
+    LossModuleObjective,
+    TD3Objective,
+    Update,
+    make_objective,
+    target_pairs,
+)
 
-__all__ = ["DelayedLearning"]
+__all__ = [
+    "DelayedLearning",
+    "TransitionReplay",
+    "Update",
+    "make_objective",
+    "DDPGObjective",
+    "TD3Objective",
+    "LossModuleObjective",
+    "target_pairs",
+]

@@ -1,0 +1,169 @@
+"""A preallocated transition replay: flat tensors per key, a ring buffer, device-side indices.
+
+TorchRL's ``ReplayBuffer(LazyTensorStorage, RandomSampler)`` builds a TensorDict per sample
+(index, gather, wrap) and its ``extend`` goes through the writer and the storage's
+TensorDict machinery. A learner that makes one update per frame pays that overhead a
+thousand times per thousand frames. :class:`TransitionReplay` keeps one tensor per key,
+allocated on the first ``extend``, and hands the update a plain ``{key: tensor}`` mapping.
+
+It speaks TorchRL's language where it matters: ``extend(tensordict)``, ``sample()`` returning
+a TensorDict, ``len()``, ``state_dict()`` / ``load_state_dict()``. Indices are drawn with
+``torch.randint(0, len(self), ..., generator=self.generator, device=self.device)``, the
+same call as TorchRL's ``RandomSampler``, so with the same generator state both draw the
+same mini-batches.
+"""
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
+
+__all__ = ["TransitionReplay"]
+
+
+def _key(key: NestedKey) -> NestedKey:
+    if isinstance(key, tuple) and len(key) == 1:
+        return key[0]
+    return key
+
+
+class TransitionReplay:
+    """Ring buffer of ``capacity`` transitions, one preallocated ``[capacity, *shape]`` tensor per key.
+
+    Args:
+        capacity: maximum number of transitions kept; the oldest are overwritten first.
+
+    Keyword Args:
+        keys: entries stored (nested keys, e.g. ``("next", "reward")``); default: every leaf of
+            the first batch given to :meth:`extend`.
+        device: where the storage lives and indices are drawn; default: the first batch's.
+        generator: the ``torch.Generator`` indices are drawn from (the run's own; it must be on
+            ``device``). Default: a fresh one seeded with 0.
+        batch_size: default mini-batch size of :meth:`sample`.
+    """
+
+    def __init__(
+        self,
+        capacity: int,
+        *,
+        keys: Sequence[NestedKey] | None = None,
+        device: torch.device | str | None = None,
+        generator: torch.Generator | None = None,
+        batch_size: int | None = None,
+    ) -> None:
+        if isinstance(capacity, bool) or int(capacity) != capacity or capacity < 1:
+            raise ValueError(f"capacity must be an integer >= 1, got {capacity!r}")
+        if batch_size is not None and (isinstance(batch_size, bool) or batch_size < 1):
+            raise ValueError(f"batch_size must be >= 1 or None, got {batch_size!r}")
+        self.capacity = int(capacity)
+        self.keys = None if keys is None else [_key(k) for k in keys]
+        self.device = None if device is None else torch.device(device)
+        self.generator = generator if generator is not None else torch.Generator(
+            device=self.device or "cpu").manual_seed(0)
+        self.batch_size = batch_size
+        self._storage: dict[NestedKey, torch.Tensor] = {}
+        self._cursor = 0  # next row written
+        self._len = 0
+
+    # ------------------------------------------------------------------ writing
+    def __len__(self) -> int:
+        return self._len
+
+    def _allocate(self, data: TensorDictBase) -> None:
+        if self.keys is None:
+            self.keys = [_key(k) for k in data.keys(include_nested=True, leaves_only=True)]
+        if self.device is None:
+            self.device = data.device if data.device is not None else torch.device("cpu")
+        for k in self.keys:
+            v = data.get(k, None)
+            if v is None:
+                raise KeyError(f"TransitionReplay.extend: the batch has no entry {k!r} "
+                               f"(stored keys: {self.keys})")
+            self._storage[k] = torch.zeros((self.capacity, *v.shape[1:]), dtype=v.dtype,
+                                           device=self.device)
+
+    def extend(self, data: TensorDictBase) -> torch.Tensor:
+        """Append the ``[N]`` transitions of ``data`` (a flat TensorDict); return their row indices.
+
+        Rows past ``capacity`` overwrite the oldest. ``N > capacity`` keeps the last ``capacity``.
+        """
+        if data.batch_dims != 1:
+            raise ValueError(f"TransitionReplay.extend expects a flat [N] TensorDict, got batch "
+                             f"size {tuple(data.batch_size)}: reshape(-1) it first")
+        if not self._storage:
+            self._allocate(data)
+        n = data.batch_size[0]
+        if n > self.capacity:
+            data, n = data[n - self.capacity:], self.capacity
+        rows = torch.arange(self._cursor, self._cursor + n, device=self.device) % self.capacity
+        for k, store in self._storage.items():
+            v = data.get(k, None)
+            if v is None:
+                raise KeyError(f"TransitionReplay.extend: the batch has no entry {k!r}")
+            store.index_copy_(0, rows, v.to(device=store.device, dtype=store.dtype))
+        self._cursor = (self._cursor + n) % self.capacity
+        self._len = min(self._len + n, self.capacity)
+        return rows
+
+    # ------------------------------------------------------------------ reading
+    def sample_indices(self, batch_size: int, num_batches: int | None = None) -> torch.Tensor:
+        """``[batch_size]`` (or ``[num_batches, batch_size]``) uniform row indices, drawn on the device."""
+        if self._len == 0:
+            raise RuntimeError("cannot sample from an empty TransitionReplay")
+        shape = (batch_size,) if num_batches is None else (num_batches, batch_size)
+        return torch.randint(0, self._len, shape, generator=self.generator, device=self.device)
+
+    def gather(self, index: torch.Tensor) -> dict[NestedKey, torch.Tensor]:
+        """``{key: storage[key][index]}``: the rows of ``index`` as plain tensors."""
+        return {k: v[index] for k, v in self._storage.items()}
+
+    def sample(self, batch_size: int | None = None) -> TensorDict:
+        """A TorchRL-style mini-batch: a ``[batch_size]`` TensorDict of the stored keys."""
+        batch_size = batch_size or self.batch_size
+        if batch_size is None:
+            raise ValueError("TransitionReplay.sample needs a batch_size (none set at construction)")
+        data = self.gather(self.sample_indices(batch_size))
+        return TensorDict(data, batch_size=[batch_size], device=self.device)
+
+    def __getitem__(self, index) -> TensorDict:
+        """Stored rows in storage order (``rb[:]`` is everything written, oldest row first when not full)."""
+        view = TensorDict({k: v[: self._len] for k, v in self._storage.items()},
+                          batch_size=[self._len], device=self.device)
+        return view[index]
+
+    # -------------------------------------------------------------------- state
+    def state_dict(self) -> dict[str, Any]:
+        """Filled rows, cursor, length and generator state: enough to continue exactly."""
+        return {
+            "capacity": self.capacity,
+            "keys": list(self.keys) if self.keys is not None else None,
+            "storage": {k: v[: self._len].clone() for k, v in self._storage.items()},
+            "shapes": {k: (tuple(v.shape[1:]), v.dtype) for k, v in self._storage.items()},
+            "cursor": self._cursor,
+            "len": self._len,
+            "generator": self.generator.get_state(),
+        }
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        if int(state["capacity"]) != self.capacity:
+            raise ValueError(f"TransitionReplay.load_state_dict: the state holds capacity "
+                             f"{state['capacity']}, this buffer has {self.capacity}")
+        self.keys = None if state["keys"] is None else list(state["keys"])
+        self._storage = {}
+        device = self.device or torch.device("cpu")
+        for k, (shape, dtype) in state["shapes"].items():
+            store = torch.zeros((self.capacity, *shape), dtype=dtype, device=device)
+            rows = state["storage"][k]
+            store[: rows.shape[0]] = rows.to(device)
+            self._storage[k] = store
+        self.device = device
+        self._cursor = int(state["cursor"])
+        self._len = int(state["len"])
+        self.generator.set_state(state["generator"])
+
+    def __repr__(self) -> str:
+        return (f"{type(self).__name__}(capacity={self.capacity}, len={self._len}, "
+                f"keys={self.keys}, device={self.device})")

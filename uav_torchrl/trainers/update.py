@@ -1,0 +1,526 @@
+"""One off-policy update shared by every algorithm and mode: sample, loss, backward, step, target.
+
+:class:`Update` is the learner's inner loop. One call of :meth:`Update.step` makes one gradient
+update:
+
+1. a mini-batch (``{key: tensor}`` rows of a :class:`~uav_torchrl.trainers.TransitionReplay`,
+   whose indices were drawn on the device for the whole burst at once);
+2. the *objective*: the loss terms of the algorithm, summed once (the keys are known once);
+3. one ``backward`` of that sum;
+4. the optimiser steps (fused Adam where the optimiser is fused); TD3's delayed policy update
+   steps the actor optimiser every ``policy_delay`` updates, and on the other updates the
+   actor loss is not even computed;
+5. one ``zero_grad`` (gradients set to ``None``);
+6. every ``target_update_interval`` updates, the soft target update
+   ``theta' <- theta' + tau (theta - theta')`` as one ``torch._foreach_lerp_`` over all the
+   target tensors.
+
+Loss values accumulate on the device; :meth:`Update.run` returns them for the whole burst and
+the caller reads them once. Nothing in a step synchronises with the host.
+
+Objectives take the parameters *of the TorchRL loss module* (``loss.actor_network_params``,
+``loss.target_value_network_params``, ...), so checkpoints, ``SoftUpdate`` and anything else
+that reads the loss keep working. :func:`make_objective` picks:
+
+- :class:`DDPGObjective` / :class:`TD3Objective` for ``DDPGLoss`` / ``TD3Loss`` over plain
+  networks (``TensorDictModule`` / ``TensorDictSequential`` / ``TanhModule`` chains): the same
+  mathematics as TorchRL's loss, evaluated on tensors without TensorDict traffic (the
+  equality with the stock path is a test, ``tests/test_update.py``);
+- :class:`LossModuleObjective` for every other loss (``SACLoss``, ``DQNLoss``, custom ones):
+  the TorchRL loss module itself on a TensorDict built from the mini-batch.
+"""
+from __future__ import annotations
+
+import copy
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from tensordict.utils import NestedKey
+from torchrl.modules import TanhModule
+from torchrl.objectives import DDPGLoss, TD3Loss
+from torchrl.objectives.utils import TargetNetUpdater
+
+from uav_torchrl.trainers.replay import TransitionReplay
+
+__all__ = [
+    "Update",
+    "make_objective",
+    "DDPGObjective",
+    "TD3Objective",
+    "LossModuleObjective",
+    "target_pairs",
+]
+
+Batch = Mapping[NestedKey, torch.Tensor]
+
+
+# --------------------------------------------------------------- networks on tensors
+class _Unsupported(TypeError):
+    """The fast objective cannot evaluate this network on plain tensors."""
+
+
+def _tensor_steps(module: torch.nn.Module) -> list[tuple[Callable, list, list]]:
+    """``(fn, in_keys, out_keys)`` steps that evaluate ``module`` on a ``{key: tensor}`` dict."""
+    if type(module) is TensorDictSequential:
+        steps = []
+        for child in module.module:
+            steps.extend(_tensor_steps(child))
+        return steps
+    if isinstance(module, TanhModule):
+        def squash(x, low, high, clamp=module.clamp, affine=bool(module.non_trivial)):
+            x = x.tanh()
+            if clamp:
+                eps = torch.finfo(x.dtype).resolution
+                x = x.clamp(-1 + eps, 1 - eps)
+            return low + (high - low) * (x + 1) / 2 if affine else x
+
+        steps = []
+        for in_key, out_key in zip(module.in_keys, module.out_keys):
+            name = out_key if isinstance(out_key, str) else "_".join(out_key)
+            low, high = getattr(module, f"{name}_low"), getattr(module, f"{name}_high")
+            steps.append((lambda x, lo=low, hi=high, f=squash: f(x, lo, hi), [in_key], [out_key]))
+        return steps
+    # TensorDictModule and its plain subclasses (Actor, ValueOperator, SafeModule without
+    # projection) only route keys to an nn.Module; anything with its own forward is refused.
+    plain = type(module).forward is TensorDictModule.forward and not getattr(module, "safe", False)
+    if isinstance(module, TensorDictModule) and plain and not isinstance(module.module, TensorDictModule):
+        return [(module.module, list(module.in_keys), list(module.out_keys))]
+    raise _Unsupported(f"cannot evaluate {type(module).__name__} on plain tensors")
+
+
+class _TensorNet:
+    """A TorchRL module evaluated on tensors, with its parameters aliased to ``params``.
+
+    The module is deep-copied once and ``params`` (a TensorDict of the loss: online,
+    ``.detach()``-ed or target parameters, or one slice of stacked twin critics) are put in
+    the copy. They share storage with the loss's tensors, so in-place optimiser steps, soft
+    updates and ``load_state_dict`` are seen at once. (Moving or re-creating the loss's
+    parameters, e.g. ``loss.to(device)`` after building the update, breaks that link.)
+    """
+
+    def __init__(self, module: torch.nn.Module, params: TensorDictBase | None,
+                 out_key: NestedKey) -> None:
+        self.steps = _tensor_steps(module)  # refuses unsupported modules before any copy
+        if params is not None:
+            module = copy.deepcopy(module)
+            params.to_module(module)
+            self.steps = _tensor_steps(module)
+        self.module = module
+        self.out_key = out_key
+
+    def __call__(self, **inputs: torch.Tensor) -> torch.Tensor:
+        env: dict[NestedKey, torch.Tensor] = dict(inputs)
+        for fn, in_keys, out_keys in self.steps:
+            out = fn(*(env[k] for k in in_keys))
+            if len(out_keys) == 1:
+                env[out_keys[0]] = out
+            else:
+                env.update(zip(out_keys, out))
+        return env[self.out_key]
+
+
+def _arg(key: NestedKey) -> str:
+    if isinstance(key, tuple):
+        if len(key) != 1:
+            raise _Unsupported(f"nested network input key {key!r}")
+        key = key[0]
+    return key
+
+
+def _td0(loss) -> torch.Tensor:
+    """gamma of the loss's TD(0) estimator; other estimators use the generic objective."""
+    from torchrl.objectives.value import TD0Estimator
+
+    est = loss.value_estimator
+    if type(est) is not TD0Estimator or getattr(est, "average_rewards", False):
+        raise _Unsupported(f"value estimator {type(est).__name__} (only plain TD(0) is fused)")
+    return est.gamma
+
+
+def _distance(loss_function: str) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
+    fns = {"l2": F.mse_loss, "l1": F.l1_loss, "smooth_l1": F.smooth_l1_loss}
+    if loss_function not in fns:
+        raise _Unsupported(f"loss_function {loss_function!r}")
+    fn = fns[loss_function]
+    return lambda a, b: fn(a, b, reduction="none")
+
+
+class _FastObjective:
+    """Shared key handling of the tensor-level DDPG and TD3 objectives."""
+
+    wants_tensordict = False
+
+    def _keys(self, loss, actor: torch.nn.Module, critic: torch.nn.Module) -> None:
+        if getattr(loss, "reduction", "mean") != "mean":
+            raise _Unsupported(f"reduction={loss.reduction!r}")
+        if len(actor.in_keys) != 1:
+            raise _Unsupported(f"actor in_keys {actor.in_keys}")
+        self.obs_key = actor.in_keys[0]
+        self.action_key = getattr(loss.tensor_keys, "action", "action")
+        if list(critic.in_keys) != [self.obs_key, self.action_key]:
+            raise _Unsupported(f"critic in_keys {critic.in_keys}")
+        keys = loss.tensor_keys
+        self.reward_key = ("next", keys.reward)
+        self.terminated_key = ("next", keys.terminated)
+        self.done_key = ("next", keys.done)
+        self.next_obs_key = ("next", self.obs_key) if isinstance(self.obs_key, str) else ("next", *self.obs_key)
+        self._obs, self._act = _arg(self.obs_key), _arg(self.action_key)
+        self.value_key = keys.state_action_value
+        self.actor_out = [k for k in actor.out_keys if k == self.action_key]
+        if not self.actor_out:
+            raise _Unsupported(f"actor out_keys {actor.out_keys} lack {self.action_key!r}")
+        self.distance = _distance(loss.loss_function)
+        self.gamma = _td0(loss)
+
+    def _target(self, batch: Batch, next_value: torch.Tensor) -> torch.Tensor:
+        """TD(0) target ``r + gamma (1 - terminated) V'(s')``, as ``td0_return_estimate``."""
+        terminated = batch.get(self.terminated_key)
+        if terminated is None:
+            terminated = batch[self.done_key]
+        not_terminated = (~terminated).int()
+        return batch[self.reward_key] + self.gamma * not_terminated * next_value
+
+
+class DDPGObjective(_FastObjective):
+    """``DDPGLoss`` on tensors: ``loss_value`` = l(Q(s, a), r + gamma (1 - term) Q'(s', mu'(s'))),
+    ``loss_actor`` = -Q(s, mu(s)) with the critic detached; both means over the batch ``[N]``.
+    """
+
+    metric_names = ("loss_actor", "loss_value")
+
+    def __init__(self, loss: DDPGLoss) -> None:
+        self._keys(loss, loss.actor_network, loss.value_network)
+        v = self.value_key
+        self.actor = _TensorNet(loss.actor_network, None, self.action_key)
+        self.critic = _TensorNet(loss.value_network, None, v)
+        self.critic_detached = _TensorNet(loss.value_network, loss.value_network_params.detach(), v)
+        self.target_actor = _TensorNet(loss.actor_network, loss.target_actor_network_params,
+                                       self.action_key)
+        self.target_critic = _TensorNet(loss.value_network, loss.target_value_network_params, v)
+
+    def __call__(self, batch: Batch, policy: bool = True) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        o, a, o2 = batch[self.obs_key], batch[self.action_key], batch[self.next_obs_key]
+        ko, ka = self._obs, self._act
+        with torch.no_grad():
+            a2 = self.target_actor(**{ko: o2})
+            target = self._target(batch, self.target_critic(**{ko: o2, ka: a2})).squeeze(-1)
+        pred = self.critic(**{ko: o, ka: a}).squeeze(-1)
+        loss_value = self.distance(pred, target).mean()
+        out = {"loss_value": loss_value.detach()}
+        if not policy:
+            return loss_value, out
+        q = self.critic_detached(**{ko: o, ka: self.actor(**{ko: o})})
+        loss_actor = (-q.squeeze(-1)).mean()
+        out["loss_actor"] = loss_actor.detach()
+        return loss_actor + loss_value, out
+
+
+class TD3Objective(_FastObjective):
+    """``TD3Loss`` on tensors: twin critics, target policy smoothing, clipped double Q.
+
+    ``loss_qvalue`` = sum_i l(Q_i(s, a), r + gamma (1 - term) min_i Q'_i(s', clip(mu'(s') + eps)))
+    with eps = clip(N(0, policy_noise^2), +-noise_clip) drawn from the global RNG as TorchRL
+    does; ``loss_actor`` = -Q_1(s, mu(s)), critic detached, computed on policy updates only.
+    """
+
+    metric_names = ("loss_actor", "loss_qvalue")
+
+    def __init__(self, loss: TD3Loss) -> None:
+        self._keys(loss, loss.actor_network, loss.qvalue_network)
+        v, act = self.value_key, self.action_key
+        n = loss.num_qvalue_nets
+        q, qt = loss.qvalue_network_params, loss.target_qvalue_network_params
+        self.actor = _TensorNet(loss.actor_network, None, act)
+        self.target_actor = _TensorNet(loss.actor_network, loss.target_actor_network_params, act)
+        self.critics = [_TensorNet(loss.qvalue_network, q[i], v) for i in range(n)]
+        self.target_critics = [_TensorNet(loss.qvalue_network, qt[i], v) for i in range(n)]
+        self.critic_detached = _TensorNet(loss.qvalue_network, q[0].detach(), v)
+        self.policy_noise, self.noise_clip = loss.policy_noise, loss.noise_clip
+        self.min_action, self.max_action = loss.min_action, loss.max_action
+
+    def __call__(self, batch: Batch, policy: bool = True) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        o, a, o2 = batch[self.obs_key], batch[self.action_key], batch[self.next_obs_key]
+        ko, ka = self._obs, self._act
+        noise = (torch.randn_like(a) * self.policy_noise).clamp(-self.noise_clip, self.noise_clip)
+        with torch.no_grad():
+            a2 = (self.target_actor(**{ko: o2}) + noise).clamp(self.min_action, self.max_action)
+            q2 = torch.stack([c(**{ko: o2, ka: a2}) for c in self.target_critics]).squeeze(-1)
+            target = self._target(batch, q2.min(0)[0].unsqueeze(-1)).squeeze(-1)
+        pred = torch.stack([c(**{ko: o, ka: a}) for c in self.critics]).squeeze(-1)
+        loss_q = self.distance(pred, target.expand_as(pred)).sum(0).mean()
+        out = {"loss_qvalue": loss_q.detach()}
+        if not policy:
+            return loss_q, out
+        q = self.critic_detached(**{ko: o, ka: self.actor(**{ko: o})})
+        loss_actor = (-q.squeeze(-1)).mean()
+        out["loss_actor"] = loss_actor.detach()
+        return loss_actor + loss_q, out
+
+
+class LossModuleObjective:
+    """Any TorchRL loss module (``SACLoss``, ``DQNLoss``, ...) on a TensorDict mini-batch.
+
+    The sum of the ``"loss*"`` entries is back-propagated; the keys are found once, at the
+    first call. On updates that are not policy updates (``policy_delay > 1``) the entries of
+    ``policy_loss_keys`` are left out of the sum (no gradient is computed for them), and for
+    ``TD3Loss`` / ``DDPGLoss`` only the critic's loss is computed.
+    """
+
+    wants_tensordict = True
+
+    def __init__(self, loss: torch.nn.Module, policy_loss_keys: Sequence[str] = ("loss_actor",)) -> None:
+        self.loss = loss
+        self.policy_loss_keys = tuple(policy_loss_keys)
+        self.loss_keys: tuple[str, ...] | None = None
+        self._critic_only = None
+        if isinstance(loss, TD3Loss):
+            self._critic_only = ("loss_qvalue", loss.value_loss)
+        elif isinstance(loss, DDPGLoss):
+            self._critic_only = ("loss_value", loss.loss_value)
+
+    @property
+    def metric_names(self) -> tuple[str, ...]:
+        return self.loss_keys or ()
+
+    def __call__(self, batch: TensorDictBase, policy: bool = True) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        if not policy and self._critic_only is not None:
+            key, fn = self._critic_only
+            value = fn(batch)[0]
+            return value, {key: value.detach()}
+        out = self.loss(batch)
+        if self.loss_keys is None:
+            keys = tuple(k for k in out.keys() if isinstance(k, str) and k.startswith("loss"))
+            if not keys:
+                raise RuntimeError(f"the loss module returned no 'loss*' entry: {list(out.keys())}")
+            self.loss_keys = keys
+        keys = self.loss_keys if policy else tuple(
+            k for k in self.loss_keys if k not in self.policy_loss_keys)
+        values = [out.get(k) for k in keys]
+        total = values[0]
+        for v in values[1:]:
+            total = total + v
+        return total, {k: v.detach() for k, v in zip(keys, values)}
+
+
+def make_objective(loss: torch.nn.Module, *, fast: bool = True):
+    """The objective of ``loss``: the tensor-level one for DDPG / TD3 where possible, else generic."""
+    if fast:
+        try:
+            if type(loss) is DDPGLoss:
+                return DDPGObjective(loss)
+            if type(loss) is TD3Loss:
+                return TD3Objective(loss)
+        except _Unsupported:
+            pass
+    return LossModuleObjective(loss)
+
+
+# ----------------------------------------------------------------- target networks
+def target_pairs(loss: torch.nn.Module) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+    """``(targets, sources)``: the loss's target tensors and their online parameters.
+
+    Pairs ``target_<name>_params`` with ``<name>_params`` as TorchRL's ``TargetNetUpdater``
+    does, keeping the trainable leaves that have a distinct target (buffers such as action
+    bounds are skipped).
+    """
+    targets, sources = [], []
+    for name, child in loss.named_children():
+        if not (name.startswith("target_") and name.endswith("_params")):
+            continue
+        source = getattr(loss, name[len("target_"):])
+        for key, p in source.items(True, True):
+            t = child.get(key)
+            if p.requires_grad and not t.is_set_to(p.data):
+                targets.append(t.data)
+                sources.append(p.data)
+    return targets, sources
+
+
+# --------------------------------------------------------------------------- update
+def _as_named(optimizers) -> dict[str, torch.optim.Optimizer]:
+    if isinstance(optimizers, torch.optim.Optimizer):
+        return {"0": optimizers}
+    named = dict(optimizers) if isinstance(optimizers, Mapping) else {
+        str(i): o for i, o in enumerate(optimizers)}
+    if not named or not all(isinstance(o, torch.optim.Optimizer) for o in named.values()):
+        raise ValueError(f"optimizers must be one or more torch optimizers, got {optimizers!r}")
+    return named
+
+
+class Update:
+    """The update every mode and algorithm shares (see the module docstring for its steps).
+
+    Args:
+        objective: ``objective(batch, policy) -> (total_loss, {name: detached value})``, e.g.
+            from :func:`make_objective`; ``policy`` is ``False`` on TD3's critic-only updates.
+        optimizers: one optimizer, a sequence, or a mapping name -> optimizer.
+
+    Keyword Args:
+        source: where mini-batches come from: a :class:`TransitionReplay` (fast path: indices
+            for a whole burst drawn at once on its device and generator) or any TorchRL
+            replay buffer with ``sample(batch_size)`` and ``len()``.
+        batch_size: mini-batch size ``N``.
+        tau: soft-update factor; ``None`` with no ``target_updater``: no target update.
+        targets: ``(target_tensors, source_tensors)`` for the soft update (default: from
+            ``loss`` with :func:`target_pairs`).
+        loss: the TorchRL loss whose targets are soft-updated (when ``targets`` is not given).
+        target_updater: a TorchRL ``TargetNetUpdater`` (e.g. ``HardUpdate``) stepped instead.
+        target_update_interval: ``K``: the target update follows every ``K``-th update.
+        policy_delay: TD3's delayed policy update: the optimizers named in
+            ``policy_optimizers`` step on updates ``d, 2d, ...`` only.
+        policy_optimizers: names of the optimizers stepped on policy updates only.
+        clip_grad_norm: max global gradient norm (``None``: off).
+        device: where mini-batches from a TorchRL buffer are moved.
+        compile: ``torch.compile`` the objective (forward and backward graphs).
+    """
+
+    def __init__(
+        self,
+        objective: Callable[[Any, bool], tuple[torch.Tensor, dict[str, torch.Tensor]]],
+        optimizers,
+        *,
+        source: Any,
+        batch_size: int | None = 256,
+        tau: float | None = None,
+        targets: tuple[Sequence[torch.Tensor], Sequence[torch.Tensor]] | None = None,
+        loss: torch.nn.Module | None = None,
+        target_updater: TargetNetUpdater | None = None,
+        target_update_interval: int = 1,
+        policy_delay: int = 1,
+        policy_optimizers: Iterable[str] = ("actor",),
+        clip_grad_norm: float | None = None,
+        device: torch.device | str | None = None,
+        compile: bool = False,
+    ) -> None:
+        if batch_size is not None and (isinstance(batch_size, bool) or batch_size < 1):
+            raise ValueError(f"batch_size must be >= 1 or None, got {batch_size}")
+        if isinstance(target_update_interval, bool) or target_update_interval < 1:
+            raise ValueError(f"target_update_interval must be >= 1, got {target_update_interval}")
+        if tau is not None and not 0.0 < tau <= 1.0:
+            raise ValueError(f"tau must be in (0, 1], got {tau}")
+        if isinstance(policy_delay, bool) or int(policy_delay) != policy_delay or policy_delay < 1:
+            raise ValueError(f"policy_delay must be an integer >= 1, got {policy_delay!r}")
+        if clip_grad_norm is not None and not clip_grad_norm > 0:
+            raise ValueError(f"clip_grad_norm must be > 0 or None, got {clip_grad_norm}")
+        self.objective = objective
+        self._objective_fn = torch.compile(objective) if compile else objective
+        self.optimizers = _as_named(optimizers)
+        policy_names = set(policy_optimizers) & set(self.optimizers) if policy_delay > 1 else set()
+        self._every = [o for k, o in self.optimizers.items() if k not in policy_names]
+        self._all = list(self.optimizers.values())
+        self.params = [p for o in self._all for g in o.param_groups for p in g["params"]]
+        self.source = source
+        self.batch_size = batch_size
+        self.device = device
+        self.tau = tau
+        self.target_updater = target_updater
+        if target_updater is None and tau is not None:
+            if targets is None:
+                if loss is None:
+                    raise ValueError("a soft update (tau) needs the loss module or the targets")
+                targets = target_pairs(loss)
+                # as TorchRL's TargetNetUpdater does: this update owns the loss's targets
+                for k in getattr(loss, "_has_update_associated", {}):
+                    loss._has_update_associated[k] = True
+            self._targets, self._sources = list(targets[0]), list(targets[1])
+            if not self._targets:
+                raise ValueError("tau is set but the loss has no distinct target parameters")
+        else:
+            self._targets, self._sources = [], []
+        self.target_update_interval = int(target_update_interval)
+        self.policy_delay = int(policy_delay)
+        self.clip_grad_norm = clip_grad_norm
+        self.updates_done = 0
+        self.target_updates = 0
+
+    @classmethod
+    def for_loss(cls, loss: torch.nn.Module, optimizers, *, fast: bool = True, **kwargs) -> Update:
+        """The update of a TorchRL ``loss`` (objective from :func:`make_objective`)."""
+        kwargs.setdefault("loss", loss)
+        return cls(make_objective(loss, fast=fast), optimizers, **kwargs)
+
+    # ---------------------------------------------------------------- batches
+    def _batches(self, n: int) -> Iterable[Any]:
+        """``n`` mini-batches; from a :class:`TransitionReplay` all indices are drawn at once."""
+        wants_td = getattr(self.objective, "wants_tensordict", True)
+        if isinstance(self.source, TransitionReplay):
+            index = self.source.sample_indices(self.batch_size, n)
+            for i in range(n):
+                batch = self.source.gather(index[i])
+                yield TensorDict(batch, batch_size=[self.batch_size]) if wants_td else batch
+            return
+        for _ in range(n):
+            batch = (self.source.sample(self.batch_size) if self.batch_size is not None
+                     else self.source.sample())
+            if self.device is not None:
+                batch = batch.to(self.device)
+            yield batch
+
+    # ----------------------------------------------------------------- update
+    def step(self, batch: Any) -> dict[str, torch.Tensor]:
+        """One update on ``batch``; returns the detached loss values (on the device)."""
+        u = self.updates_done + 1
+        policy = u % self.policy_delay == 0
+        total, values = self._objective_fn(batch, policy)
+        total.backward()
+        if self.clip_grad_norm is not None:
+            torch.nn.utils.clip_grad_norm_(self.params, self.clip_grad_norm)
+        for opt in self._all if policy else self._every:
+            opt.step()
+        for p in self.params:
+            p.grad = None
+        self.updates_done = u
+        if u % self.target_update_interval == 0:
+            if self._targets:
+                torch._foreach_lerp_(self._targets, self._sources, self.tau)
+                self.target_updates += 1
+            elif self.target_updater is not None:
+                self.target_updater.step()
+                self.target_updates += 1
+        return values
+
+    def run(self, n: int) -> dict[str, torch.Tensor]:
+        """``n`` updates on fresh mini-batches; the mean of each loss value over them (on device)."""
+        for p in self.params:  # nothing left over from elsewhere leaks into the first update
+            p.grad = None
+        sums: dict[str, torch.Tensor] = {}
+        counts: dict[str, int] = {}
+        for batch in self._batches(n):
+            for k, v in self.step(batch).items():
+                if k in sums:
+                    sums[k] += v
+                else:
+                    sums[k] = v.clone()
+                counts[k] = counts.get(k, 0) + 1
+        return {k: sums[k] / counts[k] for k in sums}
+
+    __call__ = run
+
+    # ------------------------------------------------------------------ state
+    def state_dict(self, *, optimizers: bool = True) -> dict[str, Any]:
+        state: dict[str, Any] = {"updates_done": self.updates_done,
+                                 "target_updates": self.target_updates}
+        if optimizers:
+            state["optimizers"] = {k: o.state_dict() for k, o in self.optimizers.items()}
+            if self.target_updater is not None and hasattr(self.target_updater, "state_dict"):
+                state["target_updater"] = self.target_updater.state_dict()
+        return state
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        self.updates_done = int(state["updates_done"])
+        self.target_updates = int(state["target_updates"])
+        if "optimizers" in state:
+            saved = state["optimizers"]
+            if isinstance(saved, Sequence):  # legacy: a list in optimizer order
+                saved = dict(zip(self.optimizers, saved))
+            if set(saved) != set(self.optimizers):
+                raise ValueError(f"the state holds optimizers {sorted(saved)}, this update has "
+                                 f"{sorted(self.optimizers)}")
+            for k, o in self.optimizers.items():
+                o.load_state_dict(saved[k])
+        if "target_updater" in state and self.target_updater is not None:
+            self.target_updater.load_state_dict(state["target_updater"])
