@@ -115,8 +115,11 @@ def test_lean_update_equals_stock_torchrl(algo, fast, objective):
     assert stock.keys() == lean.keys()
     moved = [k for k in stock if not torch.equal(stock[k], before[k])]
     assert any("target" in k for k in moved) and any("target" not in k for k in moved)
+    # Rounding-level differences (fused vs. for-loop Adam, two critic calls vs. TorchRL's vmap)
+    # reach ~1e-6 where Adam divides a near-zero gradient by its sqrt(v); a wrong index, target
+    # or delay moves weights by ~lr = 1e-3.
     for k in stock:
-        torch.testing.assert_close(lean[k], stock[k], rtol=1e-5, atol=1e-6, msg=k)
+        torch.testing.assert_close(lean[k], stock[k], rtol=1e-5, atol=1e-5, msg=k)
 
 
 def test_td3_critic_only_updates_compute_no_actor_gradient():

@@ -58,7 +58,7 @@ class _DQNTargetCritic(TensorDictModuleBase):
 
 
 def _adam(params, lr: float, cfg: TrainConfig) -> torch.optim.Adam:
-    return torch.optim.Adam(list(params), lr=lr, eps=cfg.algo.adam_eps)
+    return torch.optim.Adam(list(params), lr=lr, eps=cfg.algo.adam_eps, fused=True)
 
 
 def build_agent(cfg: TrainConfig, obs_dim: int, action_spec: TensorSpec, *, seed: int,

@@ -1,7 +1,7 @@
 """The shared training pipeline: ``train(cfg)`` for every algorithm and trick combination.
 
 Env (``UAVWorldEnv`` + ``InitTracker`` [+ ``AdversarialObservation``]) -> ``Collector`` ->
-``ReplayBuffer`` -> :class:`~uav_torchrl.trainers.DelayedLearning` (``mode="episode"`` with the
+``TransitionReplay`` -> :class:`~uav_torchrl.trainers.DelayedLearning` (``mode="episode"`` with the
 delayed-learning trick, ``mode="step"`` for per-step updates) -> per-episode bookkeeping,
 checkpoints, figures and the exported policy. The protocol is the paper's Experiment I:
 ``trainer.learning_episodes`` with learning and exploration, then
@@ -23,10 +23,8 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
 from torchrl.collectors import Collector
-from torchrl.data import LazyTensorStorage, RandomSampler, ReplayBuffer
 from torchrl.envs import InitTracker, TransformedEnv
 from torchrl.envs.utils import ExplorationType
-from torchrl.objectives import SoftUpdate
 
 from uav_torchrl.envs import UAVWorldConfig, UAVWorldEnv
 from uav_torchrl.pipeline.agent import Agent, build_agent
@@ -36,7 +34,7 @@ from uav_torchrl.pipeline.episodes import CSV_FIELDS, EpisodeLog
 from uav_torchrl.pipeline.export import export_policy
 from uav_torchrl.pipeline.figures import plot_learning_curves
 from uav_torchrl.pipeline.schema import LoggerBackend, TrainConfig
-from uav_torchrl.trainers import DelayedLearning
+from uav_torchrl.trainers import DelayedLearning, TransitionReplay, Update
 from uav_torchrl.transforms import AdversarialObservation
 from uav_torchrl.transforms.adversarial import restore_clean_observation
 
@@ -134,7 +132,7 @@ class _Pipeline:
     base: UAVWorldEnv
     agent: Agent
     attack: AdversarialObservation | None
-    buffer: ReplayBuffer
+    buffer: TransitionReplay
     buffer_rng: torch.Generator
     learner: DelayedLearning
     collector: Collector
@@ -155,19 +153,18 @@ def _build(cfg: DictConfig) -> _Pipeline:
                                         attack_until=cfg.trainer.learning_episodes, seed=cfg.seed + 2,
                                         device=device)
         env.append_transform(attack)
-    buffer_rng = torch.Generator().manual_seed(cfg.seed + 3)
-    buffer = ReplayBuffer(storage=LazyTensorStorage(cfg.algo.buffer_size, device=device),
-                          sampler=RandomSampler(), batch_size=cfg.algo.batch_size,
-                          generator=buffer_rng)
-    updater = SoftUpdate(agent.loss, tau=cfg.algo.tau)
+    buffer_rng = torch.Generator(device=device).manual_seed(cfg.seed + 3)
+    buffer = TransitionReplay(cfg.algo.buffer_size, keys=BUFFER_KEYS, device=device,
+                              generator=buffer_rng, batch_size=cfg.algo.batch_size)
+    update = Update.for_loss(
+        agent.loss, agent.optimizers, source=buffer, batch_size=cfg.algo.batch_size,
+        tau=cfg.algo.tau, target_update_interval=cfg.algo.target_update_interval,
+        policy_delay=cfg.algo.policy_delay if cfg.algo.name.value == "td3" else 1,
+    )
     learner = DelayedLearning(
-        agent.loss, list(agent.optimizers.values()), buffer, batch_size=cfg.algo.batch_size,
-        mode="episode" if cfg.tricks.delayed_learning else "step",
-        target_update_interval=cfg.algo.target_update_interval, target_updater=updater,
+        update, mode="episode" if cfg.tricks.delayed_learning else "step",
         min_buffer_size=max(cfg.algo.learning_starts, 1),
-        max_updates_per_call=cfg.trainer.max_updates_per_batch, device=device,
-        optimizer_intervals=[cfg.algo.policy_delay if name == "actor" and cfg.algo.name.value == "td3"
-                             else 1 for name in agent.optimizers],
+        max_updates_per_call=cfg.trainer.max_updates_per_batch,
     )
     collector = Collector(env, agent.policy, frames_per_batch=cfg.env.batch_size * cfg.trainer.steps_per_batch,
                           total_frames=-1, exploration_type=ExplorationType.RANDOM)

@@ -136,33 +136,64 @@ class TransitionReplay:
 
     # -------------------------------------------------------------------- state
     def state_dict(self) -> dict[str, Any]:
-        """Filled rows, cursor, length and generator state: enough to continue exactly."""
+        """Filled rows (a TensorDict), cursor, length and generator state: enough to continue exactly.
+
+        Plain values only (tensors, TensorDicts, ints, lists), so it fits a weights-only file.
+        """
         return {
             "capacity": self.capacity,
-            "keys": list(self.keys) if self.keys is not None else None,
-            "storage": {k: v[: self._len].clone() for k, v in self._storage.items()},
-            "shapes": {k: (tuple(v.shape[1:]), v.dtype) for k, v in self._storage.items()},
+            "keys": None if self.keys is None else list(self.keys),
+            "storage": None if not self._storage else self[:].clone(),
             "cursor": self._cursor,
             "len": self._len,
             "generator": self.generator.get_state(),
         }
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Restore :meth:`state_dict`; a TorchRL ``ReplayBuffer(LazyTensorStorage)`` state loads too."""
+        if "_storage" in state and "capacity" not in state:
+            self._load_torchrl_state(state)
+            return
         if int(state["capacity"]) != self.capacity:
             raise ValueError(f"TransitionReplay.load_state_dict: the state holds capacity "
                              f"{state['capacity']}, this buffer has {self.capacity}")
-        self.keys = None if state["keys"] is None else list(state["keys"])
+        self.keys = None if state["keys"] is None else [_key(k) for k in state["keys"]]
         self._storage = {}
-        device = self.device or torch.device("cpu")
-        for k, (shape, dtype) in state["shapes"].items():
-            store = torch.zeros((self.capacity, *shape), dtype=dtype, device=device)
-            rows = state["storage"][k]
-            store[: rows.shape[0]] = rows.to(device)
-            self._storage[k] = store
-        self.device = device
+        self._cursor, self._len = 0, 0
+        rows = state["storage"]
+        if rows is not None:
+            if self.device is None:
+                self.device = rows.device if rows.device is not None else torch.device("cpu")
+            self._allocate(rows)
+            if rows.batch_size[0]:
+                self.extend(rows)
         self._cursor = int(state["cursor"])
         self._len = int(state["len"])
         self.generator.set_state(state["generator"])
+
+    def _load_torchrl_state(self, state: Mapping[str, Any]) -> None:
+        """Rows, length and cursor of a TorchRL ``ReplayBuffer`` with a ``LazyTensorStorage``
+        (checkpoints written before this class); its generator lives elsewhere."""
+        storage = state["_storage"]
+        n = int(storage.get("_len", 0))
+        self._storage, self._cursor, self._len = {}, 0, 0
+        if n:
+            rows = storage["_storage"]
+            if not isinstance(rows, TensorDictBase):
+                rows = TensorDict(dict(rows), batch_size=[])
+            rows = rows.unflatten_keys(".") if any(
+                isinstance(k, str) and "." in k for k in rows.keys()) else rows
+            rows = TensorDict({k: v for k, v in rows.items(True, True)},
+                              batch_size=[next(iter(rows.values(True, True))).shape[0]])[:n]
+            if n > self.capacity:
+                raise ValueError(f"the saved buffer holds {n} rows, this one has capacity "
+                                 f"{self.capacity}")
+            if self.device is None:
+                self.device = torch.device("cpu")
+            self._allocate(rows)
+            self.extend(rows)
+        self._cursor = int(state.get("_writer", {}).get("_cursor", n)) % self.capacity
+        self._len = n
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(capacity={self.capacity}, len={self._len}, "

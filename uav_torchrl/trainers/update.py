@@ -340,6 +340,13 @@ def target_pairs(loss: torch.nn.Module) -> tuple[list[torch.Tensor], list[torch.
     return targets, sources
 
 
+def _own_targets(loss: torch.nn.Module) -> None:
+    """Tell the loss its targets are updated (as TorchRL's ``TargetNetUpdater`` does), which
+    silences its "no target network updater" warning."""
+    for k in getattr(loss, "_has_update_associated", {}):
+        loss._has_update_associated[k] = True
+
+
 # --------------------------------------------------------------------------- update
 def _as_named(optimizers) -> dict[str, torch.optim.Optimizer]:
     if isinstance(optimizers, torch.optim.Optimizer):
@@ -422,10 +429,8 @@ class Update:
             if targets is None:
                 if loss is None:
                     raise ValueError("a soft update (tau) needs the loss module or the targets")
+                _own_targets(loss)
                 targets = target_pairs(loss)
-                # as TorchRL's TargetNetUpdater does: this update owns the loss's targets
-                for k in getattr(loss, "_has_update_associated", {}):
-                    loss._has_update_associated[k] = True
             self._targets, self._sources = list(targets[0]), list(targets[1])
             if not self._targets:
                 raise ValueError("tau is set but the loss has no distinct target parameters")
@@ -441,6 +446,8 @@ class Update:
     def for_loss(cls, loss: torch.nn.Module, optimizers, *, fast: bool = True, **kwargs) -> Update:
         """The update of a TorchRL ``loss`` (objective from :func:`make_objective`)."""
         kwargs.setdefault("loss", loss)
+        if kwargs.get("tau") is not None and kwargs.get("target_updater") is None:
+            _own_targets(loss)  # before the objective reads the targets
         return cls(make_objective(loss, fast=fast), optimizers, **kwargs)
 
     # ---------------------------------------------------------------- batches
