@@ -13,6 +13,8 @@ from torchrl.data import Bounded, Categorical, OneHot, Unbounded
 from torchrl.envs import Compose, GymEnv, InitTracker, SerialEnv, StepCounter, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from torchrl.modules import EGreedyModule
+
 from uav_torchrl.modules import MixedExploration
 
 SPEC = Bounded(-2.0, 2.0, (1,))
@@ -46,15 +48,36 @@ def test_eps_steps_accumulate_like_one_big_step():
     assert a.eps.item() == pytest.approx(1e-4)
 
 
-def test_eps_init_zero_is_pure_ou():
-    m = MixedExploration(SPEC, eps_init=0.0, seed=0, uniform_key="uniform")
+def test_stock_egreedy_annealing_is_not_the_paper_schedule():
+    """What TorchRL's pair cannot do, hence the one hand-written part: the paper's schedule.
+
+    EGreedyModule anneals by repeated float32 decrements (a Python loop of ``frames``
+    iterations per ``step``); even given the paper's slope it drifts from
+    ``max(eps_0 - t * 4e-5, eps_min)``.
+    """
+    slope = 1e-4 * 0.4
+    stock = EGreedyModule(SPEC, eps_init=0.5, eps_end=1e-4, annealing_num_steps=(0.5 - 1e-4) / slope)
+    ours = MixedExploration(SPEC)
+    for n in [1000, 5000, 4000]:
+        stock.step(n)
+        ours.step(n)
+    paper = 0.5 - 10_000 * slope
+    assert ours.eps.item() == pytest.approx(paper, rel=1e-6)
+    assert stock.eps.item() != pytest.approx(paper, rel=1e-4)
+
+
+def test_eps_init_zero_is_pure_ou_and_draws_only_the_ou_noise():
+    m = MixedExploration(SPEC, eps_init=0.0)
     m.step(10)
     assert m.eps.item() == 0.0
+    torch.manual_seed(0)
     with set_exploration_type(RANDOM):
         out = m(_td(4096, is_init=True))
-    assert not out["uniform"].any()
-    # first OU step from 0: noise = sigma * W, so actions are spread, not constant
-    assert out["action"].std().item() == pytest.approx(0.4, rel=0.1)
+    after = torch.get_rng_state()
+    torch.manual_seed(0)
+    w = torch.randn(4096, 1)  # first OU step from 0: noise = sigma * W, nothing else drawn
+    torch.testing.assert_close(out["action"], (0.4 * w).clamp(-2, 2))
+    assert torch.equal(torch.get_rng_state(), after)
 
 
 @pytest.mark.parametrize(
@@ -64,7 +87,6 @@ def test_eps_init_zero_is_pure_ou():
         (dict(eps_init=1.5), "eps_init must be in \\[0, 1\\], got 1.5"),
         (dict(ou_dt=0), "ou_dt must be > 0, got 0"),
         (dict(eps_lr=-0.1), "eps_lr must be >= 0, got -0.1"),
-        (dict(generator=torch.Generator(), seed=1), "either generator or seed"),
     ],
 )
 def test_bad_arguments(kwargs, match):
@@ -86,13 +108,15 @@ def test_step_rejects_negative():
 @pytest.mark.parametrize("eps", [0.05, 0.3, 0.5, 0.9])
 def test_uniform_branch_rate(eps):
     n = 40_000
-    m = MixedExploration(SPEC, eps_init=eps, seed=1234, uniform_key="uniform")
+    torch.manual_seed(1234)
+    m = MixedExploration(SPEC, eps_init=eps, ou_enabled=False)
     with set_exploration_type(RANDOM):
-        out = m(_td(n, is_init=True))
-    rate = out["uniform"].float().mean().item()
+        out = m(_td(n, action=0.7, is_init=True))
+    uniform = out["action"] != 0.7  # a uniform draw equals 0.7 with probability 0
+    rate = uniform.float().mean().item()
     # 6 standard errors: a flake has probability ~1e-9, a wrong rate of 10% relative fails
     assert rate == pytest.approx(eps, abs=6 * math.sqrt(eps * (1 - eps) / n))
-    uni = out["action"][out["uniform"]]
+    uni = out["action"][uniform]
     assert (uni >= -2).all() and (uni <= 2).all()
     # uniform on [-2, 2]: mean 0, variance 16/12
     assert uni.mean().item() == pytest.approx(0.0, abs=0.1)
@@ -102,9 +126,10 @@ def test_uniform_branch_rate(eps):
 @pytest.mark.parametrize("spec", [Categorical(4), OneHot(4)])
 def test_discrete_specs(spec):
     n = 20_000
-    m = MixedExploration(spec, eps_init=0.25, seed=0, uniform_key="uniform")
-    # actor always picks action 0
-    greedy = torch.zeros(n, dtype=torch.long)
+    torch.manual_seed(0)
+    m = MixedExploration(spec, eps_init=0.25)
+    assert m.ou is None  # no OU on discrete actions
+    greedy = torch.zeros(n, dtype=torch.long)  # the actor always picks action 0
     if isinstance(spec, OneHot):
         greedy = torch.nn.functional.one_hot(greedy, 4).bool()
     with set_exploration_type(RANDOM):
@@ -112,15 +137,13 @@ def test_discrete_specs(spec):
     action = out["action"]
     assert spec.is_in(action)
     idx = action if isinstance(spec, Categorical) else action.long().argmax(-1)
-    # greedy rows unchanged (no OU on discrete actions)
-    assert (idx[~out["uniform"]] == 0).all()
-    assert out["uniform"].float().mean().item() == pytest.approx(0.25, abs=0.02)
-    counts = torch.bincount(idx[out["uniform"]], minlength=4).float()
-    assert (counts / counts.sum()).tolist() == pytest.approx([0.25] * 4, abs=0.03)
+    # P(a = 0) = 0.75 + 0.25 / 4, P(a = k) = 0.25 / 4 for k = 1, 2, 3
+    freq = torch.bincount(idx, minlength=4).float() / n
+    assert freq.tolist() == pytest.approx([0.8125, 0.0625, 0.0625, 0.0625], abs=0.015)
 
 
 def test_actions_clipped_to_spec():
-    m = MixedExploration(SPEC, eps_init=0.0, ou_sigma=5.0, seed=0)
+    m = MixedExploration(SPEC, eps_init=0.0, ou_sigma=5.0)
     with set_exploration_type(RANDOM):
         out = m(_td(1000, action=1.9, is_init=True))
     assert out["action"].max().item() == pytest.approx(2.0)
@@ -128,27 +151,29 @@ def test_actions_clipped_to_spec():
 
 
 # ------------------------------------------------------------------------- OU
-def test_ou_update_and_per_world_reset_exact():
-    theta, sigma, mu, dt = 0.15, 0.4, 0.1, 0.5
-    gen = torch.Generator().manual_seed(7)
-    m = MixedExploration(
-        SPEC, eps_init=0.0, ou_mu=mu, ou_theta=theta, ou_sigma=sigma, ou_dt=dt, generator=gen
-    )
-    td = _td(3)
-    prev = torch.tensor([[0.3], [-0.2], [1.0]])
-    td["_mixed_ou_noise"] = prev.clone()
-    td["is_init"] = torch.tensor([[True], [False], [False]])
-    ref = torch.Generator().manual_seed(7)
+def test_algorithm_3_exact_with_per_world_reset():
+    theta, sigma, mu, dt, eps = 0.15, 0.4, 0.1, 0.5, 0.5
+    m = MixedExploration(SPEC, eps_init=eps, ou_mu=mu, ou_theta=theta, ou_sigma=sigma, ou_dt=dt)
+    n = 64
+    action = torch.linspace(-1.5, 1.5, n).unsqueeze(-1)
+    prev = torch.linspace(1.0, -1.0, n).unsqueeze(-1)
+    is_init = torch.arange(n).unsqueeze(-1) % 3 == 0
+    td = TensorDict(action=action.clone(), is_init=is_init, _ou_prev_noise=prev.clone(),
+                    _ou_steps=torch.ones(n, dtype=torch.long), batch_size=[n])
+    torch.manual_seed(7)
     with set_exploration_type(RANDOM):
         out = m(td)
-    # documented draw order: rand([B]) for the branch, rand([B, 1]) uniform, randn([B, 1]) OU
-    torch.rand(3, generator=ref)
-    torch.rand(3, 1, generator=ref)
-    w = torch.randn(3, 1, generator=ref)
-    start = torch.where(td["is_init"], torch.zeros_like(prev), prev)
-    expected = start + theta * (mu - start) * dt + sigma * math.sqrt(dt) * w
-    torch.testing.assert_close(out["_mixed_ou_noise"], expected)
-    torch.testing.assert_close(out["action"], expected.clamp(-2, 2))
+    # reference, Algorithm 3 by hand with the documented draw order
+    torch.manual_seed(7)
+    w = torch.randn(n, 1)
+    u = torch.rand(n)
+    uniform = -2.0 + 4.0 * torch.rand(n, 1)
+    start = torch.where(is_init, torch.zeros_like(prev), prev)
+    noise = start + theta * (mu - start) * dt + sigma * math.sqrt(dt) * w
+    expected = torch.where((u < eps).unsqueeze(-1), uniform, (action + noise).clamp(-2, 2))
+    torch.testing.assert_close(out["_ou_prev_noise"], noise)
+    torch.testing.assert_close(out["action"], expected)
+    assert 0 < (u < eps).sum() < n
 
 
 def test_ou_resets_at_episode_start_with_collector():
@@ -182,21 +207,15 @@ def test_ou_resets_at_episode_start_with_collector():
 @pytest.mark.parametrize(
     "etype", [ExplorationType.DETERMINISTIC, ExplorationType.MODE, ExplorationType.MEAN]
 )
-def test_non_random_modes_pass_through(etype):
-    m = MixedExploration(SPEC, eps_init=0.2, seed=0)
-    twin = MixedExploration(SPEC, eps_init=0.2, seed=0)
+def test_non_random_modes_pass_through_and_draw_nothing(etype):
+    m = MixedExploration(SPEC, eps_init=0.2)
     td = _td(64, action=0.7, is_init=True)
+    rng = torch.get_rng_state()
     with set_exploration_type(etype):
         out = m(td.clone())
     assert (out["action"] == 0.7).all()
     assert set(out.keys()) == set(td.keys())
-    # nothing advanced: no random draw, no OU step. The module explores afterwards exactly
-    # as an untouched twin with the same seed does.
-    td = _td(64, action=0.7, is_init=False)
-    with set_exploration_type(RANDOM):
-        for _ in range(3):
-            torch.testing.assert_close(m(td.clone())["action"], twin(td.clone())["action"],
-                                       rtol=0, atol=0)
+    assert torch.equal(torch.get_rng_state(), rng)
 
 
 # ---------------------------------------------------------------------- state
@@ -212,22 +231,29 @@ def _run(m: MixedExploration, steps: int, td: TensorDict) -> list[torch.Tensor]:
     return actions
 
 
-@pytest.mark.parametrize("carry_noise_in_td", [True, False])
-def test_state_round_trip(carry_noise_in_td):
-    m1 = MixedExploration(SPEC, eps_init=0.5, seed=3)
-    td = _td(8, is_init=True)
-    _run(m1, 5, td)
+def test_state_round_trip():
+    m1 = MixedExploration(SPEC, eps_init=0.5)
+    td = _run_and_keep(m1, 5)
     buf = io.BytesIO()
     torch.save(m1.state_dict(), buf)
     buf.seek(0)
-    m2 = MixedExploration(SPEC, eps_init=0.5, seed=999)  # different seed: must be overwritten
-    m2.load_state_dict(torch.load(buf))
+    m2 = MixedExploration(SPEC, eps_init=0.5)
+    m2.load_state_dict(torch.load(buf, weights_only=True))
     assert m2.eps.item() == m1.eps.item() and m2.frames.item() == m1.frames.item() == 20
-    if carry_noise_in_td:
-        td1, td2 = td.clone(), td.clone()
-    else:  # e.g. resuming with a fresh tensordict: the module's own copy is used
-        td1, td2 = td.exclude("_mixed_ou_noise"), td.exclude("_mixed_ou_noise")
-    a1, a2 = _run(m1, 6, td1), _run(m2, 6, td2)
+    rng = torch.get_rng_state()
+    a1 = _run(m1, 6, td.clone())
+    torch.set_rng_state(rng)  # the OU state travels in td, the randomness is torch's
+    a2 = _run(m2, 6, td.clone())
     for x, y in zip(a1, a2):
         torch.testing.assert_close(x, y, rtol=0, atol=0)
     assert m2.eps.item() == m1.eps.item()
+
+
+def _run_and_keep(m: MixedExploration, steps: int) -> TensorDict:
+    td = _td(8, is_init=True)
+    with set_exploration_type(RANDOM):
+        for _ in range(steps):
+            td = m(td)
+            td["is_init"] = torch.zeros_like(td["is_init"])
+            m.step(4)
+    return td

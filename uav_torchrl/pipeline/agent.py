@@ -65,8 +65,9 @@ def build_agent(cfg: TrainConfig, obs_dim: int, action_spec: TensorSpec, *, seed
                 device: torch.device | str = "cpu") -> Agent:
     """Build the agent of ``cfg.algo.name`` for an env with the *unbatched* ``action_spec``.
 
-    Network weights are initialised from ``torch.manual_seed(seed)``; exploration draws from
-    a private generator seeded with ``seed + 1``.
+    Network weights are initialised from ``torch.manual_seed(seed)``; exploration, like every
+    TorchRL exploration module, draws from torch's global generator (seeded here, and saved in
+    the run's checkpoints).
     """
     algo, net = cfg.algo, cfg.network
     name = Algorithm(getattr(algo.name, "value", algo.name))
@@ -113,12 +114,12 @@ def build_agent(cfg: TrainConfig, obs_dim: int, action_spec: TensorSpec, *, seed
         target_critic = TargetCritic(loss)
     loss.make_value_estimator(ValueEstimators.TD0, gamma=algo.gamma)
 
-    exploration = _exploration(cfg, name, action_spec, seed=seed + 1, device=device)
+    exploration = _exploration(cfg, name, action_spec, device=device)
     policy = actor if exploration is None else TensorDictSequential(actor, exploration)
     return Agent(name, actor, policy, exploration, loss, optimizers, target_critic)
 
 
-def _exploration(cfg: TrainConfig, name: Algorithm, action_spec: TensorSpec, *, seed: int,
+def _exploration(cfg: TrainConfig, name: Algorithm, action_spec: TensorSpec, *,
                  device) -> MixedExploration | None:
     """The exploration module: mixed (paper) if the trick is on, else the algorithm's own.
 
@@ -137,6 +138,5 @@ def _exploration(cfg: TrainConfig, name: Algorithm, action_spec: TensorSpec, *, 
         eps_min=e.eps_min if use_eps else 0.0,
         eps_lr=e.eps_lr, eps_grad=e.eps_grad,
         ou_mu=e.ou_mu, ou_theta=e.ou_theta, ou_sigma=e.ou_sigma, ou_dt=e.ou_dt,
-        ou_enabled=use_ou,
-        seed=seed, device=device,
+        ou_enabled=use_ou, device=device,
     )
