@@ -72,24 +72,40 @@ class EnvTrace:
 
 @dataclass
 class InEnv:
-    """``depth > 0`` while a ``TransformedEnv`` steps or resets: the env's transforms (e.g.
-    the adversarial attack) run then, the policy and the learner outside."""
+    """Which ``TransformedEnv`` method runs now: ``"_step"``, ``"_reset"`` or ``None``.
 
-    depth: int = 0
+    The env's transforms (e.g. the adversarial attack) run inside them, the policy and the
+    learner outside. During ``"_step"`` the transforms process the observation of the step
+    just taken (``EnvTrace.steps[-1]``); during ``"_reset"`` that of the next step.
+    """
+
+    kind: str | None = None
 
     def install(self, monkeypatch) -> "InEnv":
         for name in ("_step", "_reset"):
             method = getattr(TransformedEnv, name)
 
-            def wrapped(env, *args, __method=method, **kwargs):
-                self.depth += 1
+            def wrapped(env, *args, __method=method, __name=name, **kwargs):
+                outer, self.kind = self.kind, __name
                 try:
                     return __method(env, *args, **kwargs)
                 finally:
-                    self.depth -= 1
+                    self.kind = outer
 
             monkeypatch.setattr(TransformedEnv, name, wrapped)
         return self
+
+
+@dataclass
+class Call:
+    """One forward pass of a watched ``nn.Linear``: env steps taken before it, where it ran
+    (``InEnv.kind``), its ``in_features``, its input ``[N, in_features]`` and weight."""
+
+    steps: int
+    kind: str | None
+    width: int
+    x: torch.Tensor
+    weight: torch.Tensor
 
 
 @dataclass
@@ -98,20 +114,30 @@ class LinearInputs:
 
     The first layer of the actor (or of DQN's Q-network) reads the observation (38 values),
     the first layer of a critic reads (observation, action) (40 values): what a network was
-    evaluated on is what its first layer saw. Each record is
-    ``(env steps so far, in_features, input [N, in_features], weight used)``.
-    Use as a context manager (the hook is global to torch while installed).
+    evaluated on is what its first layer saw. Use as a context manager (the hook is global
+    to torch while installed).
     """
 
     widths: tuple[int, ...]
     env: EnvTrace
-    calls: list[tuple[int, int, torch.Tensor, torch.Tensor]] = field(default_factory=list)
+    in_env: InEnv
+    calls: list[Call] = field(default_factory=list)
 
     def _hook(self, module, args):
         if isinstance(module, nn.Linear) and module.in_features in self.widths:
             x = args[0].detach()
-            self.calls.append((len(self.env.steps), module.in_features,
-                               x.reshape(-1, x.shape[-1]).clone(), module.weight.detach().clone()))
+            self.calls.append(Call(len(self.env.steps), self.in_env.kind, module.in_features,
+                                   x.reshape(-1, x.shape[-1]).clone(),
+                                   module.weight.detach().clone()))
+
+    def policy_inputs(self) -> dict[int, torch.Tensor]:
+        """``{n: what the policy read before step n}``: the last actor call outside the env
+        before env step n (the learner, if any, runs before the policy)."""
+        out = {}
+        for c in self.calls:
+            if c.width == OBS_DIM and c.kind is None:
+                out[c.steps] = c.x
+        return out
 
     def __enter__(self) -> "LinearInputs":
         self._handle = nn.modules.module.register_module_forward_pre_hook(self._hook)

@@ -61,7 +61,7 @@ def robust_run(tmp_path_factory):
     """One traced Robust-DDPG run (attack from episode 2): env steps and network inputs."""
     with pytest.MonkeyPatch.context() as mp:
         trace = EnvTrace().install(mp)
-        with LinearInputs((OBS_DIM, OBS_DIM + 2), trace) as nets:
+        with LinearInputs((OBS_DIM, OBS_DIM + 2), trace, InEnv().install(mp)) as nets:
             train(_cfg(tmp_path_factory.mktemp("robust") / "run", "robust_ddpg",
                        f"attack.attack_point={ATTACK_POINT}"))
     return trace, nets
@@ -72,26 +72,24 @@ def test_critic_learns_from_clean_observations_only(robust_run):
     ever evaluated on observations the world really showed, while the actor was shown
     attacked ones. Storing attacked observations would feed them to the critic's loss."""
     trace, nets = robust_run
-    critic_rows = [x[:, :OBS_DIM] for _, width, x, _ in nets.calls if width == OBS_DIM + 2]
+    critic_rows = [c.x[:, :OBS_DIM] for c in nets.calls if c.width == OBS_DIM + 2]
     loss_rows = [x for x in critic_rows if x.shape[0] == BATCH]
     assert len(loss_rows) > 20, "the run made (almost) no updates: the test checks nothing"
     seen = set().union(*(row_keys(x) for x in critic_rows))
     assert seen <= trace.clean, f"{len(seen - trace.clean)} critic inputs are not true observations"
-    actor_rows = set().union(*(row_keys(x) for _, width, x, _ in nets.calls if width == OBS_DIM))
+    actor_rows = set().union(*(row_keys(c.x) for c in nets.calls if c.width == OBS_DIM))
     assert actor_rows - trace.clean, "the attack never showed the actor a perturbed observation"
 
 
 def test_attack_is_on_from_episode_A_until_the_exploiting_stage(robust_run):
-    """An env step is *attacked* when the actor was shown something other than a true
-    observation before it (the attack's candidates and their winner). Episodes before A
-    and exploiting episodes are never attacked, every step of episodes A.. of the learning
-    stage is (the first step of an episode may go either way: its observation comes from
-    the reset that ended the previous episode)."""
+    """An env step is *attacked* when the policy acted on something other than the true
+    observation. Episodes before A and exploiting episodes are never attacked; every step
+    of episodes A.. of the learning stage is, the first one included (its observation
+    comes from the reset that starts it)."""
     trace, nets = robust_run
-    attacked = [False] * len(trace.steps)
-    for n_steps, width, x, _ in nets.calls:
-        if width == OBS_DIM and n_steps < len(trace.steps):
-            attacked[n_steps] |= bool(row_keys(x) - trace.clean)
+    policy = nets.policy_inputs()
+    assert sorted(policy) == list(range(len(trace.steps)))
+    attacked = [bool(row_keys(policy[n]) - trace.clean) for n in range(len(trace.steps))]
     by_episode: dict[int, list[bool]] = {}
     for step, hit in zip(trace.steps, attacked):
         by_episode.setdefault(step.episode, []).append(hit)
@@ -99,13 +97,10 @@ def test_attack_is_on_from_episode_A_until_the_exploiting_stage(robust_run):
     for episode, flags in sorted(by_episode.items()):
         if episode > 5:
             continue
-        rest = flags[1:]
         if ATTACK_POINT <= episode <= 3:  # learning stage, attack on
-            assert rest and all(rest), f"episode {episode}: attack off at some step"
+            assert all(flags), f"episode {episode}: attack off at some step"
         else:
-            assert not any(rest), f"episode {episode}: attacked although the attack is off"
-            if episode < ATTACK_POINT:
-                assert not flags[0], f"episode {episode}: attacked before episode A"
+            assert not any(flags), f"episode {episode}: attacked although the attack is off"
 
 
 # -- TD3: delayed policy update -------------------------------------------------------------
@@ -129,20 +124,20 @@ def test_td3_actor_moves_once_every_policy_delay_critic_updates(tmp_path, monkey
 
 # -- DQN: the attack's critic is the target Q-network ----------------------------------------
 def test_dqn_attack_scores_candidates_with_the_target_q_network(tmp_path, monkeypatch):
-    """Inside the env's step (where the attack runs; the policy and the learner run outside)
-    the Q-network is evaluated with its target weights -- Q'(s, .) -- at every attacked
-    step, besides the online greedy choices mu(s_i) of the candidates."""
+    """Inside the env's step and reset (where the attack runs; the policy and the learner run
+    outside) the Q-network is evaluated with its target weights -- Q'(s, .) -- for every
+    attacked observation, besides the online greedy choices mu(s_i) of the candidates."""
     losses = capture_losses(monkeypatch, DQNLoss)
     trace = EnvTrace().install(monkeypatch)
     in_env = InEnv().install(monkeypatch)
-    used: list[tuple[int, str]] = []  # (env steps so far, which weights) of in-env calls
+    used: list[tuple[int, str]] = []  # (step whose observation is attacked, which weights)
 
     def first_weight(params):
         (w,) = [v for v in params.flatten_keys().values() if tuple(v.shape) == (100, OBS_DIM)]
         return w.detach()
 
     def hook(module, args):
-        if not (losses and in_env.depth and isinstance(module, torch.nn.Linear)
+        if not (losses and in_env.kind and isinstance(module, torch.nn.Linear)
                 and module.in_features == OBS_DIM):
             return
         online = first_weight(losses[-1].value_network_params)
@@ -150,7 +145,8 @@ def test_dqn_attack_scores_candidates_with_the_target_q_network(tmp_path, monkey
         if torch.equal(online, target):
             return  # undecidable before the first update
         w = module.weight.detach()
-        used.append((len(trace.steps), "target" if torch.equal(w, target)
+        step = len(trace.steps) - (in_env.kind == "_step")
+        used.append((step, "target" if torch.equal(w, target)
                      else "online" if torch.equal(w, online) else "other"))
 
     handle = torch.nn.modules.module.register_module_forward_pre_hook(hook)
@@ -166,10 +162,7 @@ def test_dqn_attack_scores_candidates_with_the_target_q_network(tmp_path, monkey
     assert {w for _, w in during_attack} <= {"online", "target"}
     assert {n for n, w in during_attack if w == "target"} == attacked_steps, \
         "some attacked steps were scored without Q'"
-    # the first exploiting observation comes from the reset that ended the learning stage,
-    # before the attack was switched off (known issue, see test_pipeline_run)
-    first_exploiting = min(set(range(len(trace.steps))) - learning_steps)
-    late = {n for n, _ in used if n not in learning_steps} - {first_exploiting}
+    late = {n for n, _ in used if n not in learning_steps}
     assert not late, f"attack in the exploiting stage at steps {sorted(late)}"
 
 
