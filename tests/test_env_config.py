@@ -91,12 +91,11 @@ def test_config_from_overrides_and_mapping():
     assert c.num_threats == 5 and c.sensor_range == 30.0 and base.sensor_range == 40.0
     env = UAVWorldEnv({"num_threats": 3, "x_range": [-100, 100]}, batch_size=2, seed=0)
     assert env.config.num_threats == 3 and env.config.x_range == (-100.0, 100.0)
-    env.reset()
-    assert env.state["threat_radii"].shape == (2, 3)
-    # the env works on its own copy of the config
-    env2 = UAVWorldEnv(base, batch_size=1, seed=0)
+    assert env.reset()["state", "threat_radii"].shape == (2, 3)
+    # the env works on its own copy of the config, and set_disturbance changes neither
+    env2 = UAVWorldEnv(base, batch_size=1, seed=0, sigma_ydot=0.5)
     env2.set_disturbance(1.0, 2.0, 3.0)
-    assert base.sigma_xdot == 0.0 and env2.config.sigma_ydot == 2.0
+    assert base.sigma_xdot == 0.0 and env2.config.sigma_ydot == 0.5
 
 
 def test_set_disturbance_validates():
@@ -107,8 +106,11 @@ def test_set_disturbance_validates():
         env.set_disturbance(1.0, 1.0, float("nan"))
     env.set_disturbance(10.0, 10.0, 5.0)
     assert env.disturbed
-    torch.testing.assert_close(env.params["sigma_xy"], torch.tensor([10.0, 10.0]))
-    torch.testing.assert_close(env.params["sigma_psi"], torch.tensor(math.radians(5.0)))
+    torch.testing.assert_close(env.disturbance, torch.tensor([10.0, 10.0, math.radians(5.0)]))
+    # the disturbances are env state: state_dict carries them to another env
+    other = UAVWorldEnv(batch_size=1, seed=0)
+    other.load_state_dict(env.state_dict())
+    torch.testing.assert_close(other.disturbance, env.disturbance)
     env.set_disturbance(0.0, 0.0, 0.0)
     assert not env.disturbed
 
@@ -242,7 +244,7 @@ def test_starts_and_targets_spread_over_the_world():
 def test_deployment_without_threats():
     env = UAVWorldEnv(batch_size=4, seed=0, num_threats=0)
     out = env.reset()
-    assert env.state["threat_centres"].shape == (4, 0, 2)
+    assert out["state", "threat_centres"].shape == (4, 0, 2)
     out["action"] = torch.tensor([[0.5, 0.0]]).expand(4, 2)
     nxt = env.step(out)["next"]
     assert torch.isfinite(nxt["observation"]).all()

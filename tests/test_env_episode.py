@@ -29,10 +29,10 @@ def _action(b, a_v=A_V, a_phi=0.0):
 
 
 def _run_until_done(env, max_steps=2000, a_v=A_V, a_phi=0.0):
-    env.reset()
+    out = env.reset()
     outs = []
     for _ in range(max_steps):
-        out = env.step(_action(env.num_worlds, a_v, a_phi))["next"]
+        out = env.step(out.update(_action(env.num_worlds, a_v, a_phi)))["next"]
         outs.append(out)
         if out["done"].any():
             break
@@ -171,17 +171,16 @@ def test_exactly_one_outcome_per_finished_episode_in_rollouts():
 
 def test_bookkeeping_path_length_and_flight_time():
     env = _env(start=(0.0, -150.0), target=(0.0, 150.0), b=2)
-    env.reset()
-    out = None
+    out = env.reset()
     for k in range(1, 41):
-        out = env.step(_action(2))["next"]
+        out = env.step(out.update(_action(2)))["next"]
         assert out["flight_time"][0].item() == pytest.approx(k * 0.1, rel=1e-6)
         assert out["path_length"][0].item() == pytest.approx(V * k * 0.1, rel=1e-5)
     # a turning flight: path length is still v * t (arc length), not the chord
     env = _env(start=(0.0, 0.0), target=(0.0, 150.0), heading=0.0)
-    env.reset()
+    out = env.reset()
     for _ in range(40):
-        out = env.step(_action(1, A_V, 0.5))["next"]
+        out = env.step(out.update(_action(1, A_V, 0.5)))["next"]
     assert out["path_length"].item() == pytest.approx(V * 4.0, rel=1e-5)
     chord = math.dist(out["position"][0].tolist(), (0.0, 0.0))
     assert chord < 0.9 * V * 4.0
@@ -207,43 +206,26 @@ def test_partial_reset_leaves_other_worlds_untouched(mask_shape):
     b = 6
     env = UAVWorldEnv(batch_size=b, seed=7, max_steps=500)
     td = _advance(env, 5)
-    before_state = env.state.clone()
-    before_out = td.clone()
+    before = td.clone()
     mask = torch.tensor([True, False, False, True, False, True])
     reset_mask = mask if mask_shape == "flat" else mask.unsqueeze(-1)
-
-    # the env's own reset output and state
-    own = env._reset(TensorDict({"_reset": reset_mask}, batch_size=[b]))
     keep = ~mask
-    for key in before_state.keys():
-        assert torch.equal(env.state[key][keep], before_state[key][keep]), key
-    for key in ("observation", "position", "velocity", "heading", "roll", "speed", "ranges",
-                "target", "outcome", "path_length", "flight_time"):
-        assert torch.equal(own[key][keep], before_out[key][keep]), key
-    for key in ("position", "target", "threat_centres", "threat_radii"):
-        assert not torch.equal(env.state[key][mask], before_state[key][mask]), key
-    assert bool((env.state["steps"][mask] == 0).all())
-    assert bool((env.state["steps"][keep] == 5).all())
 
-    # through the public API, carrying the previous outputs
+    # through the public API, carrying the previous outputs (the world state included)
+    out = env.reset(td.set("_reset", reset_mask))
+    for key in before.keys(True, True):
+        assert torch.equal(out[key][keep], before[key][keep]), key
+    for key in ("position", "target", "threat_centres", "threat_radii"):
+        assert not torch.equal(out["state", key][mask], before["state", key][mask]), key
+    assert bool((out["state", "steps"][mask] == 0).all())
+    assert bool((out["state", "steps"][keep] == 5).all())
+    assert not out["done"].any()
+
+    # the auto-reset path (only the mask reaches _reset) gives the same worlds
     env2 = UAVWorldEnv(batch_size=b, seed=7, max_steps=500)
     td2 = _advance(env2, 5)
-    td2.set("_reset", reset_mask)
-    out = env2.reset(td2)
-    for key in ("observation", "position", "ranges", "target", "path_length", "flight_time"):
-        assert torch.equal(out[key][keep], before_out[key][keep]), key
-        assert torch.equal(out[key][mask], own[key][mask]), key
-    assert not out["done"].any()
-    for key in before_state.keys():
-        assert torch.equal(env2.state[key], env.state[key]), key
-
-    # an empty-input partial reset keeps the env's state of untouched worlds (torchrl pads
-    # the untouched rows of keys absent from the input with zeros in the returned tensordict)
-    env3 = UAVWorldEnv(batch_size=b, seed=7, max_steps=500)
-    _advance(env3, 5)
-    env3.reset(TensorDict({"_reset": reset_mask}, batch_size=[b]))
-    for key in before_state.keys():
-        assert torch.equal(env3.state[key][keep], before_state[key][keep]), key
+    out2 = env2.reset(td2.set("_reset", reset_mask), select_reset_only=True)
+    assert (out2 == out).all()
 
     # stepping on: the untouched worlds continue exactly as without the reset
     env4 = UAVWorldEnv(batch_size=b, seed=7, max_steps=500)
@@ -252,9 +234,38 @@ def test_partial_reset_leaves_other_worlds_untouched(mask_shape):
     td4["action"] = act
     ref = env4.step(td4)["next"]
     out["action"] = act
-    got = env2.step(out)["next"]
+    got = env.step(out)["next"]
     for key in ("observation", "reward", "position", "ranges"):
         assert torch.equal(got[key][keep], ref[key][keep]), key
+
+
+def test_partial_reset_takes_the_next_deployments_of_the_pool():
+    """Resetting k worlds consumes exactly k pre-drawn deployments, in world order."""
+    b = 6
+    partial = UAVWorldEnv(batch_size=b, seed=3)
+    full = UAVWorldEnv(batch_size=b, seed=3)
+    td = partial.reset()
+    full.reset()
+    mask = torch.tensor([False, True, False, False, True, False])
+    got = partial.reset(td.set("_reset", mask))
+    expected = full.reset()  # deployments b .. 2b-1: the masked worlds took b and b + 1
+    for key in ("position", "target", "threat_centres", "threat_velocities", "threat_radii"):
+        assert torch.equal(got["state", key][mask], expected["state", key][:2]), key
+    # ... and the pool goes on from there: the next full reset starts at deployment b + 2
+    nxt = partial.reset()
+    assert torch.equal(nxt["state", "position"][: b - 2], expected["state", "position"][2:])
+
+
+def test_pool_refills_and_stays_reproducible():
+    """Many resets run through several refills of the ring pool, identically for one seed."""
+    def positions(env, n):
+        return torch.stack([env.reset()["state", "position"] for _ in range(n)])
+
+    a = UAVWorldEnv(batch_size=300, seed=11, num_threats=2)  # chunk 300, pool 1200 worlds
+    first = positions(a, 12)  # 3600 deployments: refills happen
+    b = UAVWorldEnv(batch_size=300, seed=11, num_threats=2)
+    assert torch.equal(positions(b, 12), first)
+    assert len({tuple(p) for p in first.reshape(-1, 2).tolist()}) == 3600  # never re-served
 
 
 def test_rollout_auto_reset_only_resets_done_worlds():
@@ -344,28 +355,30 @@ def test_seed_is_local_to_the_env():
     assert torch.equal(a, b)
 
 
-def test_runtime_state_round_trip_continues_bit_identically():
+def test_state_dict_round_trip_continues_bit_identically():
+    """The env's state_dict (generators, pool, disturbances) + the last tensordict resume a run."""
+    import copy
+
     import torch
-    from tensordict import TensorDict
 
     from uav_torchrl.envs import UAVWorldEnv
 
     kw = dict(batch_size=4, num_threats=6, sigma_xdot=3.0, sigma_psidot_deg=2.0)
     env = UAVWorldEnv(seed=3, **kw)
-    actions = torch.rand(12, 4, 2) * torch.tensor([1.0, 2.0]) - torch.tensor([0.0, 1.0])
+    actions = torch.rand(40, 4, 2) * torch.tensor([1.0, 2.0]) - torch.tensor([0.0, 1.0])
     td = env.reset()
     for a in actions[:6]:
         td = env.step_and_maybe_reset(td.set("action", a))[1]
-    saved = env.runtime_state()
+    saved = copy.deepcopy(env.state_dict())
+    saved_td = td.clone()
     rest = []
     for a in actions[6:]:
         out, td = env.step_and_maybe_reset(td.set("action", a))
         rest.append(out["next"].clone())
+    assert any(r["done"].any() for r in rest)  # the comparison crosses auto-resets
     other = UAVWorldEnv(seed=99, **kw)
-    other.reset()
-    other.load_runtime_state(saved)
-    td2 = TensorDict({}, [4])  # the env reads only the action: its state is restored
+    other.load_state_dict(saved)
+    td2 = saved_td
     for a, expected in zip(actions[6:], rest):
         out, td2 = other.step_and_maybe_reset(td2.set("action", a))
-        assert torch.equal(out["next", "observation"], expected["observation"])
-        assert torch.equal(out["next", "reward"], expected["reward"])
+        assert (out["next"] == expected).all()

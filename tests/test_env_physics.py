@@ -61,7 +61,7 @@ def _fly(env: UAVWorldEnv, a_v: float, a_phi: float, steps: int) -> list[TensorD
     """Reset, then hold one action for ``steps`` steps; return [reset_out, next_1, ...]."""
     outs = [env.reset()]
     for _ in range(steps):
-        outs.append(env.step(_act(env, a_v, a_phi))["next"])
+        outs.append(env.step(outs[-1].update(_act(env, a_v, a_phi)))["next"])
     return outs
 
 
@@ -279,10 +279,13 @@ def test_zero_sigma_means_no_randomness_in_step():
     runs = []
     for seed in (0, 1):
         env = _open_env(start=(0.0, 0.0), target=(0.0, 180.0), heading=0.3, batch_size=3, seed=seed)
-        env.reset()
-        state = env.rng.get_state().clone()
-        outs = [env.step(_act(env, 0.3, -0.4))["next"] for _ in range(20)]
-        assert torch.equal(env.rng.get_state(), state), "a step drew random numbers with sigma=0"
+        td = env.reset()
+        state = env.deploy_rng.get_state().clone()
+        outs = []
+        for _ in range(20):
+            td = env.step(td.update(_act(env, 0.3, -0.4)))["next"]
+            outs.append(td)
+        assert torch.equal(env.deploy_rng.get_state(), state), "a step drew from the deployment stream"
         runs.append(torch.stack([o["observation"] for o in outs]))
     assert torch.equal(runs[0], runs[1])
 
@@ -330,21 +333,21 @@ def test_threats_reflect_at_border_in_env():
                     velocities=[(6.0, 0.0), (0.0, -4.0), (0.0, 0.0)])
     outs = _fly(env, 0.7, 0.0, 40)  # 4 s
     assert outs[-1]["outcome"].item() == 0
-    c = env.state["threat_centres"][0].to(F64)
-    v = env.state["threat_velocities"][0].to(F64)
+    c = outs[-1]["state", "threat_centres"][0].to(F64)
+    v = outs[-1]["state", "threat_velocities"][0].to(F64)
     # 140 + 24 = 164 -> mirrored to 136; -190 - 16 = -206 -> mirrored to -194
     torch.testing.assert_close(c, torch.tensor([[136.0, 0.0], [50.0, -194.0], [0.0, 50.0]], dtype=F64),
                                rtol=0, atol=1e-3)
     torch.testing.assert_close(v, torch.tensor([[-6.0, 0.0], [0.0, 4.0], [0.0, 0.0]], dtype=F64))
-    torch.testing.assert_close(env.state["threat_radii"][0], torch.tensor([10.0, 5.0, 8.0]))
+    torch.testing.assert_close(outs[-1]["state", "threat_radii"][0], torch.tensor([10.0, 5.0, 8.0]))
 
 
 @pytest.mark.parametrize("fraction", [0.2, 0.5])
 def test_moving_fraction_and_threat_speeds(fraction):
     b = 256
     env = UAVWorldEnv(batch_size=b, seed=2, moving_fraction=fraction, threat_speed_range=(1.0, 6.0))
-    env.reset()
-    speed0 = torch.linalg.vector_norm(env.state["threat_velocities"], dim=-1)  # [b, 24]
+    td = env.reset()
+    speed0 = torch.linalg.vector_norm(td["state", "threat_velocities"], dim=-1)  # [b, 24]
     moving = speed0 > 0
     n = moving.numel()
     assert moving.float().mean().item() == pytest.approx(fraction,
@@ -353,26 +356,25 @@ def test_moving_fraction_and_threat_speeds(fraction):
     # speeds are spread over the range (uniform): mean ~ 3.5
     assert speed0[moving].mean().item() == pytest.approx(3.5, abs=0.1)
     # reflections keep speeds in range while the threats move
-    c_prev = env.state["threat_centres"].clone()
-    action = TensorDict({"action": torch.tensor([[0.5, 0.0]]).expand(b, 2)}, batch_size=[b])
+    c_prev = td["state", "threat_centres"].clone()
     for _ in range(5):
-        env.step(action)
-    speed = torch.linalg.vector_norm(env.state["threat_velocities"], dim=-1)
+        td = env.step(td.set("action", torch.tensor([[0.5, 0.0]]).expand(b, 2)))["next"]
+    state = td["state"]
+    speed = torch.linalg.vector_norm(state["threat_velocities"], dim=-1)
     # auto-reset does not happen in plain step(): same threats, same speeds
     torch.testing.assert_close(speed, speed0)
     static = ~moving
-    assert torch.equal(env.state["threat_centres"][static], c_prev[static])
-    assert not torch.equal(env.state["threat_centres"][moving], c_prev[moving])
+    assert torch.equal(state["threat_centres"][static], c_prev[static])
+    assert not torch.equal(state["threat_centres"][moving], c_prev[moving])
     lo = env.params["bounds"][0::2]
     hi = env.params["bounds"][1::2]
-    assert bool(((env.state["threat_centres"] >= lo) & (env.state["threat_centres"] <= hi)).all())
+    assert bool(((state["threat_centres"] >= lo) & (state["threat_centres"] <= hi)).all())
 
 
 def test_moving_fraction_extremes():
     for fraction, expect in ((0.0, False), (1.0, True)):
         env = UAVWorldEnv(batch_size=16, seed=0, moving_fraction=fraction)
-        env.reset()
-        speed = torch.linalg.vector_norm(env.state["threat_velocities"], dim=-1)
+        speed = torch.linalg.vector_norm(env.reset()["state", "threat_velocities"], dim=-1)
         assert bool((speed > 0).all()) is expect
         assert bool((speed > 0).any()) is expect
 
@@ -390,7 +392,7 @@ def test_min_speed_floors_the_flight_speed_but_defaults_to_the_paper():
         td = env.reset()
         for _ in range(80):
             td = env.step_and_maybe_reset(td.set("action", torch.tensor([[1.0, 0.0]] * 2)))[1]
-        assert env.state["speed"] == pytest.approx(torch.full((2,), expected), abs=1e-3)
+        assert td["state", "speed"] == pytest.approx(torch.full((2,), expected), abs=1e-3)
 
 
 def test_min_speed_is_validated():

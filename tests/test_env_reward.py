@@ -21,10 +21,10 @@ def _env(threats=(), radii=(), start=(0.0, 0.0), target=(0.0, 150.0), heading=No
     return UAVWorldEnv(batch_size=b, seed=0, scenario=scenario, **kw)
 
 
-def _step(env, a_v, a_phi):
+def _step(env, td, a_v, a_phi):
     b = env.num_worlds
     action = torch.tensor([a_v, a_phi], dtype=torch.float32).expand(b, 2).clone()
-    return env.step(TensorDict({"action": action}, batch_size=[b]))["next"]
+    return env.step(td.set("action", action))["next"]
 
 
 def _hand_reward(prev, out, env, world=0) -> tuple[float, list[float]]:
@@ -123,7 +123,7 @@ def test_env_reward_matches_hand_computation(case):
     env = _env(**kw)
     prev = env.reset()
     for k, (a_v, a_phi) in enumerate([(0.2, 0.0), (0.5, 0.3), (0.0, -0.6), (0.9, 1.0)]):
-        out = _step(env, a_v, a_phi)
+        out = _step(env, prev, a_v, a_phi)
         assert out["outcome"].item() == Outcome.RUNNING
         expected, terms = _hand_reward(prev, out, env)
         assert out["reward"].item() == pytest.approx(expected, rel=1e-5, abs=1e-5)
@@ -137,16 +137,17 @@ def test_env_reward_matches_hand_computation(case):
 
 
 def test_world_step_returns_terms_consistent_with_reward():
+    from uav_torchrl.envs.transition import Outputs, outputs
     from uav_torchrl.envs.world_step import world_step
 
     env = _env(threats=[(1.0, 30.0)], radii=[5.0], heading=math.pi / 2, b=2)
     prev = env.reset()
     z = torch.zeros(2)
     state, ranges, reward, terms = world_step(
-        env.state, torch.tensor([0.2, 0.6]), torch.tensor([0.0, 0.5]), torch.zeros(2, 2), z,
+        prev["state"], torch.tensor([0.2, 0.6]), torch.tensor([0.0, 0.5]), torch.zeros(2, 2), z,
         env.params, dt=0.1, substeps=4, fixed_speed=False, sense_border=True)
     torch.testing.assert_close(reward, shaped_reward(terms, env.params["reward_weights"]))
-    out = env._output(state, ranges)
+    out = outputs(state, ranges, env.params, dt=0.1, opt=Outputs())
     for w in range(2):
         _, hand = _hand_reward(prev, out, env, world=w)
         torch.testing.assert_close(terms[w].to(F64), torch.tensor(hand, dtype=F64), rtol=1e-5,
@@ -157,7 +158,7 @@ def test_custom_weights_are_used():
     w = (1.0, 0.0, 0.0, 0.0)  # reward = r_A = distance gained
     env = _env(heading=math.pi / 2, reward_weights=w, initial_speed=18.0)
     prev = env.reset()
-    out = _step(env, 0.6, 0.0)
+    out = _step(env, prev, 0.6, 0.0)
     gained = math.dist(prev["position"][0].tolist(), (0, 150)) - math.dist(out["position"][0].tolist(),
                                                                            (0, 150))
     assert out["reward"].item() == pytest.approx(gained, rel=1e-4)
@@ -169,7 +170,7 @@ def test_custom_weights_are_used():
 def test_hit_reward(value):
     env = _env(start=(0.0, 0.0), target=(0.0, 11.5), heading=math.pi / 2, reward_hit=value)
     prev = env.reset()
-    out = _step(env, 0.0, 0.0)
+    out = _step(env, prev, 0.0, 0.0)
     assert out["outcome"].item() == Outcome.HIT
     shaped, _ = _hand_reward(prev, out, env)
     assert out["reward"].item() == pytest.approx(shaped + value, rel=1e-5)
@@ -180,7 +181,7 @@ def test_crash_reward(value):
     env = _env(threats=[(0.0, 12.0)], radii=[10.0], start=(0.0, 0.0), target=(0.0, 150.0),
                heading=math.pi / 2, reward_crash=value)
     prev = env.reset()
-    out = _step(env, 0.0, 0.0)  # 20 m/s -> ~2.5 m: inside the threat
+    out = _step(env, prev, 0.0, 0.0)  # 20 m/s -> ~2.5 m: inside the threat
     assert out["outcome"].item() == Outcome.CRASH
     shaped, _ = _hand_reward(prev, out, env)
     assert out["reward"].item() == pytest.approx(shaped + value, rel=1e-5)
@@ -191,7 +192,7 @@ def test_lost_reward(value):
     env = _env(heading=math.pi / 2, max_steps=3, reward_lost=value)
     prev = env.reset()
     for k in range(3):
-        out = _step(env, 0.5, 0.0)
+        out = _step(env, prev, 0.5, 0.0)
         shaped, _ = _hand_reward(prev, out, env)
         terminal = value if k == 2 else 0.0
         assert out["reward"].item() == pytest.approx(shaped + terminal, rel=1e-5, abs=1e-6)

@@ -76,8 +76,8 @@ def test_kwargs_reach_config_and_batch_size_refused() -> None:
     inner = env.unwrapped
     assert isinstance(inner, UAVWorldGymEnv)
     assert inner.config.num_threats == 5 and inner.torchrl_env.num_threats == 5
-    env.reset(seed=0)
-    assert inner.torchrl_env.state["threat_radii"].shape == (1, 5)
+    _, info = env.reset(seed=0)
+    assert inner.state["threat_radii"].shape == (1, 5)
     # the world's own max_steps truncates (outcome LOST), exactly once
     for t in range(7):
         _, _, terminated, truncated, info = env.step(np.array([1.0, 0.0], np.float32))

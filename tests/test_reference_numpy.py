@@ -117,11 +117,11 @@ def test_env_step_matches_reference_float32() -> None:
     mismatched, outcomes = 0, set()
     for _ in range(10):
         action = rng.uniform([0, -1], [1, 1], (n, 2)).astype(np.float32)
-        worlds = worlds_from_state(env.state)
+        worlds = worlds_from_state(td["state"])
         td["action"] = torch.as_tensor(action)
         td = env.step(td)
         nxt = td["next"]
-        got = worlds_from_state(env.state)
+        got = worlds_from_state(nxt["state"])
         for i, world in enumerate(worlds):
             ref, ref_ranges, ref_reward = reference_step(world, action[i], np.zeros(2), 0.0,
                                                          config)
@@ -148,7 +148,7 @@ def test_reset_sensing_and_observation_match_reference() -> None:
     env = UAVWorldEnv(batch_size=8, seed=3)
     td = env.reset()
     for i in range(8):
-        world = world_from_state(env.state, i)
+        world = world_from_state(td["state"], i)
         ref_ranges = reference_sense(world, env.config)
         np.testing.assert_allclose(td["ranges"][i].numpy(), ref_ranges, rtol=1e-4, atol=1e-3)
         np.testing.assert_allclose(td["observation"][i].numpy(),

@@ -36,33 +36,33 @@ def _env(threat_ahead: bool) -> UAVWorldEnv:
 
 def test_frame_shape_dtype_and_size() -> None:
     env = UAVWorldEnv(batch_size=2, seed=0)
-    env.reset()
-    frame = env.render(1)
+    td = env.reset()
+    frame = env.render(td, 1)
     assert frame.shape == (600, 450, 3) and frame.dtype == np.uint8
-    small = env.render(0, size=(200, 160))
+    small = env.render(td, 0, size=(200, 160))
     assert small.shape == (200, 160, 3)
 
 
 def test_red_beams_iff_something_in_range() -> None:
     env = _env(threat_ahead=True)
-    env.reset()
-    assert (env._last_ranges < env.config.sensor_range).any()
-    hit = env.render(0, show_info=False)
+    td = env.reset()
+    assert (td["ranges"] < env.config.sensor_range).any()
+    hit = env.render(td, 0, show_info=False)
     assert _red_pixels(hit) > 50
 
     env = _env(threat_ahead=False)
-    env.reset()
-    assert (env._last_ranges == env.config.sensor_range).all()
-    clear = env.render(0, show_info=False)
+    td = env.reset()
+    assert (td["ranges"] == env.config.sensor_range).all()
+    clear = env.render(td, 0, show_info=False)
     assert _red_pixels(clear) == 0
     assert _blue_beam_pixels(clear) > 50
 
 
 def test_render_frame_accepts_numpy_world_and_checks_ranges() -> None:
     env = _env(threat_ahead=True)
-    env.reset()
-    world = {k: v[0].numpy() for k, v in env.state.items()}
-    frame = render_frame(world, env._last_ranges[0].numpy(), env.config, size=(120, 90),
+    td = env.reset()
+    world = {k: v[0].numpy() for k, v in td["state"].items()}
+    frame = render_frame(world, td["ranges"][0].numpy(), env.config, size=(120, 90),
                          trail=np.zeros((3, 2)))
     assert frame.shape == (120, 90, 3)
     with pytest.raises(ValueError):
@@ -74,12 +74,12 @@ def test_trajectory_png(tmp_path) -> None:
     rollout, _ = fly_episode(env, None, index=1, max_steps=25)
     assert rollout.batch_size == torch.Size([len(rollout)]) and len(rollout) <= 25
     path = tmp_path / "sub" / "trajectory.png"
-    fig = plot_trajectory(rollout, env.config, threats=env, index=1, path=path)
+    fig = plot_trajectory(rollout, env.config, threats=rollout[-1]["next", "state"], path=path)
     assert path.exists() and Image.open(path).size[0] > 100
     assert fig.axes  # main axes + colour bar
     # explicit threat arrays, and a batched [B, T] env.rollout
     td = env.rollout(10, break_when_any_done=False)
-    st = env.state[0]
+    st = td[0, -1]["next", "state"]
     fig = plot_trajectory(td, env.config, threats=(st["threat_centres"], st["threat_radii"]),
                           arrows=False)
     assert len(fig.axes) == 2

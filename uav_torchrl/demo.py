@@ -102,15 +102,13 @@ def main(argv: list[str] | None = None) -> dict:
     policy = heuristic_policy(env) if args.policy == "heuristic" else random_policy(env)
     rollout, frames = fly_episode(env, policy, max_steps=args.max_steps,
                                   render=not args.no_gif, frame_every=args.frame_every)
-    # the start frame: redeploy the same world (same seed) and render it
-    start_env = UAVWorldEnv(batch_size=1, seed=args.seed)
-    start_env.reset()
+    # the start frame: the rollout's first tensordict holds the deployed world
     from PIL import Image
 
     frame_path = os.path.join(args.out, "frame.png")
-    Image.fromarray(start_env.render(0)).save(frame_path)
+    Image.fromarray(env.render(rollout[:1], 0)).save(frame_path)
     traj_path = os.path.join(args.out, "trajectory.png")
-    plot_trajectory(rollout, env.config, threats=env, path=traj_path,
+    plot_trajectory(rollout, env.config, threats=rollout[-1]["next", "state"], path=traj_path,
                     title=f"{args.policy} controller, seed {args.seed}")
     paths = [frame_path, traj_path]
     if not args.no_gif:

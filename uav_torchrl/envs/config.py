@@ -39,7 +39,8 @@ class UAVWorldConfig:
         heading rate. ``min_speed``: floor (m/s) on the flight speed itself (a stall speed;
         0 = the paper's eq. (2), which lets the UAV slow down to a standstill). ``dt``: control period (s), ``substeps``: integration sub-steps per period.
         ``sigma_xdot``, ``sigma_ydot`` (m/s) and ``sigma_psidot_deg`` (deg/s): disturbances of
-        eq. (1), drawn once per control period (zero-order hold).
+        eq. (1), drawn once per control period (zero-order hold); the env starts with these and
+        ``UAVWorldEnv.set_disturbance`` changes them (the config is never modified).
         ``discrete_actions``: DQN mode, action in {0, 1, 2} -> a_phi in {-1, 0, 1} at the
         constant speed ``discrete_speed`` (m/s).
     Sensor (Section 2.2.1)
@@ -50,9 +51,16 @@ class UAVWorldConfig:
         heading define D_f, the distance of the threat ahead. ``reward_hit``, ``reward_crash``,
         ``reward_lost``: terminal rewards added on the final step. ``target_radius`` (m): hit
         when the UAV is this close to the target. ``max_steps``: T, truncation ("lost").
-    Input checks
+    Optional output entries (all off by default)
+        ``output_threats``: ``threat_centres`` [M, 2] m, ``threat_velocities`` [M, 2] m/s and
+        ``threat_radii`` [M] m. ``output_front_distance``: ``front_distance`` [1] m, D_f of
+        eq. (7). ``output_reward_terms``: ``reward_terms`` [4] = r_A..r_D of eqs. (4)-(7)
+        (zeros after a reset).
+    Execution
         ``check_actions``: raise on NaN/inf actions. This is the only host synchronisation on
-        the step path; turn it off for benchmarks or compiled steps.
+        the step path; the training pipeline turns it off. ``compile_step``: run the step and the
+        reset through ``torch.compile`` where a compiler works (else eager, with a logged
+        warning); the environment variable ``UAV_TORCHRL_COMPILE=0`` forces eager everywhere.
     """
 
     x_range: tuple[float, float] = (-150.0, 150.0)
@@ -97,7 +105,12 @@ class UAVWorldConfig:
     target_radius: float = 10.0
     max_steps: int = 1000
 
+    output_threats: bool = False
+    output_front_distance: bool = False
+    output_reward_terms: bool = False
+
     check_actions: bool = True
+    compile_step: bool = True
 
     def __post_init__(self) -> None:
         for name in ("x_range", "y_range", "threat_radius_range", "threat_speed_range",

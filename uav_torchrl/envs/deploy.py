@@ -7,6 +7,7 @@ sampling uses a fixed number of candidates per world (no data-dependent loop, no
 from __future__ import annotations
 
 import math
+from typing import Sequence
 
 import torch
 from tensordict import TensorDict
@@ -14,7 +15,7 @@ from tensordict import TensorDict
 from uav_torchrl.envs.config import Scenario, UAVWorldConfig
 from uav_torchrl.envs.dynamics import wrap_angle
 
-__all__ = ["deploy_random", "deploy_scenario", "STATE_KEYS"]
+__all__ = ["deploy_random", "deploy_scenario", "deploy_from_seeds", "stack_scenarios", "STATE_KEYS"]
 
 #: Keys of the per-world state TensorDict (all shapes after the batch dim ``[B]``).
 STATE_KEYS = (
@@ -151,3 +152,33 @@ def deploy_scenario(n: int, scenario: Scenario, config: UAVWorldConfig, device,
         velocities.expand(n, m, 2).clone(),
         radii.expand(n, m).clone(),
     )
+
+
+def deploy_from_seeds(seeds: Sequence[int] | torch.Tensor, config: UAVWorldConfig,
+                      device="cpu", dtype=torch.float32) -> TensorDict:
+    """One random world per seed, as a state ``[N]`` for ``UAVWorldEnv(scenarios=...)``.
+
+    World ``i`` is ``deploy_random(1, config, torch.Generator().manual_seed(seeds[i]))``: it
+    depends on its own seed and the config only, not on ``N`` nor on the other seeds, so an
+    evaluation set (e.g. seeds ``range(1000)``) is the same worlds whatever the batch size it
+    is flown with, and any sub-range of it is the same worlds too.
+    """
+    seeds = [int(s) for s in (seeds.tolist() if isinstance(seeds, torch.Tensor) else seeds)]
+    if not seeds:
+        raise ValueError("deploy_from_seeds: expected at least one seed")
+    worlds = [deploy_random(1, config, torch.Generator(device=device).manual_seed(s), device, dtype)
+              for s in seeds]
+    return torch.cat(worlds, 0)
+
+
+def stack_scenarios(scenarios: Sequence[Scenario], config: UAVWorldConfig, device="cpu",
+                    dtype=torch.float32) -> TensorDict:
+    """World state ``[N]`` of ``N`` fixed :class:`Scenario` s (all with the same threat count)."""
+    scenarios = list(scenarios)
+    if not scenarios:
+        raise ValueError("stack_scenarios: expected at least one Scenario")
+    counts = [len(s.threat_radii) for s in scenarios]
+    if len(set(counts)) != 1:
+        raise ValueError(f"stack_scenarios: every Scenario needs the same number of threats "
+                         f"to share a batch, got threat counts {counts}")
+    return torch.cat([deploy_scenario(1, s, config, device, dtype) for s in scenarios], 0)

@@ -118,9 +118,14 @@ class UAVWorldGymEnv(gymnasium.Env):
         """``uint8 [H, W, 3]`` frame of the world (render_mode "rgb_array"); None otherwise."""
         if self.render_mode != "rgb_array":
             return None
-        if self.torchrl_env.state is None:
+        if self._td is None:
             raise RuntimeError("UAVWorldGymEnv.render() called before reset()")
-        return self.torchrl_env.render(0)
+        return self.torchrl_env.render(self._td, 0)
+
+    @property
+    def state(self):
+        """The world's state (TensorDict ``[1]``, see ``UAVWorldEnv``); None before reset."""
+        return None if self._td is None else self._td["state"]
 
     def close(self) -> None:
         self._td = None

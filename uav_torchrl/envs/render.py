@@ -3,7 +3,7 @@
 Everything draws with Matplotlib's object API on an Agg canvas (``Figure`` +
 ``FigureCanvasAgg``): no pyplot, no global backend switch, safe in headless processes.
 
-* :func:`render_frame` -- one RGB frame of one world (what ``UAVWorldEnv.render(i)`` returns).
+* :func:`render_frame` -- one RGB frame of one world (what ``UAVWorldEnv.render(td, i)`` returns).
 * :func:`plot_trajectory` -- a whole episode drawn over the world, coloured by speed.
 * :func:`fly_episode` / :func:`save_episode_gif` / :func:`write_gif` -- fly one episode with a
   policy and write an animated GIF (Pillow).
@@ -142,11 +142,11 @@ def render_frame(
     """Draw one world like the paper's Figure 6 and return the RGB image.
 
     Args:
-        state: one world's state, unbatched (``env.state[i]``: a TensorDict, or any mapping of
+        state: one world's state, unbatched (``td["state"][i]``: a TensorDict, or any mapping of
             tensors / arrays with the :data:`~uav_torchrl.envs.deploy.STATE_KEYS` keys; only
             ``position``, ``heading``, ``target``, ``threat_centres``, ``threat_radii`` are
             required, ``threat_velocities``, ``speed``, ``steps``, ``outcome`` are used if present).
-        ranges: ``[R]`` LiDAR ranges (m) of that world (``env._last_ranges[i]``).
+        ranges: ``[R]`` LiDAR ranges (m) of that world (``td["ranges"][i]``).
         config: the world's :class:`UAVWorldConfig`.
         size: image ``(height, width)`` in pixels (default 600 x 450: the 300 m x 400 m world
             is portrait).
@@ -242,9 +242,9 @@ def _episode_arrays(rollout: Any, index: int | None) -> dict[str, np.ndarray]:
 def _threat_arrays(threats: Any, index: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     if threats is None:
         return np.zeros((0, 2)), np.zeros(0), None
-    state = getattr(threats, "state", None)  # an env: read its current (final) state
-    if state is not None and hasattr(threats, "config"):
-        threats = state[index]
+    if hasattr(threats, "observation_spec"):
+        raise TypeError("plot_trajectory(threats=env): the worlds live in the tensordicts now; "
+                        "pass the final state, e.g. threats=rollout[-1]['next', 'state']")
     if isinstance(threats, (tuple, list)):
         centres, radii = threats[0], threats[1]
         vel = threats[2] if len(threats) > 2 else None
@@ -285,8 +285,7 @@ def plot_trajectory(
             ``(centres [M, 2], radii [M])`` or ``(centres, radii, velocities [M, 2])`` arrays
             (m, m, m/s); or a mapping / TensorDict with ``threat_centres``, ``threat_radii``
             (and optionally ``threat_velocities``), unbatched or batched (world ``index``);
-            or a :class:`~uav_torchrl.envs.UAVWorldEnv`, whose current ``env.state[index]`` is
-            read (right after the rollout, before any reset, that is the final state).
+            such as the final world state ``rollout[-1]["next", "state"]``.
             None draws no threats.
         ax: existing Matplotlib axes to draw into (no colour bar figure is made then; the
             colour bar is attached to ``ax.figure``).
@@ -375,20 +374,22 @@ def fly_episode(
     render: bool = False,
     frame_every: int = 1,
     size: tuple[int, int] = (600, 450),
-    reset: bool = True,
+    reset: Any = True,
 ):
     """Fly one episode in world ``index`` of a (batched) ``UAVWorldEnv``.
 
     Args:
         env: a :class:`~uav_torchrl.envs.UAVWorldEnv` (``B`` worlds; all are stepped, only world
-            ``index`` is followed; no auto-reset, so ``env.state`` holds the final world after).
+            ``index`` is followed; no auto-reset: ``rollout[-1]["next", "state"]`` is the final
+            world).
         policy: ``TensorDictModule`` or callable ``td -> td`` writing ``"action"`` for the whole
             batch; None: uniform random actions from ``env.action_spec``. Run under
             ``torch.no_grad()``; the exploration type is the caller's business.
         max_steps: stop after this many steps (default ``config.max_steps``).
         render: also return frames of world ``index`` (start frame + every ``frame_every``-th
             step + the final frame), each ``uint8 [H, W, 3]`` of ``size``.
-        reset: reset the env first (False: continue from the current state).
+        reset: reset the env first; or a tensordict (from ``reset()`` / ``step()["next"]``) to
+            continue from.
 
     Returns:
         ``(rollout, frames)``: ``rollout`` a TensorDict ``[T]`` of world ``index`` with the
@@ -403,18 +404,24 @@ def fly_episode(
     trail: list[np.ndarray] = []
     steps = []
     with torch.no_grad():
-        td = env.reset() if reset else env._output(env.state, env._last_ranges)
-        trail.append(_np(env.state["position"][index]).astype(np.float64))
+        if reset is True:
+            td = env.reset()
+        elif reset is False:
+            raise TypeError("fly_episode(reset=False): pass the tensordict to continue from "
+                            "as reset=td (the worlds live in the tensordict)")
+        else:
+            td = reset
+        trail.append(_np(td["position"][index]).astype(np.float64))
         if render:
-            frames.append(env.render(index, size=size))
+            frames.append(env.render(td, index, size=size))
         for t in range(max_steps):
             td = policy(td)
             td = env.step(td)
             steps.append(td[index].clone())
-            trail.append(_np(env.state["position"][index]).astype(np.float64))
+            trail.append(_np(td["next", "position"][index]).astype(np.float64))
             done = bool(td["next", "done"][index].any())
             if render and (done or t == max_steps - 1 or (t + 1) % max(1, frame_every) == 0):
-                frames.append(env.render(index, size=size, trail=np.stack(trail)))
+                frames.append(env.render(td["next"], index, size=size, trail=np.stack(trail)))
             if done:
                 break
             td = step_mdp(td)

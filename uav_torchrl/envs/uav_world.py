@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import functools
+import logging
 import math
-from typing import Any, Mapping
+import os
+import shutil
+import warnings
+from typing import Any, Callable, Mapping, Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -11,10 +16,17 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from uav_torchrl.envs.config import Scenario, UAVWorldConfig
-from uav_torchrl.envs.deploy import deploy_random, deploy_scenario
-from uav_torchrl.envs.world_step import Outcome, observe, sense, world_step
+from uav_torchrl.envs.deploy import STATE_KEYS, deploy_random, stack_scenarios
+from uav_torchrl.envs.transition import Outputs, outputs, reset_worlds, step_worlds
+from uav_torchrl.envs.world_step import Outcome, sense
 
-__all__ = ["UAVWorldEnv"]
+__all__ = ["UAVWorldEnv", "compiler_available"]
+
+log = logging.getLogger(__name__)
+
+#: The pool of random deployments holds ``_POOL_CHUNKS`` chunks of ``max(B, _MIN_CHUNK)``.
+_POOL_CHUNKS = 4
+_MIN_CHUNK = 256
 
 
 class UAVWorldEnv(EnvBase):
@@ -24,9 +36,13 @@ class UAVWorldEnv(EnvBase):
         config: a :class:`UAVWorldConfig` or a mapping of its fields (default: the paper's).
         batch_size: number of worlds ``B >= 1`` (int or ``[B]``).
         device: torch device of all tensors.
-        seed: seed of the env's own ``torch.Generator`` (random if None).
-        scenario: a fixed :class:`Scenario` (or a mapping of its fields) replayed at every
-            reset instead of random deployment.
+        seed: seed of the env's generators (random if None), see *Randomness*.
+        scenario: a fixed :class:`Scenario` (or a mapping of its fields) replayed in every
+            world at every reset instead of random deployment.
+        scenarios: ``B`` fixed per-world scenarios: world ``i`` restarts from the ``i``-th at
+            every reset. A world state TensorDict ``[B]`` (from
+            :func:`~uav_torchrl.envs.deploy.deploy_from_seeds`, e.g. the same 1000 evaluation
+            worlds for every agent) or a sequence of ``B`` :class:`Scenario` s.
         **overrides: config fields overriding ``config`` (e.g. ``num_threats=0``).
 
     Action (``"action"``): ``[B, 2]`` = (a_v in [0, 1], a_phi in [-1, 1]); finite values
@@ -38,13 +54,35 @@ class UAVWorldEnv(EnvBase):
     ``speed`` [1] m/s, ``ranges`` [30] m, ``target`` [2] m, ``outcome`` [1]
     (:class:`Outcome`), ``path_length`` [1] m and ``flight_time`` [1] s since reset; after a
     step ``reward`` [1], ``terminated`` (hit or crash), ``truncated`` (lost) and ``done``.
+    Opt-in (config switches): ``threat_centres``/``threat_velocities``/``threat_radii``,
+    ``front_distance`` [1] (D_f), ``reward_terms`` [4] (r_A..r_D).
 
-    State of the worlds (UAVs, targets, threats) is kept on the env in :attr:`state`; physics
-    and reward constants in :attr:`params`.
+    State: the whole world state (UAV, target, threats, counters) travels in the tensordict
+    under ``"state"`` (keys :data:`~uav_torchrl.envs.deploy.STATE_KEYS`, declared in the
+    observation spec), as in TorchRL's ``PendulumEnv``: ``_step`` reads it from its input and is
+    one call of the pure :func:`~uav_torchrl.envs.transition.step_worlds`; nothing on the env
+    changes while stepping except its noise generator. ``env.reset(td, set_state=True)``
+    restarts every world from ``td["state"]``.
+
+    Randomness: two ``torch.Generator`` s seeded from ``seed``: ``deploy_rng`` draws
+    deployments, ``noise_rng`` the disturbances (one ``[B, 3]`` normal draw per step, also when
+    the disturbances are 0), so the worlds deployed do not depend on the disturbances. Random
+    deployments are drawn in chunks of ``C = max(B, 256)`` into a ring pool of ``4 C`` worlds
+    (with their LiDAR ranges) when the env is seeded and refilled in whole chunks off the
+    step path; the ``k``-th world reset since seeding gets the ``k``-th deployment drawn. Same
+    seed, B and actions: same worlds, bit for bit. The pool, its cursor and both generator
+    states are in ``env.state_dict()`` (extra state), with the disturbances (buffer
+    ``disturbance``): a checkpoint of the env is its ``state_dict()`` plus the last tensordict.
+
+    Execution: with ``config.compile_step`` (default) the step and the reset functions run through
+    ``torch.compile`` when a compiler is available (:func:`compiler_available`), else eagerly
+    with a logged warning. ``check_actions`` (default True) raises on NaN/inf actions at the
+    cost of one host synchronisation per step.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
     batch_locked = True
+    _supports_set_state = True
 
     def __init__(
         self,
@@ -54,21 +92,39 @@ class UAVWorldEnv(EnvBase):
         device: torch.device | str | None = None,
         seed: int | None = None,
         scenario: Scenario | Mapping[str, Any] | None = None,
+        scenarios: TensorDictBase | Sequence[Scenario] | None = None,
         **overrides: Any,
     ) -> None:
         self.config = UAVWorldConfig.from_overrides(config, **overrides)
         b = _batch_size(batch_size)
         super().__init__(device=torch.device(device) if device is not None else torch.device("cpu"),
                          batch_size=torch.Size([b]))
+        if scenario is not None and scenarios is not None:
+            raise ValueError("UAVWorldEnv: pass either scenario= (one layout for every world) or "
+                             "scenarios= (one per world), not both")
         if scenario is not None and not isinstance(scenario, Scenario):
             scenario = Scenario(**dict(scenario))
         if scenario is not None:
             scenario.validate(self.config)
+            scenarios = [scenario] * b
         self.scenario = scenario
         self.params = self._make_params()
+        self._param_tensors = dict(self.params.items())
+        self._fixed = self._fixed_worlds(scenarios) if scenarios is not None else None
         self._make_specs()
-        self.state: TensorDict | None = None
-        self._last_ranges: torch.Tensor | None = None
+        c = self.config
+        self.register_buffer("disturbance", torch.zeros(3, device=self.device))
+        self.set_disturbance(c.sigma_xdot, c.sigma_ydot, c.sigma_psidot_deg)
+        opt = Outputs(c.output_threats, c.output_front_distance, c.output_reward_terms)
+        compile_ok = c.compile_step and compiler_available(self.device, warn=True)
+        self._step_fn = _MaybeCompiled(functools.partial(
+            step_worlds, dt=c.dt, substeps=c.substeps, discrete=c.discrete_actions,
+            sense_border=c.sense_border, opt=opt), compile_ok, "step")
+        self._reset_fn = _MaybeCompiled(functools.partial(
+            reset_worlds, dt=c.dt, opt=opt, by_world=self._fixed is not None), compile_ok, "reset")
+        self._outputs = functools.partial(outputs, dt=c.dt, opt=opt)
+        self.deploy_rng = torch.Generator(device=self.device)
+        self.noise_rng = torch.Generator(device=self.device)
         if seed is None:
             seed = int(torch.empty((), dtype=torch.int64).random_().item())
         self.set_seed(seed)
@@ -80,8 +136,14 @@ class UAVWorldEnv(EnvBase):
 
     @property
     def num_threats(self) -> int:
-        return (len(self.scenario.threat_radii) if self.scenario is not None
-                else self.config.threat_count)
+        if self._fixed is not None:
+            return self._fixed["threat_radii"].shape[-1]
+        return self.config.threat_count
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the step and reset run compiled (False after a fall-back to eager)."""
+        return self._step_fn.compiled and self._reset_fn.compiled
 
     def _make_params(self) -> TensorDict:
         c = self.config
@@ -100,8 +162,6 @@ class UAVWorldEnv(EnvBase):
                 "roll_limit": t(c.roll_limit), "min_turn_speed": t(c.min_turn_speed),
                 "min_speed": t(c.min_speed),
                 "fixed_speed": t(c.discrete_speed),
-                "sigma_xy": t([c.sigma_xdot, c.sigma_ydot]),
-                "sigma_psi": t(math.radians(c.sigma_psidot_deg)),
                 "sensor_range": t(c.sensor_range), "ray_offsets": offsets,
                 "front_rays": offsets.abs() <= math.radians(c.front_half_angle_deg) + 1e-6,
                 "bounds": t([c.x_range[0], c.x_range[1], c.y_range[0], c.y_range[1]]),
@@ -115,25 +175,61 @@ class UAVWorldEnv(EnvBase):
             device=self.device,
         )
 
+    def _fixed_worlds(self, scenarios) -> dict[str, torch.Tensor]:
+        """The per-world scenarios as a pool of ``B`` rows (state keys + their ranges)."""
+        b = self.num_worlds
+        if isinstance(scenarios, TensorDictBase):
+            state = scenarios
+        else:
+            scenarios = [s if isinstance(s, Scenario) else Scenario(**dict(s)) for s in scenarios]
+            for s in scenarios:
+                s.validate(self.config)
+            state = stack_scenarios(scenarios, self.config, self.device)
+        missing = sorted(set(STATE_KEYS) - set(state.keys()))
+        if missing:
+            raise ValueError(f"UAVWorldEnv(scenarios=...): the world states lack the keys {missing}")
+        if tuple(state.batch_size) != (b,):
+            raise ValueError(f"UAVWorldEnv(scenarios=...): {tuple(state.batch_size)[:1] or 'no'} "
+                             f"scenarios for batch_size={b}: give exactly one per world")
+        state = state.select(*STATE_KEYS).to(self.device).clone()
+        pool = dict(state.items())
+        pool["ranges"] = sense(state, self.params, self.config.sense_border)
+        return pool
+
     def _make_specs(self) -> None:
         c, b, dev = self.config, self.batch_size, self.device
         n_obs = 6 + c.num_rays + 2
+        m = self.num_threats
         f32 = torch.float32
-        self.observation_spec = Composite(
-            observation=Unbounded(shape=(*b, n_obs), dtype=f32, device=dev),
-            position=Unbounded(shape=(*b, 2), dtype=f32, device=dev),
-            velocity=Unbounded(shape=(*b, 2), dtype=f32, device=dev),
+        u = lambda *shape, dtype=f32: Unbounded(shape=(*b, *shape), dtype=dtype, device=dev)  # noqa: E731
+        state = Composite(
+            position=u(2), heading=u(), roll=u(), speed=u(), velocity=u(2), target=u(2),
+            threat_centres=u(m, 2), threat_velocities=u(m, 2), threat_radii=u(m),
+            dist_target=u(), steps=u(dtype=torch.int64), path_length=u(),
+            outcome=Categorical(len(Outcome), shape=b, dtype=torch.int64, device=dev),
+            shape=b, device=dev,
+        )
+        obs = dict(
+            observation=u(n_obs),
+            position=u(2),
+            velocity=u(2),
             heading=Bounded(-math.pi, math.pi, shape=(*b, 1), dtype=f32, device=dev),
             roll=Bounded(-c.roll_limit, c.roll_limit, shape=(*b, 1), dtype=f32, device=dev),
             speed=Bounded(0.0, c.v_max, shape=(*b, 1), dtype=f32, device=dev),
             ranges=Bounded(0.0, c.sensor_range, shape=(*b, c.num_rays), dtype=f32, device=dev),
-            target=Unbounded(shape=(*b, 2), dtype=f32, device=dev),
+            target=u(2),
             outcome=Categorical(len(Outcome), shape=(*b, 1), dtype=torch.int64, device=dev),
-            path_length=Unbounded(shape=(*b, 1), dtype=f32, device=dev),
-            flight_time=Unbounded(shape=(*b, 1), dtype=f32, device=dev),
-            shape=b,
-            device=dev,
+            path_length=u(1),
+            flight_time=u(1),
+            state=state,
         )
+        if c.output_threats:
+            obs.update(threat_centres=u(m, 2), threat_velocities=u(m, 2), threat_radii=u(m))
+        if c.output_front_distance:
+            obs["front_distance"] = Bounded(0.0, c.sensor_range, shape=(*b, 1), dtype=f32, device=dev)
+        if c.output_reward_terms:
+            obs["reward_terms"] = u(4)
+        self.observation_spec = Composite(obs, shape=b, device=dev)
         if c.discrete_actions:
             self.action_spec = Categorical(3, shape=b, dtype=torch.int64, device=dev)
         else:
@@ -151,80 +247,159 @@ class UAVWorldEnv(EnvBase):
             device=dev,
         )
 
+    # -- randomness and the deployment pool ---------------------------------------------------
     def _set_seed(self, seed: int | None) -> None:
-        rng = torch.Generator(device=self.device)
-        rng.manual_seed(int(seed) if seed is not None else 0)
-        self.rng = rng
+        seed = int(seed) if seed is not None else 0
+        self.deploy_rng.manual_seed(seed)
+        # a fixed odd offset keeps the noise stream apart from the deployment stream
+        self.noise_rng.manual_seed((seed + 0x9E3779B97F4A7C15) % (1 << 63))
+        self._pool_cursor = torch.zeros((), dtype=torch.int64, device=self.device)
+        if self._fixed is not None:
+            self._pool = self._fixed
+            return
+        chunk = max(self.num_worlds, _MIN_CHUNK)
+        self._chunk = chunk
+        self._pool = {k: torch.cat(v, 0) for k, v in _transpose(
+            [self._draw_chunk(chunk) for _ in range(_POOL_CHUNKS)]).items()}
+        self._pool_drawn = _POOL_CHUNKS * chunk
+        self._calls_until_check = _POOL_CHUNKS - 2
+
+    def _draw_chunk(self, n: int) -> dict[str, torch.Tensor]:
+        state = deploy_random(n, self.config, self.deploy_rng, self.device)
+        chunk = dict(state.items())
+        chunk["ranges"] = sense(state, self.params, self.config.sense_border)
+        return chunk
+
+    def _refill_pool(self) -> None:
+        """Replace the consumed chunks of the ring pool (every ``_POOL_CHUNKS - 1`` resets).
+
+        A reset takes at most ``B <= C`` worlds, and after a refill more than
+        ``(_POOL_CHUNKS - 1) C`` are left, so the pool cannot run dry in between. Reading the
+        cursor is the only host synchronisation of the reset path.
+        """
+        if self._calls_until_check > 0:
+            self._calls_until_check -= 1
+            return
+        self._calls_until_check = _POOL_CHUNKS - 2
+        consumed = int(self._pool_cursor)
+        size = _POOL_CHUNKS * self._chunk
+        while self._pool_drawn + self._chunk <= consumed + size:
+            start = self._pool_drawn % size
+            for key, value in self._draw_chunk(self._chunk).items():
+                self._pool[key][start:start + self._chunk] = value
+            self._pool_drawn += self._chunk
+
+    def get_extra_state(self) -> dict:
+        """Generators, deployment pool and its cursor (part of ``state_dict()``)."""
+        extra = {"deploy_rng": self.deploy_rng.get_state(), "noise_rng": self.noise_rng.get_state(),
+                 "pool_cursor": self._pool_cursor.clone()}
+        if self._fixed is None:
+            extra.update(pool={k: v.clone() for k, v in self._pool.items()},
+                         pool_drawn=self._pool_drawn, calls_until_check=self._calls_until_check)
+        return extra
+
+    def set_extra_state(self, state: dict) -> None:
+        if ("pool" in state) != (self._fixed is None):
+            raise ValueError("UAVWorldEnv.load_state_dict: the state is of an env with "
+                             f"{'random' if 'pool' in state else 'fixed'} deployments, this env has "
+                             f"{'random' if self._fixed is None else 'fixed'} ones")
+        if "pool" in state:
+            pool = state["pool"]
+            for key, value in self._pool.items():
+                if key not in pool or pool[key].shape != value.shape:
+                    raise ValueError(
+                        f"UAVWorldEnv.load_state_dict: pool entry {key!r} of shape "
+                        f"{tuple(pool[key].shape) if key in pool else None}, this env needs "
+                        f"{tuple(value.shape)} (same batch size and config)")
+            self._pool = {k: pool[k].to(self.device).clone() for k in self._pool}
+            self._pool_drawn = int(state["pool_drawn"])
+            self._calls_until_check = int(state["calls_until_check"])
+        self.deploy_rng.set_state(state["deploy_rng"])
+        self.noise_rng.set_state(state["noise_rng"])
+        self._pool_cursor = state["pool_cursor"].to(self.device).clone()
 
     # -- disturbances -------------------------------------------------------------------------
     def set_disturbance(self, sigma_xdot: float, sigma_ydot: float, sigma_psidot_deg: float) -> None:
-        """Switch the motion disturbances of eq. (1) (m/s, m/s, deg/s), e.g. for exploiting."""
+        """Set the motion disturbances of eq. (1): sigma_xdot, sigma_ydot (m/s) and
+        sigma_psidot (deg/s), e.g. for the exploiting stage.
+
+        They live in the buffer :attr:`disturbance` = (sigma_xdot m/s, sigma_ydot m/s,
+        sigma_psidot rad/s), which ``state_dict()`` checkpoints; the config keeps the values
+        the env was built with. Takes effect from the next step.
+        """
         for name, v in (("sigma_xdot", sigma_xdot), ("sigma_ydot", sigma_ydot),
                         ("sigma_psidot_deg", sigma_psidot_deg)):
-            if not (math.isfinite(v) and v >= 0):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name}={v!r}: expected a finite number >= 0")
-        self.config.sigma_xdot, self.config.sigma_ydot = float(sigma_xdot), float(sigma_ydot)
-        self.config.sigma_psidot_deg = float(sigma_psidot_deg)
-        self.params["sigma_xy"] = torch.tensor([sigma_xdot, sigma_ydot], device=self.device)
-        self.params["sigma_psi"] = torch.tensor(math.radians(sigma_psidot_deg), device=self.device)
+        self.disturbance.copy_(torch.tensor(
+            [float(sigma_xdot), float(sigma_ydot), math.radians(sigma_psidot_deg)]))
 
     @property
     def disturbed(self) -> bool:
-        c = self.config
-        return c.sigma_xdot > 0 or c.sigma_ydot > 0 or c.sigma_psidot_deg > 0
+        """Whether any disturbance is on (reads the buffer: a host sync)."""
+        return bool((self.disturbance > 0).any())
 
     # -- reset / step -------------------------------------------------------------------------
-    def _deploy(self) -> TensorDict:
-        if self.scenario is not None:
-            return deploy_scenario(self.num_worlds, self.scenario, self.config, self.device)
-        return deploy_random(self.num_worlds, self.config, self.rng, self.device)
+    def _reset(self, tensordict: TensorDictBase | None, set_state: bool = False,
+               **kwargs) -> TensorDictBase:
+        """Deploy fresh worlds where ``"_reset"`` is True (all worlds without the key).
 
-    def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
-        fresh = self._deploy()
+        Partial resets: TorchRL's ``EnvBase.reset`` merges this output into the input
+        tensordict with ``torch.where`` on the ``"_reset"`` mask (as ``StepCounter._reset``
+        does), so the worlds outside the mask keep every entry bit for bit; here only the
+        masked worlds consume pool deployments. ``set_state=True`` restarts every world from
+        ``tensordict["state"]`` instead.
+        """
+        if set_state:
+            return self._from_state(tensordict)
         reset = None if tensordict is None else tensordict.get("_reset", None)
-        if self.state is None or reset is None:
-            state = fresh
-            ranges = sense(state, self.params, self.config.sense_border)
+        if reset is None:
+            mask = torch.ones(self.batch_size, dtype=torch.bool, device=self.device)
         else:
-            mask = reset.reshape(self.num_worlds)
-            state = fresh.apply(lambda new, old: torch.where(_expand(mask, new), new, old), self.state)
-            # untouched worlds keep their last ranges bit for bit
-            ranges = torch.where(_expand(mask, self._last_ranges),
-                                 sense(state, self.params, self.config.sense_border),
-                                 self._last_ranges)
-        self.state, self._last_ranges = state, ranges
-        out = self._output(state, ranges)
+            mask = reset.reshape(self.batch_size)
+        if self._fixed is None:
+            self._refill_pool()
+        out, self._pool_cursor = self._reset_fn(mask, self._pool_cursor, self._pool,
+                                                self._param_tensors)
+        if self._fixed is not None:  # the pool rows must not be shared with the outputs
+            out["state"] = {k: v.clone() for k, v in out["state"].items()}
+        return self._tensordict(out)
+
+    def _from_state(self, tensordict: TensorDictBase | None) -> TensorDictBase:
+        state = None if tensordict is None else tensordict.get("state", None)
+        if state is None:
+            raise ValueError("UAVWorldEnv.reset(set_state=True) needs a tensordict with the "
+                             "'state' entry of a previous reset or step")
+        missing = sorted(set(STATE_KEYS) - set(state.keys()))
+        if missing or tuple(state["threat_radii"].shape) != (self.num_worlds, self.num_threats):
+            raise ValueError(f"UAVWorldEnv.reset(set_state=True): the state lacks {missing} or "
+                             f"does not fit {self.num_worlds} worlds of {self.num_threats} threats")
+        state = {k: state[k].clone() for k in STATE_KEYS}
+        ranges = sense(state, self._param_tensors, self.config.sense_border)
+        out = self._outputs(state, ranges, self._param_tensors)
         false = torch.zeros((*self.batch_size, 1), dtype=torch.bool, device=self.device)
         out.update({"done": false, "terminated": false.clone(), "truncated": false.clone()})
-        return out
+        if self.config.output_reward_terms:
+            out["reward_terms"] = torch.zeros((*self.batch_size, 4), device=self.device)
+        return self._tensordict(out)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        if self.state is None:
-            raise RuntimeError("UAVWorldEnv.step() called before reset()")
-        a_v, a_phi = self._read_action(tensordict.get("action"))
-        c = self.config
-        if self.disturbed:
-            noise = torch.randn((self.num_worlds, 3), generator=self.rng, device=self.device)
-            eta_xy = noise[:, :2] * self.params["sigma_xy"]
-            eta_psi = noise[:, 2] * self.params["sigma_psi"]
-        else:
-            eta_xy = torch.zeros((self.num_worlds, 2), device=self.device)
-            eta_psi = torch.zeros((self.num_worlds,), device=self.device)
-        state, ranges, reward, _ = world_step(
-            self.state, a_v, a_phi, eta_xy, eta_psi, self.params, dt=c.dt, substeps=c.substeps,
-            fixed_speed=c.discrete_actions, sense_border=c.sense_border,
-        )
-        self.state, self._last_ranges = state, ranges
-        out = self._output(state, ranges)
-        outcome = state["outcome"].unsqueeze(-1)
-        terminated = (outcome == Outcome.HIT) | (outcome == Outcome.CRASH)
-        truncated = outcome == Outcome.LOST
-        out.update({"reward": reward.unsqueeze(-1), "terminated": terminated,
-                    "truncated": truncated, "done": terminated | truncated})
-        return out
+        action = self._read_action(tensordict.get("action", None))
+        state = tensordict.get("state", None)
+        if state is None:
+            raise RuntimeError("UAVWorldEnv.step(): the input tensordict has no 'state' entry (a "
+                               "step before reset, or a tensordict not from reset() or step()): "
+                               "step the tensordict that reset() or the previous step returned")
+        noise = torch.randn((self.num_worlds, 3), generator=self.noise_rng, device=self.device)
+        out = self._step_fn(dict(state.items()), action, noise, self.disturbance,
+                            self._param_tensors)
+        return self._tensordict(out)
 
-    def _read_action(self, action: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
-        """Validate and clip the action; return (a_v [B], a_phi [B])."""
+    def _tensordict(self, entries: dict) -> TensorDict:
+        return TensorDict(entries, batch_size=self.batch_size, device=self.device)
+
+    def _read_action(self, action: torch.Tensor | None) -> torch.Tensor:
+        """Check the action's shape (and, with ``check_actions``, its values)."""
         b = self.num_worlds
         if action is None:
             raise KeyError("UAVWorldEnv.step(): the input tensordict has no 'action' entry")
@@ -232,6 +407,9 @@ class UAVWorldEnv(EnvBase):
             expected = (b,)
             if action.shape == (b, 1):
                 action = action.squeeze(-1)
+            if action.is_floating_point():
+                raise TypeError(f"UAVWorldEnv.step(): discrete action must be an integer tensor, "
+                                f"got {action.dtype}")
         else:
             expected = (b, 2)
         if tuple(action.shape) != expected:
@@ -240,66 +418,99 @@ class UAVWorldEnv(EnvBase):
         if self.config.check_actions and action.is_floating_point() and not bool(torch.isfinite(action).all()):
             bad = action[~torch.isfinite(action)]
             raise ValueError(f"UAVWorldEnv.step(): action contains non-finite values {bad.tolist()}")
-        if self.config.discrete_actions:
-            if action.is_floating_point():
-                raise TypeError(f"UAVWorldEnv.step(): discrete action must be an integer tensor, got {action.dtype}")
-            a_phi = (torch.clamp(action, 0, 2) - 1).to(torch.float32)
-            return torch.zeros_like(a_phi), a_phi
-        action = action.to(torch.float32)
-        a_v = torch.clamp(action[:, 0], 0.0, 1.0)
-        a_phi = torch.clamp(action[:, 1], -1.0, 1.0)
-        return a_v, a_phi
-
-    def _output(self, state: TensorDict, ranges: torch.Tensor) -> TensorDict:
-        col = lambda v: v.unsqueeze(-1)  # noqa: E731
-        return TensorDict(
-            {
-                "observation": observe(state, ranges, self.params),
-                "position": state["position"],
-                "velocity": state["velocity"],
-                "heading": col(state["heading"]),
-                "roll": col(state["roll"]),
-                "speed": col(state["speed"]),
-                "ranges": ranges,
-                "target": state["target"],
-                "outcome": col(state["outcome"]),
-                "path_length": col(state["path_length"]),
-                "flight_time": col(state["steps"].to(torch.float32) * self.config.dt),
-            },
-            batch_size=self.batch_size,
-            device=self.device,
-        )
+        return action
 
     # -- checkpointing ------------------------------------------------------------------------
     def runtime_state(self) -> dict:
-        """Everything needed to continue the worlds exactly: world state, last LiDAR ranges,
-        generator state and disturbances (for checkpoints; see :meth:`load_runtime_state`)."""
-        if self.state is None:
-            raise RuntimeError("UAVWorldEnv.runtime_state() called before reset()")
-        c = self.config
-        return {"state": self.state.clone(), "ranges": self._last_ranges.clone(),
-                "rng": self.rng.get_state(),
-                "disturbance": (c.sigma_xdot, c.sigma_ydot, c.sigma_psidot_deg)}
+        """Deprecated: the world state is in the tensordict; this is ``state_dict()``."""
+        warnings.warn("UAVWorldEnv.runtime_state() is deprecated: the worlds live in the "
+                      "tensordict ('state'); checkpoint env.state_dict() and the last tensordict",
+                      DeprecationWarning, stacklevel=2)
+        return self.state_dict()
 
     def load_runtime_state(self, runtime: dict) -> None:
-        """Restore what :meth:`runtime_state` returned (same batch size and config)."""
-        state = runtime["state"]
-        if tuple(state.batch_size) != tuple(self.batch_size):
-            raise ValueError(f"runtime state of batch size {tuple(state.batch_size)} does not fit "
-                             f"an env of batch size {tuple(self.batch_size)}")
-        self.state = state.clone().to(self.device)
-        self._last_ranges = runtime["ranges"].clone().to(self.device)
-        self.rng.set_state(runtime["rng"])
-        self.set_disturbance(*runtime["disturbance"])
+        """Deprecated: ``load_state_dict``."""
+        warnings.warn("UAVWorldEnv.load_runtime_state() is deprecated: use load_state_dict()",
+                      DeprecationWarning, stacklevel=2)
+        self.load_state_dict(runtime)
 
     # -- pictures -----------------------------------------------------------------------------
-    def render(self, index: int = 0, **kwargs):
-        """RGB frame ``[H, W, 3]`` uint8 of world ``index`` (see :mod:`uav_torchrl.envs.render`)."""
+    def render(self, tensordict: TensorDictBase, index: int = 0, **kwargs):
+        """RGB frame ``[H, W, 3]`` uint8 of world ``index`` of ``tensordict`` (the output of
+        ``reset()`` or ``step()["next"]``; see :mod:`uav_torchrl.envs.render`)."""
         from uav_torchrl.envs.render import render_frame
 
-        if self.state is None:
-            raise RuntimeError("UAVWorldEnv.render() called before reset()")
-        return render_frame(self.state[index], self._last_ranges[index], self.config, **kwargs)
+        if not isinstance(tensordict, TensorDictBase) or "state" not in tensordict.keys():
+            raise TypeError("UAVWorldEnv.render(tensordict, index=0): pass the tensordict "
+                            "returned by reset() (or step()['next']), whose 'state' is drawn; "
+                            f"got {type(tensordict).__name__}")
+        return render_frame(tensordict["state"][index], tensordict["ranges"][index], self.config,
+                            **kwargs)
+
+
+class _MaybeCompiled:
+    """``fn`` through ``torch.compile(fullgraph=True)``; eager if that is off or fails once."""
+
+    def __init__(self, fn: Callable, enabled: bool, name: str) -> None:
+        self.eager = fn
+        self.name = name
+        self.compiled = enabled
+        self._fn = torch.compile(fn, fullgraph=True, dynamic=False) if enabled else fn
+
+    def __call__(self, *args):
+        if not self.compiled:
+            return self.eager(*args)
+        try:
+            return self._fn(*args)
+        except Exception as err:  # noqa: BLE001 - any compiler failure: warn, go on eagerly
+            log.warning("UAVWorldEnv: torch.compile of the %s failed (%s: %s); running eagerly",
+                        self.name, type(err).__name__, str(err).splitlines()[0][:200])
+            self.compiled, self._fn = False, self.eager
+            return self.eager(*args)
+
+
+@functools.lru_cache(maxsize=None)
+def _compiler_check(device_type: str) -> str | None:
+    """Why ``torch.compile`` cannot work on ``device_type`` (None if it can)."""
+    if os.environ.get("UAV_TORCHRL_COMPILE", "1").strip().lower() in ("0", "false", "no", "off"):
+        return "UAV_TORCHRL_COMPILE=0"
+    try:
+        import torch._dynamo
+        if not torch._dynamo.is_dynamo_supported():
+            return "torch.compile does not support this Python"
+    except Exception as err:  # noqa: BLE001
+        return f"torch._dynamo unavailable ({err})"
+    if device_type == "cpu":
+        cxx = os.environ.get("CXX")
+        if not any(shutil.which(c) for c in ([cxx] if cxx else []) + ["g++", "c++", "clang++"]):
+            return "no C++ compiler on PATH (inductor's CPU backend needs one)"
+    elif device_type == "cuda":
+        from torch.utils._triton import has_triton
+
+        if not has_triton():
+            return "triton is not installed"
+    return None
+
+
+def compiler_available(device: torch.device | str = "cpu", *, warn: bool = False) -> bool:
+    """Whether ``torch.compile`` can run on ``device`` (cheap: no compilation is tried).
+
+    False when ``UAV_TORCHRL_COMPILE=0``, when dynamo does not support this Python, on CPU
+    without a C++ compiler, on CUDA without triton. ``warn``: log why (once per device type).
+    """
+    why = _compiler_check(torch.device(device).type)
+    if why is not None and warn and why != "UAV_TORCHRL_COMPILE=0":
+        _warn_once(why)
+    return why is None
+
+
+@functools.lru_cache(maxsize=None)
+def _warn_once(why: str) -> None:
+    log.warning("UAVWorldEnv: torch.compile is off (%s); stepping eagerly", why)
+
+
+def _transpose(chunks: list[dict]) -> dict[str, list]:
+    return {k: [c[k] for c in chunks] for k in chunks[0]}
 
 
 def _batch_size(batch_size) -> int:
@@ -311,6 +522,3 @@ def _batch_size(batch_size) -> int:
         raise ValueError(f"UAVWorldEnv batch_size={batch_size!r}: expected one integer B >= 1")
     return dims[0]
 
-
-def _expand(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
-    return mask.view(mask.shape[0], *([1] * (like.ndim - 1)))

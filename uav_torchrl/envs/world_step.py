@@ -17,7 +17,7 @@ from uav_torchrl.envs.dynamics import integrate_uav, low_pass, move_threats
 from uav_torchrl.envs.lidar import cast_rays, ray_directions
 from uav_torchrl.envs.reward import heading_error, reward_terms, shaped_reward
 
-__all__ = ["Outcome", "world_step", "observe", "sense", "OBS_LAYOUT"]
+__all__ = ["Outcome", "world_step", "observe", "sense", "front_distance", "OBS_LAYOUT"]
 
 
 class Outcome(enum.IntEnum):
@@ -41,6 +41,13 @@ def sense(state: TensorDict, params: TensorDict, sense_border: bool) -> torch.Te
                      params["sensor_range"], params["bounds"] if sense_border else None)
 
 
+def front_distance(ranges: torch.Tensor, params) -> torch.Tensor:
+    """D_f ``[B]`` (m): the nearest return among the front rays, D_s when nothing (or no ray)
+    is ahead."""
+    front = torch.where(params["front_rays"], ranges, torch.full_like(ranges, math.inf)).amin(-1)
+    return torch.minimum(front, params["sensor_range"])
+
+
 def world_step(
     state: TensorDict,
     a_v: torch.Tensor,
@@ -57,7 +64,8 @@ def world_step(
     """Advance all worlds by one control period.
 
     Args:
-        state: per-world state ``[B]`` (keys :data:`~uav_torchrl.envs.deploy.STATE_KEYS`).
+        state: per-world state ``[B]`` (keys :data:`~uav_torchrl.envs.deploy.STATE_KEYS`), a
+            ``dict`` of tensors or a TensorDict (the next state has the same type).
         a_v: ``[B]`` speed command in [0, 1]; a_phi: ``[B]`` roll command in [-1, 1].
         eta_xy: ``[B, 2]`` (m/s) and eta_psi: ``[B]`` (rad/s) disturbances of eq. (1).
         params: physics/reward constants (see ``UAVWorldEnv.params``).
@@ -84,16 +92,14 @@ def world_step(
     bounds = p["bounds"]
     low, high = bounds[0::2], bounds[1::2]
     centres, t_vel = move_threats(state["threat_centres"], state["threat_velocities"], low, high, dt)
-    nxt = state.clone(recurse=False)
+    nxt = state.copy()  # a dict or a TensorDict, shallow
     nxt.update({
         "position": position, "heading": heading, "roll": roll, "speed": speed,
         "velocity": velocity, "threat_centres": centres, "threat_velocities": t_vel,
     })
 
     ranges = sense(nxt, p, sense_border)
-    # D_f: nearest return among the front rays, D_s when nothing (or no ray) is ahead.
-    front = torch.where(p["front_rays"], ranges, torch.full_like(ranges, math.inf)).amin(-1)
-    front = torch.minimum(front, p["sensor_range"])
+    front = front_distance(ranges, p)
     dist = torch.linalg.vector_norm(state["target"] - position, dim=-1)
     terms = reward_terms(state["dist_target"], dist, speed,
                          heading_error(position, heading, state["target"]), front,

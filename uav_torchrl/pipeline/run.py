@@ -193,9 +193,9 @@ def _checkpoint_state(p: _Pipeline, episodes: EpisodeLog, stage: str, extra: dic
         "learner": p.learner.state_dict(),
         "buffer": p.buffer.state_dict(),
         "buffer_rng": p.buffer_rng.get_state(),
-        "env": p.base.runtime_state(),
-        # The collector's carrier holds the observation the policy acts on next (and the
-        # OU noise): the only way to continue mid-stream exactly.
+        "env": p.base.state_dict(),  # generators, deployment pool, disturbances
+        # The collector's carrier holds the observation the policy acts on next, the worlds
+        # ("state") and the OU noise: the only way to continue mid-stream exactly.
         "carrier": p.collector._carrier.clone(),
         "collector": p.collector.state_dict(),
         "torch_rng": torch.get_rng_state(),
@@ -214,7 +214,7 @@ def _restore(p: _Pipeline, state: dict, episodes: EpisodeLog) -> str:
     p.learner.load_state_dict(state["learner"])
     p.buffer.load_state_dict(state["buffer"])
     p.buffer_rng.set_state(state["buffer_rng"])
-    p.base.load_runtime_state(state["env"])
+    p.base.load_state_dict(state["env"])
     p.collector.load_state_dict(state["collector"], strict=False)
     p.collector._carrier = state["carrier"].clone()
     torch.set_rng_state(state["torch_rng"])

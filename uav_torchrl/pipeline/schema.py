@@ -48,11 +48,15 @@ class Activation(str, enum.Enum):
 
 @dataclass
 class EnvConf:
-    """The training world: ``batch_size`` worlds of :class:`UAVWorldConfig` on ``device``."""
+    """The training world: ``batch_size`` worlds of :class:`UAVWorldConfig` on ``device``.
+
+    Training steps without the NaN/inf action check (``world.check_actions=false``: the
+    policy's actions are finite by construction, and the check is the step's only host sync).
+    """
 
     batch_size: int = 1
     device: str = "cpu"
-    world: UAVWorldConfig = field(default_factory=UAVWorldConfig)
+    world: UAVWorldConfig = field(default_factory=lambda: UAVWorldConfig(check_actions=False))
 
 
 @dataclass

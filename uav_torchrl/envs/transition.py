@@ -1,0 +1,136 @@
+"""The env's step and reset as pure functions of tensors (what ``UAVWorldEnv`` compiles).
+
+:func:`step_worlds` maps (world state, action, noise, disturbance, params) to every output
+entry of one ``env.step``, the next world state included; :func:`reset_worlds` takes fresh
+deployments from a pool. Neither touches the env object: the world state comes in and goes
+out as a ``dict`` of tensors (keys :data:`~uav_torchrl.envs.deploy.STATE_KEYS`, shapes
+``[B, ...]``). No Python branch on data, no host synchronisation and no in-place write, so
+both can be wrapped by ``torch.compile(fullgraph=True)``; the Python flags in
+:class:`Outputs` are compile-time constants.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from uav_torchrl.envs.world_step import Outcome, front_distance, observe, world_step
+
+__all__ = ["Outputs", "outputs", "step_worlds", "reset_worlds"]
+
+Tensors = dict[str, torch.Tensor]
+
+
+@dataclass(frozen=True)
+class Outputs:
+    """Which optional entries the env writes (compile-time constants of the pure functions).
+
+    ``threats``: ``threat_centres`` [M, 2] m, ``threat_velocities`` [M, 2] m/s,
+    ``threat_radii`` [M] m. ``front_distance``: D_f [1] m. ``reward_terms``: r_A..r_D [4]
+    (eqs. (4)-(7); zeros after a reset).
+    """
+
+    threats: bool = False
+    front_distance: bool = False
+    reward_terms: bool = False
+
+
+def outputs(state: Tensors, ranges: torch.Tensor, params: Tensors, dt: float,
+            opt: Outputs) -> Tensors:
+    """Observation entries of the env for world ``state`` and LiDAR ``ranges`` [B, R]."""
+    col = lambda v: v.unsqueeze(-1)  # noqa: E731
+    out = {
+        "observation": observe(state, ranges, params),
+        "position": state["position"],
+        "velocity": state["velocity"],
+        "heading": col(state["heading"]),
+        "roll": col(state["roll"]),
+        "speed": col(state["speed"]),
+        "ranges": ranges,
+        "target": state["target"],
+        "outcome": col(state["outcome"]),
+        "path_length": col(state["path_length"]),
+        "flight_time": col(state["steps"].to(ranges.dtype) * dt),
+        "state": state,
+    }
+    if opt.threats:
+        for key in ("threat_centres", "threat_velocities", "threat_radii"):
+            out[key] = state[key]
+    if opt.front_distance:
+        out["front_distance"] = col(front_distance(ranges, params))
+    return out
+
+
+def step_worlds(state: Tensors, action: torch.Tensor, noise: torch.Tensor,
+                disturbance: torch.Tensor, params: Tensors, *, dt: float, substeps: int,
+                discrete: bool, sense_border: bool, opt: Outputs) -> Tensors:
+    """One ``env.step`` of all worlds.
+
+    Args:
+        state: world state ``[B]`` (dict of tensors).
+        action: ``[B, 2]`` (a_v, a_phi), clipped here to [0, 1] x [-1, 1]; or with
+            ``discrete``: ``[B]`` int in {0, 1, 2} -> a_phi in {-1, 0, 1}.
+        noise: ``[B, 3]`` standard normal draws; times ``disturbance`` ``[3]`` =
+            (sigma_xdot m/s, sigma_ydot m/s, sigma_psidot rad/s) they are eta of eq. (1).
+        params: the env's physics and reward constants (``UAVWorldEnv.params``).
+
+    Returns:
+        The output entries (see :func:`outputs`) of the next state, plus ``reward`` [B, 1],
+        ``terminated``, ``truncated``, ``done`` [B, 1] bool and, if asked, ``reward_terms``.
+    """
+    if discrete:
+        a_phi = (torch.clamp(action, 0, 2) - 1).to(torch.float32)
+        a_v = torch.zeros_like(a_phi)
+    else:
+        action = action.to(torch.float32)
+        a_v = torch.clamp(action[:, 0], 0.0, 1.0)
+        a_phi = torch.clamp(action[:, 1], -1.0, 1.0)
+    eta = noise * disturbance
+    nxt, ranges, reward, terms = world_step(
+        state, a_v, a_phi, eta[:, :2], eta[:, 2], params, dt=dt, substeps=substeps,
+        fixed_speed=discrete, sense_border=sense_border,
+    )
+    out = outputs(nxt, ranges, params, dt, opt)
+    outcome = out["outcome"]
+    # int(): dynamo folds ``tensor == IntEnum`` to a Python False
+    terminated = (outcome == int(Outcome.HIT)) | (outcome == int(Outcome.CRASH))
+    truncated = outcome == int(Outcome.LOST)
+    out.update({"reward": reward.unsqueeze(-1), "terminated": terminated,
+                "truncated": truncated, "done": terminated | truncated})
+    if opt.reward_terms:
+        out["reward_terms"] = terms
+    return out
+
+
+def reset_worlds(mask: torch.Tensor, cursor: torch.Tensor, pool: Tensors, params: Tensors, *,
+                 dt: float, opt: Outputs, by_world: bool) -> tuple[Tensors, torch.Tensor]:
+    """Fresh deployments for the worlds in ``mask`` [B] bool, taken from ``pool``.
+
+    ``pool`` holds ``P`` pre-drawn worlds (the state keys and their ``ranges``), a ring read in
+    order: the ``k``-th world reset since seeding gets slot ``k % P``; ``cursor`` (int64 scalar)
+    counts the worlds reset so far. The masked worlds take the next slots in world order; rows
+    outside ``mask`` hold some pool world and are meant to be discarded (TorchRL keeps the
+    previous values there, see ``UAVWorldEnv._reset``). With ``by_world`` the pool has ``B``
+    rows, world ``i`` always restarts from row ``i`` (fixed per-world scenarios) and the cursor
+    only counts.
+
+    Returns:
+        ``(entries, next_cursor)``: the output entries of :func:`outputs` for every row (with
+        ``done`` / ``terminated`` / ``truncated`` False and, if asked, zero ``reward_terms``).
+    """
+    if by_world:
+        fresh = pool
+    else:
+        slot = torch.remainder(cursor + torch.cumsum(mask.to(torch.int64), 0) - 1,
+                               pool["ranges"].shape[0])
+        fresh = {k: v.index_select(0, slot) for k, v in pool.items()}
+    ranges = fresh["ranges"]
+    state = {k: v for k, v in fresh.items() if k != "ranges"}
+    out = outputs(state, ranges, params, dt, opt)
+    false = torch.zeros_like(out["outcome"], dtype=torch.bool)
+    out.update({"done": false, "terminated": false.clone(), "truncated": false.clone()})
+    if opt.reward_terms:
+        out["reward_terms"] = torch.zeros(ranges.shape[:-1] + (4,), dtype=ranges.dtype,
+                                          device=ranges.device)
+    return out, cursor + mask.sum()
