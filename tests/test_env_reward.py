@@ -6,7 +6,6 @@ import math
 
 import pytest
 import torch
-from tensordict import TensorDict
 
 from uav_torchrl.envs import Outcome, Scenario, UAVWorldEnv
 from uav_torchrl.envs.reward import heading_error, reward_terms, shaped_reward

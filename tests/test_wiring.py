@@ -27,7 +27,6 @@ import pytest
 import torch
 from _spies import OBS_DIM, EnvTrace, InEnv, LinearInputs, ParamMoves, capture_losses, row_keys
 from hydra import compose, initialize_config_dir
-from tensordict import TensorDict
 from torchrl.objectives import DQNLoss, SACLoss, TD3Loss
 
 from uav_torchrl.envs import Outcome, Scenario, UAVWorldEnv
@@ -184,8 +183,8 @@ def test_threat_ahead_costs_mu4_times_its_closeness():
         scenario = Scenario(threat_centers=threats, threat_radii=[5.0] * len(threats),
                             start=[0.0, 0.0], target=[0.0, 150.0], start_heading=math.pi / 2)
         env = UAVWorldEnv(batch_size=1, seed=0, scenario=scenario)
-        env.reset()
-        out[name] = env.step(TensorDict({"action": torch.tensor([[0.3, 0.0]])}, [1]))["next"]
+        td = env.reset().set("action", torch.tensor([[0.3, 0.0]]))
+        out[name] = env.step(td)["next"]
         assert out[name]["outcome"].item() == Outcome.RUNNING
     c = env.config
     x, y = out["ahead"]["position"][0].double().tolist()

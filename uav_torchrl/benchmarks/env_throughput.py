@@ -91,7 +91,7 @@ def bench_raw(batch_size: int, steps: int, device: str = "cpu", *, compile: bool
               warmup: int = 10, seed: int = 0, **config: Any) -> float:
     """World-steps/s of the pure ``world_step`` function (optionally ``torch.compile``-d)."""
     env = UAVWorldEnv(batch_size=batch_size, device=device, seed=seed, **config)
-    env.reset()
+    state = dict(env.reset()["state"].items())
     c, dev, b = env.config, env.device, batch_size
     fn = torch.compile(world_step, dynamic=False) if compile else world_step
     a_v = torch.full((b,), 0.3, device=dev)
@@ -99,7 +99,6 @@ def bench_raw(batch_size: int, steps: int, device: str = "cpu", *, compile: bool
     eta_xy, eta_psi = torch.zeros(b, 2, device=dev), torch.zeros(b, device=dev)
     kw = dict(dt=c.dt, substeps=c.substeps, fixed_speed=c.discrete_actions,
               sense_border=c.sense_border)
-    state = env.state
     with torch.no_grad():
         for _ in range(warmup + (3 if compile else 0)):
             state = fn(state, a_v, a_phi, eta_xy, eta_psi, env.params, **kw)[0]
@@ -114,8 +113,7 @@ def bench_raw(batch_size: int, steps: int, device: str = "cpu", *, compile: bool
 def bench_numpy(batch_size: int, world_steps: int, *, seed: int = 0, **config: Any) -> float:
     """World-steps/s of the NumPy reference on B worlds looped in Python (round-robin)."""
     env = UAVWorldEnv(batch_size=batch_size, seed=seed, **config)
-    env.reset()
-    initial = worlds_from_state(env.state)
+    initial = worlds_from_state(env.reset()["state"])
     worlds = [dict(w) for w in initial]
     c = env.config
     action = np.array([0.3, 0.1]) if not c.discrete_actions else np.array(1)
