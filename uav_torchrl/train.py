@@ -5,6 +5,8 @@ A thin ``@hydra.main`` around :func:`uav_torchrl.pipeline.train`; see ``conf/`` 
 
 from __future__ import annotations
 
+import signal
+import sys
 from pathlib import Path
 
 import hydra
@@ -24,6 +26,12 @@ register_configs()
 def main(cfg: DictConfig) -> dict:
     result = train(cfg)
     print(f"run directory: {result.run_dir}")
+    if result.interrupted:
+        # The shell's convention for a process ended by a signal: 128 + its number.
+        print(f"interrupted by {result.interrupted} after {result.summary['episodes']} episodes; "
+              f"a checkpoint was written: continue with  python -m uav_torchrl.train "
+              f"resume={result.run_dir}", file=sys.stderr)
+        sys.exit(128 + int(signal.Signals[result.interrupted]))
     for stage in ("learning", "exploiting"):
         s = result.summary[stage]
         if s["episodes"]:

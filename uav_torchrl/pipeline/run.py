@@ -33,6 +33,8 @@ from uav_torchrl.pipeline.checkpoint import (atomic_write_text, load_latest_chec
 from uav_torchrl.pipeline.episodes import CSV_FIELDS, EpisodeLog
 from uav_torchrl.pipeline.export import export_policy
 from uav_torchrl.pipeline.figures import plot_learning_curves
+from uav_torchrl.pipeline.guard import FiniteGuard, NonFiniteError, StopSignals
+from uav_torchrl.pipeline.guard import describe as describe_nonfinite
 from uav_torchrl.pipeline.schema import LoggerBackend, TrainConfig
 from uav_torchrl.trainers import DelayedLearning, TransitionReplay, Update
 from uav_torchrl.transforms import AdversarialObservation
@@ -51,11 +53,14 @@ BUFFER_KEYS = ["observation", "action", ("next", "observation"), ("next", "rewar
 
 @dataclass
 class RunResult:
-    """What :func:`train` returns: the run directory and the summary written there."""
+    """What :func:`train` returns: the run directory and the summary written there.
+    ``interrupted`` names the signal (``"SIGINT"``, ``"SIGTERM"``) that stopped the run early
+    (with a checkpoint: continue it with ``resume=run_dir``), else ``None``."""
 
     run_dir: Path
     summary: dict[str, Any]
     records: list = field(default_factory=list)
+    interrupted: str | None = None
 
 
 # -- configuration -----------------------------------------------------------------------------
@@ -222,6 +227,11 @@ def _restore(p: _Pipeline, state: dict, episodes: EpisodeLog) -> str:
     return state["stage"]
 
 
+def _write_checkpoint(run_dir: Path, p: _Pipeline, episodes: EpisodeLog, stage: str, wall: float) -> None:
+    save_checkpoint(run_dir / "checkpoints", _checkpoint_state(p, episodes, stage, {"wall_clock_s": wall}))
+    episodes.write_csv(run_dir / "metrics.csv")
+
+
 # -- outputs -----------------------------------------------------------------------------------
 def _make_logger(cfg: DictConfig, run_dir: Path):
     if _logger_backend(cfg) is LoggerBackend.tensorboard:
@@ -257,7 +267,7 @@ def _stage_rates(records: list, stage: str, window: int) -> dict[str, float]:
 
 
 def _write_outputs(run_dir: Path, cfg: DictConfig, p: _Pipeline, episodes: EpisodeLog,
-                   wall: float, completed: bool) -> dict:
+                   wall: float, completed: bool, interrupted: str | None = None) -> dict:
     episodes.write_csv(run_dir / "metrics.csv")
     recs = episodes.records
     plot_learning_curves(
@@ -270,6 +280,7 @@ def _write_outputs(run_dir: Path, cfg: DictConfig, p: _Pipeline, episodes: Episo
     summary = {
         "experiment": cfg.experiment_name,
         "completed": completed,
+        "interrupted": interrupted,
         "episodes": episodes.episodes,
         "updates": p.learner.updates_done,
         "frames": p.learner.frames_seen,
@@ -328,6 +339,9 @@ def train(cfg: DictConfig | TrainConfig | dict, *, stop_after_episodes: int | No
     bar = _progress(cfg, total, episodes.episodes)
     next_ckpt = (episodes.episodes // cfg.trainer.checkpoint_every + 1) * cfg.trainer.checkpoint_every
     metrics: dict[str, float] = {}
+    guard, stop = FiniteGuard.for_module(p.agent.loss), StopSignals()
+    checked = episodes.episodes  # episodes finished when the guard last found all finite
+    stop.install()
     try:
         for batch in ([] if episodes.episodes >= stop_at else p.collector):
             explores = stage == LEARNING and p.agent.exploration is not None
@@ -336,10 +350,18 @@ def train(cfg: DictConfig | TrainConfig | dict, *, stop_after_episodes: int | No
                 data = restore_clean_observation(batch) if p.attack is not None else batch
                 p.buffer.extend(data.select(*BUFFER_KEYS).reshape(-1))
                 metrics = p.learner.on_batch(batch)
+                guard.watch_many("loss ", metrics, [k for k in metrics if k.startswith("loss")])
                 if p.agent.exploration is not None:
                     p.agent.exploration.step(batch.numel())
+            guard.watch("observation", batch.get(("next", "observation")))
             finished = episodes.update(batch, stage, epsilon)
+            if finished or stop.received:  # the bookkeeping has synchronised anyway
+                guard.check(lambda: _episodes_span(checked, episodes.episodes, bool(finished), stage, run_dir))
+                checked = episodes.episodes
             if not finished:
+                if stop.received is not None:  # mid-episode: the checkpoint holds its state
+                    _write_checkpoint(run_dir, p, episodes, stage, wall_before + time.perf_counter() - start)
+                    break
                 continue
             # With B > 1 worlds the last batch may finish more episodes than the protocol has.
             finished = finished[: max(total - (episodes.episodes - len(finished)), 0)]
@@ -357,22 +379,37 @@ def train(cfg: DictConfig | TrainConfig | dict, *, stop_after_episodes: int | No
             if stage == LEARNING and episodes.episodes >= cfg.trainer.learning_episodes:
                 stage = EXPLOITING
                 _enter_exploiting(p, cfg)
-            if episodes.episodes >= next_ckpt or episodes.episodes >= stop_at:
-                wall = wall_before + time.perf_counter() - start
-                save_checkpoint(run_dir / "checkpoints",
-                                _checkpoint_state(p, episodes, stage, {"wall_clock_s": wall}))
-                episodes.write_csv(run_dir / "metrics.csv")
+            if episodes.episodes >= next_ckpt or episodes.episodes >= stop_at or stop.received:
+                _write_checkpoint(run_dir, p, episodes, stage, wall_before + time.perf_counter() - start)
                 next_ckpt = (episodes.episodes // cfg.trainer.checkpoint_every + 1) * cfg.trainer.checkpoint_every
-            if episodes.episodes >= stop_at:
+            if episodes.episodes >= stop_at or stop.received:
                 break
+    except Exception as err:
+        # A NaN parameter often shows first as an error elsewhere (the env refuses NaN actions).
+        bad = [] if isinstance(err, NonFiniteError) else guard.bad()
+        if bad:
+            raise NonFiniteError(describe_nonfinite(
+                bad, _episodes_span(checked, episodes.episodes, False, stage, run_dir))) from err
+        raise
     finally:
+        stop.uninstall()
         if bar is not None:
             bar.close()
         p.collector.shutdown()
     del episodes.records[total:]
+    interrupted = None if stop.received is None else stop.received.name
     summary = _write_outputs(run_dir, cfg, p, episodes, wall_before + time.perf_counter() - start,
-                             completed=episodes.episodes >= total)
-    return RunResult(run_dir, summary, list(episodes.records))
+                             completed=episodes.episodes >= total, interrupted=interrupted)
+    return RunResult(run_dir, summary, list(episodes.records), interrupted)
+
+
+def _episodes_span(checked: int, done: int, at_end: bool, stage: str, run_dir: Path) -> str:
+    """Where a NaN found now arose: the episodes since the last good check, and what is kept."""
+    first, last = checked + 1, done if at_end else done + 1
+    span = f"episode {last}" if first >= last else f"episodes {first}-{last}"
+    ckpt = run_dir / "checkpoints" / "last.pt"
+    kept = f"the last good checkpoint {ckpt} is kept" if ckpt.exists() else "no checkpoint was written"
+    return f"during {span} ({stage} stage); the run stopped and {kept}"
 
 
 def _open_resume(run_dir: Path) -> tuple[DictConfig, dict]:
