@@ -14,12 +14,12 @@ from pathlib import Path
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
-from torchrl.objectives import DDPGLoss
 
 from uav_torchrl.envs import UAVWorldEnv
 from uav_torchrl.pipeline import load_policy, register_configs, train
 from uav_torchrl.pipeline.checkpoint import load_latest_checkpoint
 from uav_torchrl.pipeline.guard import FiniteGuard, NonFiniteError, StopSignals
+from uav_torchrl.trainers import Update
 
 ROOT = Path(__file__).resolve().parent.parent
 CONF = ROOT / "conf"
@@ -89,15 +89,15 @@ def _assert_stopped_keeping_checkpoint(run_dir: Path, err: pytest.ExceptionInfo,
 
 def test_nan_loss_stops_naming_the_loss_and_episode(tmp_path, monkeypatch):
     run_dir = tmp_path / "run"
-    real_forward = DDPGLoss.forward
+    real_step = Update.step
 
-    def forward(self, td):
-        out = real_forward(self, td)
+    def step(self, batch):  # a NaN reward in every mini-batch: the TD loss becomes NaN
         if _after_first_checkpoint(run_dir):
-            out.set("loss_value", out.get("loss_value") * float("nan"))
-        return out
+            key = ("next", "reward")
+            batch[key] = batch[key] * float("nan")
+        return real_step(self, batch)
 
-    monkeypatch.setattr(DDPGLoss, "forward", forward)
+    monkeypatch.setattr(Update, "step", step)
     with pytest.raises(NonFiniteError) as err:
         train(_cfg(run_dir))
     _assert_stopped_keeping_checkpoint(run_dir, err, "loss loss_value")
