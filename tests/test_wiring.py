@@ -81,25 +81,39 @@ def test_critic_learns_from_clean_observations_only(robust_run):
 
 
 def test_attack_is_on_from_episode_A_until_the_exploiting_stage(robust_run):
-    """An env step is *attacked* when the policy acted on something other than the true
-    observation. Episodes before A and exploiting episodes are never attacked; every step
-    of episodes A.. of the learning stage is, the first one included (its observation
-    comes from the reset that starts it)."""
+    """The attack *runs* on a step's observation when the actor is evaluated inside the env
+    (the attack's candidates) while that observation is produced; the policy *acts* on an
+    attacked observation when what it read is not a true one. In episodes A.. of the
+    learning stage the attack runs on every observation, the first one included (it comes
+    from the reset that starts the episode), and the policy mostly acts on a perturbed one
+    (Algorithm 2 keeps s when no candidate lowers Q'). Before A and in the exploiting
+    stage the attack never runs."""
     trace, nets = robust_run
+    n_steps = len(trace.steps)
     policy = nets.policy_inputs()
-    assert sorted(policy) == list(range(len(trace.steps)))
-    attacked = [bool(row_keys(policy[n]) - trace.clean) for n in range(len(trace.steps))]
-    by_episode: dict[int, list[bool]] = {}
-    for step, hit in zip(trace.steps, attacked):
-        by_episode.setdefault(step.episode, []).append(hit)
+    assert sorted(policy) == list(range(n_steps))
+    acted = [bool(row_keys(policy[n]) - trace.clean) for n in range(n_steps)]
+    ran = [False] * n_steps
+    for c in nets.calls:
+        if c.width != OBS_DIM or c.kind is None or c.steps >= n_steps:
+            continue
+        # in "_step", the observation after step c.steps - 1; it is the one read before
+        # step c.steps unless that step ended an episode (then the reset's follows)
+        if c.kind == "_reset" or not bool(trace.steps[c.steps - 1].out["done"].any()):
+            ran[c.steps] = True
+    by_episode: dict[int, list[int]] = {}
+    for n, step in enumerate(trace.steps):
+        by_episode.setdefault(step.episode, []).append(n)
     assert sorted(by_episode)[:5] == [1, 2, 3, 4, 5]
-    for episode, flags in sorted(by_episode.items()):
+    for episode, steps in sorted(by_episode.items()):
         if episode > 5:
             continue
         if ATTACK_POINT <= episode <= 3:  # learning stage, attack on
-            assert all(flags), f"episode {episode}: attack off at some step"
+            assert all(ran[n] for n in steps), f"episode {episode}: attack off at some step"
+            assert sum(acted[n] for n in steps) >= 0.5 * len(steps)
         else:
-            assert not any(flags), f"episode {episode}: attacked although the attack is off"
+            assert not any(ran[n] or acted[n] for n in steps), \
+                f"episode {episode}: attacked although the attack is off"
 
 
 # -- TD3: delayed policy update -------------------------------------------------------------
