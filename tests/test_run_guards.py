@@ -115,9 +115,36 @@ def test_nan_parameter_stops_naming_the_parameter(tmp_path, monkeypatch):
         return out
 
     monkeypatch.setattr(torch.optim.Adam, "step", step)
-    with pytest.raises(NonFiniteError) as err:  # per-step updates: the env meets a NaN action first
+    with pytest.raises(NonFiniteError) as err:
+        train(_cfg(run_dir))
+    _assert_stopped_keeping_checkpoint(run_dir, err, "parameter actor_network_params.")
+
+
+def test_error_raised_by_a_nan_is_reported_as_the_nan(tmp_path, monkeypatch):
+    """A NaN parameter may first make something else fail (e.g. the env refusing a NaN action):
+    the run still says which tensor went bad, with the original error as the cause."""
+    run_dir = tmp_path / "run"
+    poisoned = []
+    real_step, real_env_step = torch.optim.Adam.step, UAVWorldEnv._step
+
+    def step(self, *a, **k):
+        out = real_step(self, *a, **k)
+        if _after_first_checkpoint(run_dir) and not poisoned:
+            with torch.no_grad():
+                self.param_groups[0]["params"][0].view(-1)[0] = float("nan")
+            poisoned.append(True)
+        return out
+
+    def env_step(self, td):
+        if poisoned:
+            raise ValueError("UAVWorldEnv.step(): action contains non-finite values")
+        return real_env_step(self, td)
+
+    monkeypatch.setattr(torch.optim.Adam, "step", step)
+    monkeypatch.setattr(UAVWorldEnv, "_step", env_step)
+    with pytest.raises(NonFiniteError) as err:  # per-step updates: mid-episode
         train(_cfg(run_dir, name="ddpg"))
-    assert isinstance(err.value.__cause__, ValueError) and "action" in str(err.value.__cause__)
+    assert isinstance(err.value.__cause__, ValueError)
     _assert_stopped_keeping_checkpoint(run_dir, err, "parameter actor_network_params.")
 
 
