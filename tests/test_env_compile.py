@@ -1,0 +1,80 @@
+"""The compiled step path (``compile_step``) against the eager one, and its fall-back."""
+
+import logging
+
+import pytest
+import torch
+
+from uav_torchrl.envs import UAVWorldEnv
+from uav_torchrl.envs import uav_world
+
+
+def _fly(env, steps=40, seed=0):
+    gen = torch.Generator().manual_seed(seed)
+    td = env.reset()
+    outs = []
+    for _ in range(steps):
+        a = torch.rand(env.num_worlds, 2, generator=gen) * torch.tensor([1.0, 2.0]) - torch.tensor([0.0, 1.0])
+        out, td = env.step_and_maybe_reset(td.set("action", a))
+        outs.append(out["next"].clone())
+    return torch.stack(outs, 1)
+
+
+@pytest.fixture
+def compile_on(monkeypatch):
+    """Let UAVWorldEnv compile (conftest turns it off for the other tests)."""
+    monkeypatch.delenv("UAV_TORCHRL_COMPILE", raising=False)
+    uav_world._compiler_check.cache_clear()
+    yield
+    uav_world._compiler_check.cache_clear()
+
+
+@pytest.mark.slow
+def test_compiled_step_equals_eager_within_float32_rounding(compile_on):
+    """Inductor reorders float32 arithmetic (fused multiply-adds, vectorised sin/cos), so the
+    compiled path is not bit-identical: the documented tolerance is 1e-4 relative / 1e-3
+    absolute per entry over 40 steps, with identical outcomes and resets."""
+    if not uav_world.compiler_available("cpu"):
+        pytest.skip("no compiler")
+    kw = dict(batch_size=8, seed=5, num_threats=12, max_steps=25, sigma_xdot=2.0,
+              sigma_psidot_deg=3.0, check_actions=False, output_reward_terms=True,
+              output_front_distance=True, output_threats=True)
+    eager = UAVWorldEnv(compile_step=False, **kw)
+    compiled = UAVWorldEnv(compile_step=True, **kw)
+    a, b = _fly(eager), _fly(compiled)
+    assert compiled.compiled and not eager.compiled
+    assert a["done"].any()  # auto-resets happened inside the compared window
+    for key in a.keys(True, True):
+        if a[key].is_floating_point():
+            torch.testing.assert_close(b[key], a[key], rtol=1e-4, atol=1e-3, msg=str(key))
+        else:
+            assert torch.equal(b[key], a[key]), key
+
+
+def test_env_variable_turns_compilation_off(monkeypatch):
+    monkeypatch.setenv("UAV_TORCHRL_COMPILE", "0")
+    uav_world._compiler_check.cache_clear()
+    try:
+        assert not uav_world.compiler_available("cpu")
+        assert not UAVWorldEnv(batch_size=2, seed=0, compile_step=True).compiled
+    finally:
+        uav_world._compiler_check.cache_clear()
+
+
+def test_failing_compiler_falls_back_to_eager_with_a_warning(compile_on, monkeypatch, caplog):
+    monkeypatch.setattr(uav_world, "compiler_available", lambda *a, **k: True)
+
+    def broken_compile(fn, **kwargs):
+        def run(*args):
+            raise RuntimeError("inductor: no working C++ toolchain")
+        return run
+
+    monkeypatch.setattr(torch, "compile", broken_compile)
+    env = UAVWorldEnv(batch_size=3, seed=1, compile_step=True)
+    assert env.compiled
+    with caplog.at_level(logging.WARNING, logger="uav_torchrl.envs.uav_world"):
+        got = _fly(env, steps=5)
+    assert not env.compiled
+    assert "no working C++ toolchain" in caplog.text and "running eagerly" in caplog.text
+    ref = _fly(UAVWorldEnv(batch_size=3, seed=1, compile_step=False), steps=5)
+    assert (got == ref).all()
