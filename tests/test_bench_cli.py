@@ -34,3 +34,15 @@ def test_subcommand_runs_and_json_keeps_other_keys(monkeypatch, tmp_path, capsys
     assert data["env"] == {"a": 1, "n": 3}
     assert data["learner"] == {"b": 2, "n": 1}
     assert set(data["machine"]) == {"env", "learner"}
+
+
+def test_bench_env_rows_have_the_documented_keys(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    assert main(["env", "--batch-sizes", "2", "--threads", "1", "--modes", "eager",
+                 "--world-steps", "10", "--numpy-world-steps", "20", "--json", str(out)]) == 0
+    assert "world-steps/s" in capsys.readouterr().out
+    (row,) = json.loads(out.read_text())["env"]
+    assert {"B", "threads", "compiled", "world_steps_per_s",
+            "numpy_ref_world_steps_per_s"} <= set(row)
+    assert row["B"] == 2 and row["threads"] == 1 and row["compiled"] is False
+    assert row["world_steps_per_s"] > 0 and row["numpy_ref_world_steps_per_s"] > 0
