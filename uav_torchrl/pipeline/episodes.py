@@ -35,20 +35,26 @@ CSV_FIELDS = [f.name for f in fields(EpisodeRecord)]
 
 
 class EpisodeLog:
-    """Accumulates returns of ``num_worlds`` running episodes and records finished ones.
+    """Records the episodes that end in collected batches; rolling rates; ``metrics.csv``.
 
-    :meth:`update` reads a collected batch ``[B, T]`` (``("next", "reward")``,
-    ``("next", "done")``, ``("next", "outcome" | "path_length" | "flight_time")``) and
-    returns the episodes that ended in it, in time order (world index within a step).
+    It keeps no per-world counters: the env's ``StepCounter`` and ``RewardSum`` transforms
+    carry each world's episode length and return, and :meth:`update` reads them at the
+    ``done`` steps of a collected batch ``[B, T]`` (``("next", "done")``,
+    ``("next", "episode_reward")``, ``("next", "step_count")``, ``("next", "outcome" |
+    "path_length" | "flight_time")``). It returns the episodes that ended in the batch, in
+    time order (world index within a step). One host read per batch tells whether any
+    episode ended; only then are the finished rows copied to the host, in one transfer.
     Rates are over the latest ``window`` episodes (the paper's 500).
     """
 
-    def __init__(self, num_worlds: int, window: int = 500) -> None:
+    #: batch entries read at the done steps, in the column order of the host copy
+    KEYS = (("next", "episode_reward"), ("next", "step_count"), ("next", "outcome"),
+            ("next", "path_length"), ("next", "flight_time"))
+
+    def __init__(self, window: int = 500) -> None:
         if window < 1:
             raise ValueError(f"trainer.rate_window={window!r}: expected an integer >= 1")
         self.window = int(window)
-        self.returns = torch.zeros(num_worlds, dtype=torch.float64)
-        self.lengths = torch.zeros(num_worlds, dtype=torch.int64)
         self.records: list[EpisodeRecord] = []
         self._recent: deque[str] = deque(maxlen=self.window)
 
@@ -57,32 +63,27 @@ class EpisodeLog:
         return len(self.records)
 
     def update(self, batch: TensorDictBase, stage: str, epsilon: float) -> list[EpisodeRecord]:
-        nxt = batch.get("next")
-        reward = nxt.get("reward").reshape(batch.batch_size).to(torch.float64).cpu()
-        done = nxt.get("done").reshape(batch.batch_size).cpu()
-        outcome = nxt.get("outcome").reshape(batch.batch_size).cpu()
-        path = nxt.get("path_length").reshape(batch.batch_size).cpu()
-        time = nxt.get("flight_time").reshape(batch.batch_size).cpu()
+        shape = batch.batch_size  # [B, T] (collector layout) or [T]
+        done = batch.get(("next", "done")).reshape(shape)
+        if not bool(done.any()):  # the batch's one host read when no episode ended
+            return []
+        if len(shape) == 1:
+            done, columns = done.unsqueeze(0), [batch.get(k).reshape(1, -1) for k in self.KEYS]
+        else:
+            columns = [batch.get(k).reshape(shape) for k in self.KEYS]
+        world = torch.arange(done.shape[0], device=done.device).unsqueeze(-1).expand(done.shape)
+        table = torch.stack([c.to(torch.float64) for c in (*columns, world)], -1)  # [B, T, 6]
+        rows = table.transpose(0, 1)[done.transpose(0, 1)].tolist()  # time order, then world
         finished: list[EpisodeRecord] = []
-        for t in range(done.shape[1]):
-            self.returns += reward[:, t]
-            self.lengths += 1
-            worlds = torch.nonzero(done[:, t]).flatten().tolist()
-            for w in worlds:
-                rec = EpisodeRecord(
-                    episode=len(self.records) + 1, stage=stage,
-                    outcome=Outcome(int(outcome[w, t])).name.lower(),
-                    ret=float(self.returns[w]), length=int(self.lengths[w]),
-                    path_length=float(path[w, t]), flight_time=float(time[w, t]),
-                    epsilon=float(epsilon), world=w,
-                )
-                self.records.append(rec)
-                self._recent.append(rec.outcome)
-                finished.append(rec)
-            if worlds:
-                mask = done[:, t]
-                self.returns = torch.where(mask, 0.0, self.returns)
-                self.lengths = torch.where(mask, 0, self.lengths)
+        for ret, length, outcome, path, time, w in rows:
+            rec = EpisodeRecord(
+                episode=len(self.records) + 1, stage=stage,
+                outcome=Outcome(int(outcome)).name.lower(), ret=ret, length=int(length),
+                path_length=path, flight_time=time, epsilon=float(epsilon), world=int(w),
+            )
+            self.records.append(rec)
+            self._recent.append(rec.outcome)
+            finished.append(rec)
         return finished
 
     def rates(self) -> dict[str, float]:
@@ -92,12 +93,9 @@ class EpisodeLog:
 
     # -- persistence ------------------------------------------------------------------------
     def state_dict(self) -> dict:
-        return {"returns": self.returns.clone(), "lengths": self.lengths.clone(),
-                "records": [asdict(r) for r in self.records], "window": self.window}
+        return {"records": [asdict(r) for r in self.records], "window": self.window}
 
     def load_state_dict(self, state: dict) -> None:
-        self.returns = state["returns"].clone()
-        self.lengths = state["lengths"].clone()
         self.records = [EpisodeRecord(**r) for r in state["records"]]
         self._recent = deque((r.outcome for r in self.records[-self.window:]), maxlen=self.window)
 

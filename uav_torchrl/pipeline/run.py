@@ -23,7 +23,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
 from torchrl.collectors import Collector
-from torchrl.envs import InitTracker, TransformedEnv
+from torchrl.envs import Compose, InitTracker, RewardSum, StepCounter, TransformedEnv
 from torchrl.envs.utils import ExplorationType
 
 from uav_torchrl.envs import UAVWorldConfig, UAVWorldEnv
@@ -38,7 +38,6 @@ from uav_torchrl.pipeline.guard import describe as describe_nonfinite
 from uav_torchrl.pipeline.schema import LoggerBackend, TrainConfig
 from uav_torchrl.trainers import DelayedLearning, TransitionReplay, Update
 from uav_torchrl.transforms import AdversarialObservation
-from uav_torchrl.transforms.adversarial import restore_clean_observation
 
 __all__ = ["train", "RunResult", "resolve_config", "RUN_FORMAT"]
 
@@ -147,7 +146,8 @@ def _build(cfg: DictConfig) -> _Pipeline:
     device = torch.device(cfg.device)
     base = UAVWorldEnv(world_config(cfg), batch_size=cfg.env.batch_size, device=device,
                        seed=cfg.seed)
-    env = TransformedEnv(base, InitTracker())
+    # episode length and return travel with each world (bookkeeping reads them at done)
+    env = TransformedEnv(base, Compose(StepCounter(), RewardSum(), InitTracker()))
     obs_dim = env.observation_spec["observation"].shape[-1]
     agent = build_agent(cfg, obs_dim, env.action_spec_unbatched, seed=cfg.seed, device=device)
     attack = None
@@ -169,10 +169,19 @@ def _build(cfg: DictConfig) -> _Pipeline:
     learner = DelayedLearning(
         update, mode="episode" if cfg.tricks.delayed_learning else "step",
         min_buffer_size=max(cfg.algo.learning_starts, 1),
-        max_updates_per_call=cfg.trainer.max_updates_per_batch,
+        max_updates_per_call=cfg.trainer.max_updates_per_batch, extend_buffer=True,
     )
-    collector = Collector(env, agent.policy, frames_per_batch=cfg.env.batch_size * cfg.trainer.steps_per_batch,
-                          total_frames=-1, exploration_type=ExplorationType.RANDOM)
+    # The tricks are wired where TorchRL expects them, so each batch needs one call
+    # (learner.on_batch): the attack is an env transform counting its own episodes, the
+    # buffer gets the clean observations through the collector's postproc, and the
+    # exploration schedule advances by the frames of each batch in its post-collect hook.
+    explore = agent.exploration
+    collector = Collector(
+        env, agent.policy, frames_per_batch=cfg.env.batch_size * cfg.trainer.steps_per_batch,
+        total_frames=-1, exploration_type=ExplorationType.RANDOM,
+        postproc=None if attack is None else attack.restore_clean,
+        post_collect_hook=None if explore is None else (lambda batch: explore.step(batch.numel())),
+    )
     return _Pipeline(env, base, agent, attack, buffer, buffer_rng, learner, collector)
 
 
@@ -317,7 +326,7 @@ def train(cfg: DictConfig | TrainConfig | dict, *, stop_after_episodes: int | No
     if cfg.threads is not None:
         torch.set_num_threads(cfg.threads)
     p = _build(cfg)
-    episodes = EpisodeLog(cfg.env.batch_size, cfg.trainer.rate_window)
+    episodes = EpisodeLog(cfg.trainer.rate_window)
     stage = LEARNING if cfg.trainer.learning_episodes > 0 else EXPLOITING
     wall_before = 0.0
     if resume_state is not None:
@@ -345,14 +354,10 @@ def train(cfg: DictConfig | TrainConfig | dict, *, stop_after_episodes: int | No
     try:
         for batch in ([] if episodes.episodes >= stop_at else p.collector):
             explores = stage == LEARNING and p.agent.exploration is not None
-            epsilon = float(p.agent.exploration.eps) if explores else 0.0
+            epsilon = p.agent.exploration.eps if explores else 0.0  # read only if one ended
             if stage == LEARNING:
-                data = restore_clean_observation(batch) if p.attack is not None else batch
-                p.buffer.extend(data.select(*BUFFER_KEYS).reshape(-1))
                 metrics = p.learner.on_batch(batch)
                 guard.watch_many("loss ", metrics, [k for k in metrics if k.startswith("loss")])
-                if p.agent.exploration is not None:
-                    p.agent.exploration.step(batch.numel())
             guard.watch("observation", batch.get(("next", "observation")))
             finished = episodes.update(batch, stage, epsilon)
             if finished or stop.received:  # the bookkeeping has synchronised anyway
@@ -369,13 +374,13 @@ def train(cfg: DictConfig | TrainConfig | dict, *, stop_after_episodes: int | No
             rates = episodes.rates()
             last = finished[-1]
             for name, value in {**{f"{k}_rate": v for k, v in rates.items()}, "return": last.ret,
-                                "epsilon": epsilon, **{k: v for k, v in metrics.items()
+                                "epsilon": last.epsilon, **{k: v for k, v in metrics.items()
                                                        if k.startswith("loss")}}.items():
                 logger.log_scalar(name, value, step=last.episode)
             if bar is not None:
                 bar.update(len(finished))
                 bar.set_postfix(stage=stage, hit=f"{rates['hit']:.2f}", crash=f"{rates['crash']:.2f}",
-                                lost=f"{rates['lost']:.2f}", eps=f"{epsilon:.3f}")
+                                lost=f"{rates['lost']:.2f}", eps=f"{last.epsilon:.3f}")
             if stage == LEARNING and episodes.episodes >= cfg.trainer.learning_episodes:
                 stage = EXPLOITING
                 _enter_exploiting(p, cfg)
