@@ -76,10 +76,11 @@ def stock_updates(agent, data, n_updates: int, policy_delay: int) -> None:
             updater.step()
 
 
-def lean_updates(agent, data, n_updates: int, policy_delay: int, fast: bool) -> Update:
+def lean_updates(agent, data, n_updates: int, policy_delay: int, fast: bool,
+                 fused: bool = True) -> Update:
     replay = TransitionReplay(N_ROWS, keys=KEYS, generator=torch.Generator().manual_seed(7))
     replay.extend(data)
-    update = Update.for_loss(agent.loss, adam(agent, fused=True), source=replay, batch_size=BATCH,
+    update = Update.for_loss(agent.loss, adam(agent, fused=fused), source=replay, batch_size=BATCH,
                              tau=TAU, target_update_interval=K, policy_delay=policy_delay, fast=fast)
     update.run(n_updates - 4)
     update.run(4)  # two bursts: the index draws and the K / delay phases carry over
@@ -120,6 +121,22 @@ def test_lean_update_equals_stock_torchrl(algo, fast, objective):
     # or delay moves weights by ~lr = 1e-3.
     for k in stock:
         torch.testing.assert_close(lean[k], stock[k], rtol=1e-5, atol=1e-5, msg=k)
+
+
+def test_ddpg_lean_update_is_bitwise_the_stock_update_with_the_same_adam():
+    """With torch's default (unfused) Adam on both sides, DDPG's fast objective, sampling and
+    foreach soft update reproduce the stock path bit for bit."""
+    data = transitions(N_ROWS)
+    results = []
+    for path in ("stock", "lean"):
+        agent, _ = agent_for("ddpg")
+        if path == "stock":
+            stock_updates(agent, data, 20, 1)
+        else:
+            lean_updates(agent, data, 20, 1, fast=True, fused=False)
+        results.append(all_tensors(agent.loss))
+    for k in results[0]:
+        assert torch.equal(results[0][k], results[1][k]), k
 
 
 def test_td3_critic_only_updates_compute_no_actor_gradient():

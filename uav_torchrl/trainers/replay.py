@@ -116,9 +116,12 @@ class TransitionReplay:
         shape = (batch_size,) if num_batches is None else (num_batches, batch_size)
         return torch.randint(0, self._len, shape, generator=self.generator, device=self.device)
 
-    def gather(self, index: torch.Tensor) -> dict[NestedKey, torch.Tensor]:
-        """``{key: storage[key][index]}``: the rows of ``index`` as plain tensors."""
-        return {k: v[index] for k, v in self._storage.items()}
+    def gather(self, index: torch.Tensor, keys: Sequence[NestedKey] | None = None
+               ) -> dict[NestedKey, torch.Tensor]:
+        """``{key: storage[key][index]}``: the rows of ``index`` (of ``keys``, default all) as tensors."""
+        if keys is None:
+            return {k: v[index] for k, v in self._storage.items()}
+        return {k: self._storage[k][index] for k in keys}
 
     def sample(self, batch_size: int | None = None) -> TensorDict:
         """A TorchRL-style mini-batch: a ``[batch_size]`` TensorDict of the stored keys."""

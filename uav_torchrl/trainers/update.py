@@ -176,6 +176,15 @@ class _FastObjective:
         self.distance = _distance(loss.loss_function)
         self.gamma = _td0(loss)
 
+    def select_keys(self, available: Sequence[NestedKey]) -> list[NestedKey]:
+        """The entries this objective reads, of those stored (``done`` only without ``terminated``)."""
+        keys = [self.obs_key, self.action_key, self.next_obs_key, self.reward_key]
+        keys.append(self.terminated_key if self.terminated_key in available else self.done_key)
+        missing = [k for k in keys if k not in available]
+        if missing:
+            raise KeyError(f"the replay stores {list(available)}, the objective needs {missing}")
+        return keys
+
     def _target(self, batch: Batch, next_value: torch.Tensor) -> torch.Tensor:
         """TD(0) target ``r + gamma (1 - terminated) V'(s')``, as ``td0_return_estimate``."""
         terminated = batch.get(self.terminated_key)
@@ -347,6 +356,72 @@ def _own_targets(loss: torch.nn.Module) -> None:
         loss._has_update_associated[k] = True
 
 
+# ------------------------------------------------------------------------ optimisers
+def _step_hooks(opt: torch.optim.Optimizer) -> bool:
+    from torch.optim import optimizer as _optimizer
+
+    return bool(opt._optimizer_step_pre_hooks or opt._optimizer_step_post_hooks
+                or _optimizer._global_optimizer_pre_hooks or _optimizer._global_optimizer_post_hooks)
+
+
+class _FusedAdamStep:
+    """``opt.step()`` of a fused ``torch.optim.Adam``, minus its per-call Python bookkeeping.
+
+    ``Adam.step`` spends ~0.25 ms per call re-collecting its state lists before the one
+    ``torch._fused_adam_`` kernel does the arithmetic; for the paper's small networks that is
+    as long as the arithmetic. The lists are collected once per burst (:meth:`refresh`) and
+    the same kernel is called with the group's current hyper-parameters. ``opt.step()`` is
+    used instead whenever it would do more: before the state exists, when step hooks are
+    registered, when a gradient is missing.
+    """
+
+    def __init__(self, opt: torch.optim.Optimizer) -> None:
+        self.opt = opt
+        self.groups: list | None = None
+
+    @staticmethod
+    def supports(opt: torch.optim.Optimizer) -> bool:
+        return type(opt) is torch.optim.Adam and all(
+            g.get("fused") and not g.get("differentiable") and not g.get("decoupled_weight_decay")
+            for g in opt.param_groups)
+
+    def refresh(self) -> None:
+        groups = []
+        for g in self.opt.param_groups:
+            # tensors that never get a gradient (e.g. action bounds listed with the actor's
+            # parameters) are skipped by Adam.step and here alike
+            params = [p for p in g["params"] if p.requires_grad]
+            states = [self.opt.state.get(p) for p in params]
+            if not all(states) or _step_hooks(self.opt):
+                self.groups = None
+                return
+            devices = {(p.device, p.dtype) for p in params}
+            if len(devices) != 1:
+                self.groups = None
+                return
+            groups.append((g, params, [s["exp_avg"] for s in states],
+                           [s["exp_avg_sq"] for s in states],
+                           [s["max_exp_avg_sq"] for s in states] if g["amsgrad"] else [],
+                           [s["step"] for s in states]))
+        self.groups = groups
+
+    def step(self) -> None:
+        if self.groups is None:
+            self.opt.step()
+            return
+        for g, params, exp_avgs, exp_avg_sqs, max_sqs, steps in self.groups:
+            grads = [p.grad for p in params]
+            if any(x is None for x in grads):
+                self.opt.step()
+                return
+        for g, params, exp_avgs, exp_avg_sqs, max_sqs, steps in self.groups:
+            beta1, beta2 = g["betas"]
+            torch._foreach_add_(steps, 1)
+            torch._fused_adam_(params, [p.grad for p in params], exp_avgs, exp_avg_sqs, max_sqs,
+                               steps, amsgrad=g["amsgrad"], lr=g["lr"], beta1=beta1, beta2=beta2,
+                               weight_decay=g["weight_decay"], eps=g["eps"], maximize=g["maximize"])
+
+
 # --------------------------------------------------------------------------- update
 def _as_named(optimizers) -> dict[str, torch.optim.Optimizer]:
     if isinstance(optimizers, torch.optim.Optimizer):
@@ -417,9 +492,11 @@ class Update:
         self._objective_fn = torch.compile(objective) if compile else objective
         self.optimizers = _as_named(optimizers)
         policy_names = set(policy_optimizers) & set(self.optimizers) if policy_delay > 1 else set()
-        self._every = [o for k, o in self.optimizers.items() if k not in policy_names]
-        self._all = list(self.optimizers.values())
-        self.params = [p for o in self._all for g in o.param_groups for p in g["params"]]
+        steppers = {k: _FusedAdamStep(o) if _FusedAdamStep.supports(o) else o
+                    for k, o in self.optimizers.items()}
+        self._every = [s for k, s in steppers.items() if k not in policy_names]
+        self._all = list(steppers.values())
+        self.params = [p for o in self.optimizers.values() for g in o.param_groups for p in g["params"]]
         self.source = source
         self.batch_size = batch_size
         self.device = device
@@ -455,9 +532,11 @@ class Update:
         """``n`` mini-batches; from a :class:`TransitionReplay` all indices are drawn at once."""
         wants_td = getattr(self.objective, "wants_tensordict", True)
         if isinstance(self.source, TransitionReplay):
+            select = getattr(self.objective, "select_keys", None)
+            keys = select(self.source.keys) if select is not None else None
             index = self.source.sample_indices(self.batch_size, n)
             for i in range(n):
-                batch = self.source.gather(index[i])
+                batch = self.source.gather(index[i], keys)
                 yield TensorDict(batch, batch_size=[self.batch_size]) if wants_td else batch
             return
         for _ in range(n):
@@ -494,6 +573,9 @@ class Update:
         """``n`` updates on fresh mini-batches; the mean of each loss value over them (on device)."""
         for p in self.params:  # nothing left over from elsewhere leaks into the first update
             p.grad = None
+        for stepper in self._all:  # optimiser states may have been created or reloaded
+            if isinstance(stepper, _FusedAdamStep):
+                stepper.refresh()
         sums: dict[str, torch.Tensor] = {}
         counts: dict[str, int] = {}
         for batch in self._batches(n):

@@ -1,0 +1,216 @@
+"""``python -m uav_torchrl.bench learner``: our update against the stock TorchRL update.
+
+Both make the same updates of the paper's networks (actor 38x100x100x2, critic 40x100x100x1,
+mini-batch 256) from the same initial weights, on the same mini-batch indices (both draw
+them with the same ``torch.randint`` call from identically seeded generators):
+
+- *stock*: ``ReplayBuffer(LazyTensorStorage, RandomSampler).sample()`` -> ``DDPGLoss`` (or
+  ``TD3Loss``) -> one backward of the summed losses -> ``torch.optim.Adam`` (default
+  implementation) -> ``SoftUpdate.step()`` every ``K`` updates;
+- *ours*: :class:`~uav_torchrl.trainers.Update` on a :class:`~uav_torchrl.trainers.TransitionReplay`
+  with fused Adam and ``torch._foreach_lerp_`` soft updates, eager and under ``torch.compile``.
+
+Rounds of each variant are interleaved and the median per-update time is reported, with the
+ratio stock / ours. The largest parameter difference to the stock path at the end shows the
+results are equal: to the last bit for DDPG when our update uses the stock's (unfused) Adam,
+to rounding with fused Adam (whose rounding Adam amplifies where a gradient is near zero). ``stock_core_ms`` is the stock loss + backward + Adam on a batch
+sampled once (no sampling, no soft update).
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+import warnings
+
+import torch
+from tensordict import TensorDict
+
+__all__ = ["add_arguments", "run"]
+
+KEYS = ["observation", "action", ("next", "observation"), ("next", "reward"),
+        ("next", "done"), ("next", "terminated"), ("next", "truncated")]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--algo", choices=["ddpg", "td3"], default="ddpg")
+    parser.add_argument("--batch-size", type=int, default=256)
+    parser.add_argument("--buffer-size", type=int, default=10_000)
+    parser.add_argument("--updates", type=int, default=100, help="updates per timed round")
+    parser.add_argument("--rounds", type=int, default=5, help="interleaved rounds per variant")
+    parser.add_argument("--target-update-interval", type=int, default=1,
+                        help="K (1: a soft update after every update, TorchRL's usual recipe)")
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--no-compile", action="store_true", help="skip the torch.compile variant")
+    parser.add_argument("--device", default="cpu")
+
+
+def _transitions(n: int, device) -> TensorDict:
+    g = torch.Generator().manual_seed(0)
+    terminated = torch.rand(n, 1, generator=g) < 0.05
+    return TensorDict({
+        "observation": torch.randn(n, 38, generator=g),
+        "action": torch.rand(n, 2, generator=g) * torch.tensor([1.0, 2.0]) - torch.tensor([0.0, 1.0]),
+        ("next", "observation"): torch.randn(n, 38, generator=g),
+        ("next", "reward"): torch.randn(n, 1, generator=g),
+        ("next", "done"): terminated.clone(), ("next", "terminated"): terminated,
+        ("next", "truncated"): torch.zeros(n, 1, dtype=torch.bool),
+    }, [n]).to(device)
+
+
+def _agent(algo: str, device):
+    from uav_torchrl.envs import UAVWorldEnv
+    from uav_torchrl.pipeline.agent import build_agent
+    from uav_torchrl.pipeline.run import resolve_config
+
+    cfg = resolve_config({"algo": {"name": algo}, "device": str(device)})
+    spec = UAVWorldEnv(batch_size=1, device=device).action_spec_unbatched
+    return build_agent(cfg, 38, spec, seed=0, device=device), cfg
+
+
+class _Variant:
+    """One way of updating; ``round(n)`` makes ``n`` updates with its own global-RNG stream."""
+
+    def __init__(self, name: str, step_n, loss) -> None:
+        self.name, self._step_n, self.loss = name, step_n, loss
+        self.rng = torch.random.get_rng_state()
+        self.times: list[float] = []
+
+    def round(self, n: int, timed: bool = True) -> float:
+        torch.random.set_rng_state(self.rng)  # TD3's smoothing noise: same draws in every variant
+        start = time.perf_counter()
+        self._step_n(n)
+        elapsed = time.perf_counter() - start
+        self.rng = torch.random.get_rng_state()
+        if timed:
+            self.times.append(1e3 * elapsed / n)
+        return elapsed
+
+
+def _stock(algo: str, data: TensorDict, args, device) -> _Variant:
+    from torchrl.data import LazyTensorStorage, RandomSampler, ReplayBuffer
+    from torchrl.objectives import SoftUpdate
+
+    agent, cfg = _agent(algo, device)
+    loss = agent.loss
+    rb = ReplayBuffer(storage=LazyTensorStorage(args.buffer_size, device=device),
+                      sampler=RandomSampler(), batch_size=args.batch_size,
+                      generator=torch.Generator(device=device).manual_seed(1))
+    rb.extend(data)
+    opts = {k: torch.optim.Adam([p for g in o.param_groups for p in g["params"]],
+                                lr=o.param_groups[0]["lr"], eps=cfg.algo.adam_eps)
+            for k, o in agent.optimizers.items()}
+    updater = SoftUpdate(loss, tau=cfg.algo.tau)
+    delay = cfg.algo.policy_delay if algo == "td3" else 1
+    count = [0]
+
+    def step_n(n: int) -> None:
+        for _ in range(n):
+            count[0] += 1
+            policy = count[0] % delay == 0
+            out = loss(rb.sample())
+            total = sum(out[k] for k in out.keys()
+                        if k.startswith("loss") and (policy or k != "loss_actor"))
+            total.backward()
+            for name, opt in opts.items():
+                if policy or name != "actor":
+                    opt.step()
+                opt.zero_grad(set_to_none=True)
+            if count[0] % args.target_update_interval == 0:
+                updater.step()
+
+    return _Variant("stock", step_n, loss)
+
+
+def _stock_core(algo: str, data: TensorDict, args, device) -> _Variant:
+    agent, cfg = _agent(algo, device)
+    loss = agent.loss
+    opts = [torch.optim.Adam([p for g in o.param_groups for p in g["params"]],
+                             lr=o.param_groups[0]["lr"], eps=cfg.algo.adam_eps)
+            for o in agent.optimizers.values()]
+    batch = data[: args.batch_size].clone()
+
+    def step_n(n: int) -> None:
+        for _ in range(n):
+            out = loss(batch)
+            sum(out[k] for k in out.keys() if k.startswith("loss")).backward()
+            for opt in opts:
+                opt.step()
+                opt.zero_grad(set_to_none=True)
+
+    return _Variant("stock_core", step_n, loss)
+
+
+def _ours(algo: str, data: TensorDict, args, device, compile: bool, fused: bool = True) -> _Variant:
+    from uav_torchrl.trainers import TransitionReplay, Update
+
+    agent, cfg = _agent(algo, device)
+    if not fused:  # torch's default Adam, as the stock path: results equal to the last bit
+        agent.optimizers = {k: torch.optim.Adam([p for g in o.param_groups for p in g["params"]],
+                                                lr=o.param_groups[0]["lr"], eps=cfg.algo.adam_eps)
+                            for k, o in agent.optimizers.items()}
+    replay = TransitionReplay(args.buffer_size, keys=KEYS, device=device,
+                              generator=torch.Generator(device=device).manual_seed(1))
+    replay.extend(data)
+    update = Update.for_loss(agent.loss, agent.optimizers, source=replay,
+                             batch_size=args.batch_size, tau=cfg.algo.tau,
+                             target_update_interval=args.target_update_interval,
+                             policy_delay=cfg.algo.policy_delay if algo == "td3" else 1,
+                             compile=compile)
+    return _Variant("ours_compiled" if compile else "ours", update.run, agent.loss)
+
+
+def _max_diff(a: torch.nn.Module, b: torch.nn.Module) -> float:
+    sa, sb = a.state_dict(), b.state_dict()
+    return max(float((sa[k].float() - sb[k].float()).abs().max()) for k in sa if sa[k].numel())
+
+
+def run(args: argparse.Namespace) -> tuple[str, dict]:
+    torch.set_num_threads(args.threads)
+    device = torch.device(args.device)
+    warnings.filterwarnings("ignore", category=UserWarning, module="torchrl")
+    data = _transitions(args.buffer_size, device)
+    variants = [_stock(args.algo, data, args, device), _ours(args.algo, data, args, device, False)]
+    compile_s = None
+    if not args.no_compile:
+        variants.append(_ours(args.algo, data, args, device, True))
+    core = _stock_core(args.algo, data, args, device)
+    for v in variants:  # warm-up; the compiled variant compiles here
+        elapsed = v.round(20, timed=False)
+        if v.name == "ours_compiled":
+            compile_s = elapsed
+    core.round(20, timed=False)
+    for _ in range(args.rounds):
+        for v in [*variants, core]:
+            v.round(args.updates)
+    ms = {v.name: statistics.median(v.times) for v in [*variants, core]}
+    diff = max(_max_diff(v.loss, variants[0].loss) for v in variants[1:])
+    same_adam = _ours(args.algo, data, args, device, False, fused=False)  # untimed check
+    same_adam.round(20 + args.rounds * args.updates, timed=False)
+    diff_same_adam = _max_diff(same_adam.loss, variants[0].loss)
+    figures = {
+        "ours_ms": ms["ours"],
+        "stock_ms": ms["stock"],
+        "speedup": ms["stock"] / ms["ours"],
+        "ours_compiled_ms": ms.get("ours_compiled"),
+        "speedup_compiled": ms["stock"] / ms["ours_compiled"] if "ours_compiled" in ms else None,
+        "compile_s": compile_s,
+        "stock_core_ms": ms["stock_core"],
+        "max_abs_param_diff": diff,
+        "max_abs_param_diff_same_adam": diff_same_adam,
+        "algo": args.algo, "batch_size": args.batch_size, "threads": args.threads,
+        "target_update_interval": args.target_update_interval,
+        "updates_per_variant": 20 + args.rounds * args.updates, "device": str(device),
+    }
+    lines = [f"learner update, {args.algo}, batch {args.batch_size}, paper networks, "
+             f"{args.threads} thread(s), K={args.target_update_interval}, device {device}",
+             f"{'variant':<16}{'ms/update':>10}{'stock/x':>9}"]
+    for name in ("stock", "stock_core", "ours", "ours_compiled"):
+        if name in ms:
+            lines.append(f"{name:<16}{ms[name]:>10.3f}{ms['stock'] / ms[name]:>9.2f}")
+    lines.append(f"max |param difference| vs stock after {figures['updates_per_variant']} "
+                 f"updates: {diff:.2e} (fused Adam rounding), {diff_same_adam:.2e} with the "
+                 f"stock's Adam")
+    if compile_s is not None:
+        lines.append(f"compile + 20 warm-up updates: {compile_s:.1f} s")
+    return "\n".join(lines), figures
