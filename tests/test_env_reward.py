@@ -208,7 +208,7 @@ def test_front_distance_is_sensor_range_when_no_ray_is_in_front():
         env = _env(threats=[(0.0, 30.0)], radii=[5.0], heading=math.pi / 2,
                    front_half_angle_deg=half_angle)
         prev = env.reset()
-        out = _step(env, 0.2, 0.0)
+        out = _step(env, prev, 0.2, 0.0)
         assert out["outcome"].item() == Outcome.RUNNING
         assert float(out["ranges"].min()) < 30.0  # the central rays see the threat
         expected, terms = _hand_reward(prev, out, env)
