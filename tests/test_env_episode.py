@@ -9,7 +9,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import step_mdp
 
-from uav_torchrl.envs import Outcome, Scenario, UAVWorldEnv
+from uav_torchrl.envs import Outcome, Scenario, UAVWorldConfig, UAVWorldEnv
 
 A_V, V = 0.6, 18.0  # (1 - 0.6) * 45 = 18 m/s: the speed is at equilibrium from the start
 STEP = V * 0.1  # 1.8 m per control period
@@ -382,3 +382,31 @@ def test_state_dict_round_trip_continues_bit_identically():
     for a, expected in zip(actions[6:], rest):
         out, td2 = other.step_and_maybe_reset(td2.set("action", a))
         assert (out["next"] == expected).all()
+
+
+@pytest.mark.parametrize("fixed", [False, True])
+def test_fused_step_and_maybe_reset_equals_torchrl_generic_path(fixed):
+    """UAVWorldEnv's one-call step_and_maybe_reset gives what EnvBase's step + maybe_reset
+    (masked reset from the pool) gives, bit for bit, auto-resets included."""
+    from torchrl.envs import EnvBase
+
+    from uav_torchrl.envs.deploy import deploy_from_seeds
+
+    kw = dict(batch_size=5, num_threats=9, max_steps=12, sigma_xdot=1.0,
+              output_reward_terms=True, output_front_distance=True)
+    if fixed:
+        kw["scenarios"] = deploy_from_seeds(range(5), UAVWorldConfig(num_threats=9))
+    fused, generic = UAVWorldEnv(seed=4, **kw), UAVWorldEnv(seed=4, **kw)
+    gen = torch.Generator().manual_seed(0)
+    ta, tb = fused.reset(), generic.reset()
+    resets = 0
+    for _ in range(30):
+        a = torch.rand(5, 2, generator=gen) * torch.tensor([1.0, 2.0]) - torch.tensor([0.0, 1.0])
+        oa, ta = fused.step_and_maybe_reset(ta.set("action", a))
+        ob, tb = EnvBase._step_and_maybe_reset(generic, tb.set("action", a.clone()))
+        # the generic path pads the root's stale "action" of reset worlds with 0 (TorchRL's
+        # _update_during_reset); the policy writes a new one anyway
+        assert (oa == ob).all() and (ta.exclude("action") == tb.exclude("action")).all()
+        assert set(ta.keys(True, True)) == set(tb.keys(True, True))
+        resets += int(oa["next", "done"].sum())
+    assert resets >= 5

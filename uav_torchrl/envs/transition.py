@@ -17,7 +17,7 @@ import torch
 
 from uav_torchrl.envs.world_step import Outcome, front_distance, observe, world_step
 
-__all__ = ["Outputs", "outputs", "step_worlds", "reset_worlds"]
+__all__ = ["Outputs", "outputs", "step_worlds", "reset_worlds", "step_and_reset_worlds"]
 
 Tensors = dict[str, torch.Tensor]
 
@@ -134,3 +134,30 @@ def reset_worlds(mask: torch.Tensor, cursor: torch.Tensor, pool: Tensors, params
         out["reward_terms"] = torch.zeros(ranges.shape[:-1] + (4,), dtype=ranges.dtype,
                                           device=ranges.device)
     return out, cursor + mask.sum()
+
+
+def step_and_reset_worlds(state: Tensors, action: torch.Tensor, noise: torch.Tensor,
+                          disturbance: torch.Tensor, cursor: torch.Tensor, pool: Tensors,
+                          params: Tensors, *, dt: float, substeps: int, discrete: bool,
+                          sense_border: bool, opt: Outputs,
+                          by_world: bool) -> tuple[Tensors, Tensors, torch.Tensor]:
+    """:func:`step_worlds`, then :func:`reset_worlds` of the worlds whose episode ended.
+
+    Returns ``(next, root, next_cursor)``: ``next`` the step's entries (the final state of
+    finished episodes), ``root`` what the policy sees next, that is ``next``'s observation
+    entries with the finished worlds replaced by fresh deployments and ``done`` /
+    ``terminated`` / ``truncated`` all False: TorchRL's ``step_and_maybe_reset`` in one pure
+    function (same pool slots, same values), with the masked merge inside.
+    """
+    nxt = step_worlds(state, action, noise, disturbance, params, dt=dt, substeps=substeps,
+                      discrete=discrete, sense_border=sense_border, opt=opt)
+    done = nxt["done"].squeeze(-1)
+    fresh, cursor = reset_worlds(done, cursor, pool, params, dt=dt, opt=opt, by_world=by_world)
+
+    def merge(new: torch.Tensor, old: torch.Tensor) -> torch.Tensor:
+        return torch.where(done.view(-1, *([1] * (old.ndim - 1))), new, old)
+
+    root = {k: ({kk: merge(vv, nxt[k][kk]) for kk, vv in v.items()} if isinstance(v, dict)
+                else v if k in ("done", "terminated", "truncated") else merge(v, nxt[k]))
+            for k, v in fresh.items()}
+    return nxt, root, cursor

@@ -17,7 +17,8 @@ from torchrl.envs import EnvBase
 
 from uav_torchrl.envs.config import Scenario, UAVWorldConfig
 from uav_torchrl.envs.deploy import STATE_KEYS, deploy_random, stack_scenarios
-from uav_torchrl.envs.transition import Outputs, outputs, reset_worlds, step_worlds
+from uav_torchrl.envs.transition import (Outputs, outputs, reset_worlds, step_and_reset_worlds,
+                                         step_worlds)
 from uav_torchrl.envs.world_step import Outcome, sense
 
 __all__ = ["UAVWorldEnv", "compiler_available"]
@@ -122,6 +123,10 @@ class UAVWorldEnv(EnvBase):
             sense_border=c.sense_border, opt=opt), compile_ok, "step")
         self._reset_fn = _MaybeCompiled(functools.partial(
             reset_worlds, dt=c.dt, opt=opt, by_world=self._fixed is not None), compile_ok, "reset")
+        self._step_reset_fn = _MaybeCompiled(functools.partial(
+            step_and_reset_worlds, dt=c.dt, substeps=c.substeps, discrete=c.discrete_actions,
+            sense_border=c.sense_border, opt=opt, by_world=self._fixed is not None),
+            compile_ok, "step with auto-reset")
         self._outputs = functools.partial(outputs, dt=c.dt, opt=opt)
         self.deploy_rng = torch.Generator(device=self.device)
         self.noise_rng = torch.Generator(device=self.device)
@@ -143,7 +148,7 @@ class UAVWorldEnv(EnvBase):
     @property
     def compiled(self) -> bool:
         """Whether the step and reset run compiled (False after a fall-back to eager)."""
-        return self._step_fn.compiled and self._reset_fn.compiled
+        return self._step_fn.compiled and self._reset_fn.compiled and self._step_reset_fn.compiled
 
     def _make_params(self) -> TensorDict:
         c = self.config
@@ -394,6 +399,34 @@ class UAVWorldEnv(EnvBase):
         out = self._step_fn(dict(state.items()), action, noise, self.disturbance,
                             self._param_tensors)
         return self._tensordict(out)
+
+    def _step_and_maybe_reset(self, tensordict: TensorDictBase
+                              ) -> tuple[TensorDictBase, TensorDictBase]:
+        """TorchRL's ``step_and_maybe_reset`` as one call of the pure
+        :func:`~uav_torchrl.envs.transition.step_and_reset_worlds` (compiled with
+        ``compile_step``): the step, then fresh deployments for the finished worlds merged
+        with ``torch.where``, with no host synchronisation (``maybe_reset`` needs one to test
+        ``done.any()``). Same outputs, pool slots and values as the generic path
+        (``EnvBase._step_and_maybe_reset``, which partial steps and post-step hooks still take).
+        """
+        if "_step" in tensordict.keys() or self._post_step_mdp_hooks is not None:
+            return super()._step_and_maybe_reset(tensordict)
+        if tensordict.device != self.device:
+            tensordict = tensordict.to(self.device)
+        action = self._read_action(tensordict.get("action", None))
+        state = tensordict.get("state", None)
+        if state is None:
+            return super()._step_and_maybe_reset(tensordict)  # raises the step's error
+        noise = torch.randn((self.num_worlds, 3), generator=self.noise_rng, device=self.device)
+        if self._fixed is None:
+            self._refill_pool()
+        nxt, root, self._pool_cursor = self._step_reset_fn(
+            dict(state.items()), action, noise, self.disturbance, self._pool_cursor, self._pool,
+            self._param_tensors)
+        tensordict.set("next", self._step_proc_data(self._tensordict(nxt)))
+        tensordict_ = self._step_mdp(tensordict)
+        tensordict_.update(self._tensordict(root))
+        return tensordict, tensordict_
 
     def _tensordict(self, entries: dict) -> TensorDict:
         return TensorDict(entries, batch_size=self.batch_size, device=self.device)
