@@ -53,6 +53,7 @@ def fly_policy(
     seed: int,
     disturbance: tuple[float, float, float] | None = None,
     device: torch.device | str = "cpu",
+    exploration: ExplorationType = ExplorationType.DETERMINISTIC,
 ) -> FlightResults:
     """Fly one episode in each of ``num_worlds`` fresh worlds; return :class:`FlightResults`.
 
@@ -65,6 +66,8 @@ def fly_policy(
         seed: seed of the env's generator (deployments and disturbances).
         disturbance: ``(sigma_xdot, sigma_ydot, sigma_psidot_deg)``, e.g.
             :data:`EXPLOITING_DISTURBANCE`; ``None`` keeps ``world``'s.
+        exploration: the exploration type the policy runs under (``RANDOM`` to fly a policy
+            with its exploration module, e.g. to measure what exploration noise costs).
     """
     if not isinstance(num_worlds, int) or num_worlds < 1:
         raise ValueError(f"num_worlds={num_worlds!r}: expected an integer >= 1")
@@ -83,7 +86,7 @@ def fly_policy(
     length = torch.zeros(n, dtype=torch.int64, device=dev)
     path = torch.zeros(n, dtype=torch.float32, device=dev)
     flight = torch.zeros(n, dtype=torch.float32, device=dev)
-    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+    with torch.no_grad(), set_exploration_type(exploration):
         td = env.reset()
         for _ in range(world.max_steps):
             td = env.step(policy(td))
