@@ -12,7 +12,11 @@ import math
 from dataclasses import dataclass
 from typing import Any, Mapping, Sequence
 
-__all__ = ["UAVWorldConfig", "Scenario", "threats_for_density"]
+__all__ = ["UAVWorldConfig", "Scenario", "threats_for_density", "OBSERVATION_ENCODINGS"]
+
+#: Choices of ``UAVWorldConfig.observation_encoding`` and the values each adds to eq. (3).
+OBSERVATION_ENCODINGS = ("paper", "relative")
+_EXTRA_OBSERVATIONS = {"paper": 0, "relative": 5}
 
 
 @dataclass
@@ -112,6 +116,12 @@ class UAVWorldConfig:
     check_actions: bool = True
     compile_step: bool = True
 
+    #: ``"paper"``: the 38 values of eq. (3). ``"relative"``: eq. (3) followed by
+    #: (cos psi, sin psi, cos dpsi, sin dpsi, D_ut / diagonal), dpsi the signed bearing of the
+    #: target relative to the heading (rad) and D_ut the distance to it (m): an extension beyond
+    #: the paper (README "Modelling choices").
+    observation_encoding: str = "paper"
+
     def __post_init__(self) -> None:
         for name in ("x_range", "y_range", "threat_radius_range", "threat_speed_range",
                      "reward_weights"):
@@ -133,6 +143,8 @@ class UAVWorldConfig:
                 bad(name, "low must not exceed high")
         if self.x_range[0] == self.x_range[1] or self.y_range[0] == self.y_range[1]:
             bad("x_range", "the world must have a positive area")
+        if self.observation_encoding not in OBSERVATION_ENCODINGS:
+            bad("observation_encoding", f"expected one of {OBSERVATION_ENCODINGS}")
         if self.threat_radius_range[0] < 0:
             bad("threat_radius_range", "radii must be >= 0")
         if self.threat_speed_range[0] < 0:
@@ -190,6 +202,11 @@ class UAVWorldConfig:
     def world_area(self) -> float:
         """Area of the world rectangle (m^2)."""
         return (self.x_range[1] - self.x_range[0]) * (self.y_range[1] - self.y_range[0])
+
+    @property
+    def observation_size(self) -> int:
+        """Length of the ``observation`` vector: 6 + R + 2 (eq. (3)) plus the encoding's extras."""
+        return 6 + self.num_rays + 2 + _EXTRA_OBSERVATIONS[self.observation_encoding]
 
     @property
     def threat_count(self) -> int:

@@ -76,7 +76,7 @@ class UAVWorldGymEnv(gymnasium.Env):
         c = self.torchrl_env.config
         self.config = c
         self.metadata = {**self.metadata, "render_fps": max(1, round(1.0 / c.dt))}
-        n_obs = 6 + c.num_rays + 2
+        n_obs = c.observation_size
         self.observation_space = spaces.Box(*_observation_bounds(c), dtype=np.float32)
         assert self.observation_space.shape == (n_obs,)
         if c.discrete_actions:
@@ -173,6 +173,9 @@ def _observation_bounds(c) -> tuple[np.ndarray, np.ndarray]:
     eps = 1e-5  # float32 rounding of heading / pi and roll / phi_max
     low = [-2.0, -2.0, -4.0, -4.0, -1.0 - eps, -roll - eps] + [0.0] * c.num_rays + [-2.0, -2.0]
     high = [2.0, 2.0, 4.0, 4.0, 1.0 + eps, roll + eps] + [1.0] * c.num_rays + [2.0, 2.0]
+    if c.observation_encoding == "relative":  # cos/sin in [-1, 1], distance / diagonal in [0, 1]
+        low += [-1.0 - eps] * 4 + [0.0]
+        high += [1.0 + eps] * 4 + [1.0 + eps]
     return np.array(low, dtype=np.float32), np.array(high, dtype=np.float32)
 
 

@@ -34,6 +34,8 @@ class Outputs:
     threats: bool = False
     front_distance: bool = False
     reward_terms: bool = False
+    #: ``UAVWorldConfig.observation_encoding`` (``"paper"`` or ``"relative"``).
+    observation: str = "paper"
 
 
 def outputs(state: Tensors, ranges: torch.Tensor, params: Tensors, dt: float,
@@ -41,7 +43,7 @@ def outputs(state: Tensors, ranges: torch.Tensor, params: Tensors, dt: float,
     """Observation entries of the env for world ``state`` and LiDAR ``ranges`` [B, R]."""
     col = lambda v: v.unsqueeze(-1)  # noqa: E731
     out = {
-        "observation": observe(state, ranges, params),
+        "observation": observe(state, ranges, params, opt.observation),
         "position": state["position"],
         "velocity": state["velocity"],
         "heading": col(state["heading"]),

@@ -116,7 +116,8 @@ class UAVWorldEnv(EnvBase):
         c = self.config
         self.register_buffer("disturbance", torch.zeros(3, device=self.device))
         self.set_disturbance(c.sigma_xdot, c.sigma_ydot, c.sigma_psidot_deg)
-        opt = Outputs(c.output_threats, c.output_front_distance, c.output_reward_terms)
+        opt = Outputs(c.output_threats, c.output_front_distance, c.output_reward_terms,
+                      observation=c.observation_encoding)
         compile_ok = c.compile_step and compiler_available(self.device, warn=True)
         self._step_fn = _MaybeCompiled(functools.partial(
             step_worlds, dt=c.dt, substeps=c.substeps, discrete=c.discrete_actions,
@@ -203,7 +204,7 @@ class UAVWorldEnv(EnvBase):
 
     def _make_specs(self) -> None:
         c, b, dev = self.config, self.batch_size, self.device
-        n_obs = 6 + c.num_rays + 2
+        n_obs = c.observation_size
         m = self.num_threats
         f32 = torch.float32
         u = lambda *shape, dtype=f32: Unbounded(shape=(*b, *shape), dtype=dtype, device=dev)  # noqa: E731

@@ -13,7 +13,7 @@ import math
 import torch
 from tensordict import TensorDict
 
-from uav_torchrl.envs.dynamics import integrate_uav, low_pass, move_threats
+from uav_torchrl.envs.dynamics import integrate_uav, low_pass, move_threats, wrap_angle
 from uav_torchrl.envs.lidar import cast_rays, ray_directions
 from uav_torchrl.envs.reward import heading_error, reward_terms, shaped_reward
 
@@ -122,12 +122,16 @@ def world_step(
     return nxt, ranges, reward, terms
 
 
-def observe(state: TensorDict, ranges: torch.Tensor, params: TensorDict) -> torch.Tensor:
-    """Normalised observation ``[B, 6 + R + 2]`` of eq. (3).
+def observe(state: TensorDict, ranges: torch.Tensor, params: TensorDict,
+            encoding: str = "paper") -> torch.Tensor:
+    """Normalised observation ``[B, 6 + R + 2]`` of eq. (3) (``[B, 6 + R + 7]`` if relative).
 
     ``[x, y, xdot, ydot, psi, phi, d_1..d_R, x_T, y_T]`` divided by
     ``params["obs_scale"]``: positions by the world half-extent (m) after centring, velocities
-    by v_max (m/s), psi by pi, phi by phi_max, ranges by D_s.
+    by v_max (m/s), psi by pi, phi by phi_max, ranges by D_s. ``encoding="relative"`` appends
+    ``(cos psi, sin psi, cos dpsi, sin dpsi, D_ut / diagonal)``: dpsi = wrap(bearing of the
+    target - psi) in rad (> 0: target on the left), D_ut the UAV-target distance (m) over the
+    world's diagonal (m). Both are functions of eq. (3)'s own values, made explicit.
     """
     raw = torch.cat(
         (
@@ -140,4 +144,13 @@ def observe(state: TensorDict, ranges: torch.Tensor, params: TensorDict) -> torc
         ),
         dim=-1,
     )
-    return (raw - params["obs_offset"]) / params["obs_scale"]
+    obs = (raw - params["obs_offset"]) / params["obs_scale"]
+    if encoding == "paper":
+        return obs
+    rel = state["target"] - state["position"]
+    heading = state["heading"]
+    bearing = wrap_angle(torch.atan2(rel[..., 1], rel[..., 0]) - heading)
+    diagonal = 2 * torch.linalg.vector_norm(params["obs_scale"][:2])
+    extra = torch.stack((torch.cos(heading), torch.sin(heading), torch.cos(bearing),
+                         torch.sin(bearing), torch.linalg.vector_norm(rel, dim=-1) / diagonal), -1)
+    return torch.cat((obs, extra), -1)

@@ -10,7 +10,6 @@ and a damaged one raises :class:`~uav_torchrl.pipeline.checkpoint.CorruptFileErr
 
 from __future__ import annotations
 
-import dataclasses
 import os
 from pathlib import Path
 from typing import Any
@@ -30,13 +29,17 @@ POLICY_FORMAT = "uav_torchrl.policy/1"
 POLICY_KIND = "policy"
 
 
+def _plain(cfg: Any) -> dict:
+    """A config (DictConfig or dataclass) as plain values, enums as their strings."""
+    if not OmegaConf.is_config(cfg):
+        cfg = OmegaConf.structured(cfg)
+    return OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
+
+
 def export_policy(path: Path, actor: TensorDictModuleBase, *, algorithm: str,
                   network: Any, world: Any) -> Path:
     """Write ``actor``'s weights and how to rebuild it to ``path`` (atomic)."""
-    net = OmegaConf.to_container(network, resolve=True, enum_to_str=True) if OmegaConf.is_config(network) \
-        else dataclasses.asdict(network)
-    wld = OmegaConf.to_container(world, resolve=True, enum_to_str=True) if OmegaConf.is_config(world) \
-        else dataclasses.asdict(world)
+    net, wld = _plain(network), _plain(world)
     payload = {"format": POLICY_FORMAT, "algorithm": str(getattr(algorithm, "value", algorithm)),
                "network": net, "world": wld, "state_dict": actor.state_dict()}
     return save_file(path, payload, kind=POLICY_KIND)
@@ -58,7 +61,7 @@ def load_policy(path: str | os.PathLike, device: str | torch.device = "cpu") -> 
                                                       for k, v in payload["world"].items()})
         network = NetworkConf(**payload["network"])
         spec = UAVWorldEnv(world, batch_size=1, seed=0).action_spec_unbatched.to(device)
-        obs_dim = 6 + world.num_rays + 2
+        obs_dim = world.observation_size
         algo = Algorithm(payload["algorithm"])
         builder = {Algorithm.dqn: q_network, Algorithm.sac: stochastic_actor}.get(algo, deterministic_actor)
         actor = builder(obs_dim, spec, network, device)
