@@ -42,6 +42,8 @@ def transitions(n: int, discrete: bool = False, seed: int = 0) -> TensorDict:
 def agent_for(algo: str):
     """The pipeline's agent (paper networks 38x100x100x2, 40x100x100x1), seeded identically."""
     over = {"algo": {"name": algo, "actor_lr": 1e-3, "critic_lr": 1e-3}}
+    if algo == "td3":  # smoothing noise often beyond noise_clip, so that the clip shows
+        over["algo"]["policy_noise"] = 0.5
     if algo == "dqn":
         over["env"] = {"world": {"discrete_actions": True}}
         over["algo"]["epsilon_greedy"] = True
