@@ -350,12 +350,30 @@ def test_optimizer_intervals_step_actor_every_second_update():
     learner = DelayedLearning(_Loss(), opts, rb, batch_size=4, mode="step", tau=None,
                               optimizer_intervals=[2, 1])
     snapshots = []
+    learner.schedule(synthetic_batch(done=[[0, 0, 0, 0]], step_count=None))  # 4 frames: 4 updates
     for _ in range(4):
         before_a, before_c = actor.weight.clone(), critic.weight.clone()
-        learner.pending_updates = 1
         learner.run_updates(1)
         snapshots.append((not torch.equal(before_a, actor.weight),
                           not torch.equal(before_c, critic.weight)))
     assert snapshots == [(False, True), (True, True), (False, True), (True, True)]
     with pytest.raises(ValueError, match="optimizer_intervals"):
         DelayedLearning(_Loss(), opts, rb, optimizer_intervals=[0, 1])
+
+
+def test_schedule_composes_any_update_callable():
+    """The hook only decides n; the update it is given does the learning (here a recorder)."""
+    calls = []
+
+    def update(n):
+        calls.append(n)
+        return {"loss_x": torch.tensor(float(n))}
+
+    episodes = DelayedLearning(update, replay_buffer=[0] * 10)
+    metrics = episodes(synthetic_batch(done=[[0, 1], [1, 0]], step_count=[[4, 5], [7, 1]]))
+    assert calls == [5 + 7] and metrics["updates"] == 12 and metrics["loss_x"] == 12.0
+    per_step = DelayedLearning(update, mode="step", replay_buffer=[0] * 10, min_buffer_size=11)
+    assert per_step(synthetic_batch(done=[[0, 1]], step_count=[[1, 2]]))["updates"] == 0
+    assert calls == [12] and per_step.dropped_updates == 2  # buffer below min_buffer_size
+    with pytest.raises(TypeError, match="needs an update"):
+        DelayedLearning(42)
