@@ -1,0 +1,157 @@
+"""Fault injection: SIGKILL a child training run at random moments, resume it, and require the
+metrics and the policy of an uninterrupted run.
+
+Moments: mid-episode (an env step), mid-burst of delayed updates (an optimiser step), mid-
+checkpoint write (the temporary file half written), between the renames of a checkpoint
+rotation (``last.pt`` already moved to ``prev.pt``), and a random wall-clock instant. The child
+kills itself with SIGKILL at the ``at``-th such event after its first checkpoint: a real kill, at
+a moment drawn from ``UAV_FAULT_SEED`` (printed on failure; random when unset).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from uav_torchrl.pipeline import load_policy, register_configs, train
+
+ROOT = Path(__file__).resolve().parent.parent
+CONF = ROOT / "conf"
+register_configs()
+
+OVERRIDES = [
+    "+experiment=robust_ddpg", "env.world.num_threats=4", "env.world.max_steps=25",
+    "trainer.learning_episodes=6", "trainer.exploiting_episodes=2", "trainer.progress=false",
+    "trainer.checkpoint_every=2", "algo.batch_size=16", "algo.learning_starts=16",
+    "attack.attack_point=3", "algo.target_update_interval=5", "trainer.rate_window=3",
+]
+
+CHILD = textwrap.dedent('''
+    import json, os, signal, sys
+    from pathlib import Path
+    import torch
+    from hydra import compose, initialize_config_dir
+    from uav_torchrl.envs import UAVWorldEnv
+    from uav_torchrl.pipeline import register_configs, train
+
+    plan = json.loads(sys.argv[1])
+    ckpts = Path(plan["run_dir"]) / "checkpoints"
+    seen = [0]
+
+    def hit(kind):
+        """SIGKILL ourselves at the plan's event, counted once a checkpoint exists."""
+        if kind != plan["kind"] or not any(ckpts.glob("*.pt")):
+            return False
+        seen[0] += 1
+        return seen[0] >= plan["at"]
+
+    def die():
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    env_step, adam_step, save, replace = UAVWorldEnv._step, torch.optim.Adam.step, torch.save, os.replace
+
+    def _step(self, td):
+        if hit("env_step"):
+            die()
+        return env_step(self, td)
+
+    def _adam(self, *a, **k):
+        if hit("update"):
+            die()
+        return adam_step(self, *a, **k)
+
+    def _save(obj, f, *a, **k):
+        save(obj, f, *a, **k)
+        if hasattr(f, "truncate") and hit("checkpoint_write"):
+            f.flush()
+            f.truncate(f.tell() // 2)  # half of the temporary file reaches the disk
+            os.fsync(f.fileno())
+            die()
+
+    def _replace(src, dst):
+        if str(dst).endswith("last.pt") and hit("rename"):
+            die()  # last.pt was already moved to prev.pt
+        return replace(src, dst)
+
+    UAVWorldEnv._step, torch.optim.Adam.step, torch.save, os.replace = _step, _adam, _save, _replace
+    register_configs()
+    with initialize_config_dir(config_dir=plan["conf"], version_base="1.3"):
+        cfg = compose(config_name="config", overrides=plan["overrides"])
+    if plan["kind"] == "timer":
+        print("started", flush=True)
+    train(cfg)
+    sys.exit(3)  # the planned kill never came
+''')
+
+
+def _compose(overrides):
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        return compose(config_name="config", overrides=overrides)
+
+
+def _child(run_dir: Path, kind: str, at: float, timeout: float = 90) -> int:
+    plan = {"run_dir": str(run_dir), "kind": kind, "at": at, "conf": str(CONF),
+            "overrides": [*OVERRIDES, f"output_dir={run_dir}"]}
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    child = subprocess.Popen([sys.executable, "-c", CHILD, json.dumps(plan)], env=env,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        if kind == "timer":  # a kill from outside at a random instant after the first checkpoint
+            deadline = time.monotonic() + timeout
+            while not any((run_dir / "checkpoints").glob("*.pt")) and child.poll() is None:
+                assert time.monotonic() < deadline
+                time.sleep(0.01)
+            time.sleep(at)
+            child.send_signal(signal.SIGKILL)
+        child.communicate(timeout=timeout)
+    finally:
+        if child.poll() is None:
+            child.kill()
+    return child.returncode
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    return train(_compose([*OVERRIDES, f"output_dir={tmp_path_factory.mktemp('ref') / 'run'}"])).run_dir
+
+
+def _policy(run_dir: Path) -> dict:
+    return load_policy(run_dir / "policy.pt")[0].state_dict()
+
+
+SEED = int(os.environ.get("UAV_FAULT_SEED", random.SystemRandom().randrange(1 << 30)))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["env_step", "update", "checkpoint_write", "rename", "timer"])
+def test_sigkill_then_resume_equals_uninterrupted_run(tmp_path, reference, kind):
+    rng = random.Random(f"{SEED}-{kind}")
+    # Bounds that always fall inside the run after its first checkpoint (episodes 3..8):
+    # >= 4 learning episodes of >= 1 step, each step of delayed learning an actor and a critic
+    # step; checkpoints after episodes 4, 6 and 8.
+    at = {"env_step": rng.randint(1, 8), "update": rng.randint(1, 8),
+          "checkpoint_write": rng.randint(1, 3), "rename": rng.randint(1, 3),
+          "timer": rng.uniform(0.0, 1.0)}[kind]
+    where = f"UAV_FAULT_SEED={SEED}: SIGKILL at {kind} #{at}"
+    run_dir = tmp_path / "run"
+    code = _child(run_dir, kind, at)
+    if kind == "timer" and code == 0:
+        pytest.skip(f"{where}: the child finished before the kill")
+    assert code == -signal.SIGKILL, f"{where}: the child exited with {code}"
+    resumed = train(_compose([f"resume={run_dir}"]))
+    assert resumed.summary["completed"] is True, where
+    assert (run_dir / "metrics.csv").read_text() == (reference / "metrics.csv").read_text(), where
+    ours, ref = _policy(run_dir), _policy(reference)
+    assert all(torch.equal(ours[k], ref[k]) for k in ref), where
+    assert not list((run_dir / "checkpoints").glob(".*.tmp")), f"{where}: stale temporary files"
