@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import time
 from dataclasses import asdict, dataclass, field
 from datetime import datetime
@@ -36,6 +35,7 @@ from uav_torchrl.pipeline.figures import plot_learning_curves
 from uav_torchrl.pipeline.guard import FiniteGuard, NonFiniteError, StopSignals
 from uav_torchrl.pipeline.guard import describe as describe_nonfinite
 from uav_torchrl.pipeline.schema import LoggerBackend, TrainConfig
+from uav_torchrl.pipeline.validation import validate
 from uav_torchrl.trainers import DelayedLearning, TransitionReplay, Update
 from uav_torchrl.transforms import AdversarialObservation
 
@@ -70,39 +70,11 @@ def resolve_config(cfg: DictConfig | TrainConfig | dict) -> DictConfig:
     values, and ``ValueError`` naming the key for out-of-range values.
     """
     merged = OmegaConf.merge(OmegaConf.structured(TrainConfig), cfg)
-    t = merged.trainer
-    for key in ("learning_episodes", "exploiting_episodes"):
-        if t[key] < 0:
-            raise ValueError(f"trainer.{key}={t[key]!r}: expected an integer >= 0")
-    if t.learning_episodes + t.exploiting_episodes < 1:
-        raise ValueError("trainer.learning_episodes + trainer.exploiting_episodes must be >= 1")
-    for key in ("rate_window", "checkpoint_every", "steps_per_batch"):
-        if t[key] < 1:
-            raise ValueError(f"trainer.{key}={t[key]!r}: expected an integer >= 1")
-    for key in ("exploit_sigma_xdot", "exploit_sigma_ydot", "exploit_sigma_psidot_deg"):
-        if not (math.isfinite(t[key]) and t[key] >= 0):
-            raise ValueError(f"trainer.{key}={t[key]!r}: expected a finite number >= 0")
-    a = merged.algo
-    for key in ("actor_lr", "critic_lr", "alpha_lr", "adam_eps"):
-        if not a[key] > 0:
-            raise ValueError(f"algo.{key}={a[key]!r}: expected a number > 0")
-    if not 0.0 <= a.gamma <= 1.0:
-        raise ValueError(f"algo.gamma={a.gamma!r}: expected a discount in [0, 1]")
-    if not 0.0 < a.tau <= 1.0:
-        raise ValueError(f"algo.tau={a.tau!r}: expected a soft-update factor in (0, 1]")
-    for key in ("batch_size", "buffer_size", "target_update_interval"):
-        if a[key] < 1:
-            raise ValueError(f"algo.{key}={a[key]!r}: expected an integer >= 1")
-    if a.learning_starts < 0:
-        raise ValueError(f"algo.learning_starts={a.learning_starts!r}: expected an integer >= 0")
-    if merged.threads is not None and merged.threads < 1:
-        raise ValueError(f"threads={merged.threads!r}: expected an integer >= 1 or null")
-    if merged.env.batch_size < 1:
-        raise ValueError(f"env.batch_size={merged.env.batch_size!r}: expected an integer B >= 1")
-    if merged.attack.sigma <= 0 or merged.attack.num_candidates < 1 or merged.attack.attack_point < 0:
-        raise ValueError(f"attack={OmegaConf.to_container(merged.attack)!r}: expected sigma > 0, "
-                         "num_candidates >= 1, attack_point >= 0")
-    world_config(merged)  # UAVWorldConfig validates every world value
+    validate(merged)
+    try:
+        world_config(merged)  # UAVWorldConfig validates every world value
+    except (TypeError, ValueError) as err:
+        raise ValueError(str(err).replace("UAVWorldConfig.", "env.world.", 1)) from None
     _logger_backend(merged)
     discrete = merged.env.world.discrete_actions
     if (merged.algo.name.value == "dqn") != bool(discrete):
