@@ -1,7 +1,7 @@
 """Fault injection: SIGKILL a child training run at random moments, resume it, and require the
 metrics and the policy of an uninterrupted run.
 
-Moments: mid-episode (an env step), mid-burst of delayed updates (an optimiser step), mid-
+Moments: mid-episode (an env step), mid-burst of delayed updates (an ``Update.step``), mid-
 checkpoint write (the temporary file half written), between the renames of a checkpoint
 rotation (``last.pt`` already moved to ``prev.pt``), and a random wall-clock instant. The child
 kills itself with SIGKILL at the ``at``-th such event after its first checkpoint: a real kill, at
@@ -24,7 +24,9 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
+from uav_torchrl.envs import UAVWorldEnv
 from uav_torchrl.pipeline import load_policy, register_configs, train
+from uav_torchrl.trainers import Update
 
 ROOT = Path(__file__).resolve().parent.parent
 CONF = ROOT / "conf"
@@ -44,6 +46,7 @@ CHILD = textwrap.dedent('''
     from hydra import compose, initialize_config_dir
     from uav_torchrl.envs import UAVWorldEnv
     from uav_torchrl.pipeline import register_configs, train
+    from uav_torchrl.trainers import Update
 
     plan = json.loads(sys.argv[1])
     ckpts = Path(plan["run_dir"]) / "checkpoints"
@@ -59,17 +62,17 @@ CHILD = textwrap.dedent('''
     def die():
         os.kill(os.getpid(), signal.SIGKILL)
 
-    env_step, adam_step, save, replace = UAVWorldEnv._step, torch.optim.Adam.step, torch.save, os.replace
+    env_step, update_step, save, replace = UAVWorldEnv._step, Update.step, torch.save, os.replace
 
     def _step(self, td):
         if hit("env_step"):
             die()
         return env_step(self, td)
 
-    def _adam(self, *a, **k):
+    def _update(self, batch):
         if hit("update"):
             die()
-        return adam_step(self, *a, **k)
+        return update_step(self, batch)
 
     def _save(obj, f, *a, **k):
         save(obj, f, *a, **k)
@@ -84,7 +87,7 @@ CHILD = textwrap.dedent('''
             die()  # last.pt was already moved to prev.pt
         return replace(src, dst)
 
-    UAVWorldEnv._step, torch.optim.Adam.step, torch.save, os.replace = _step, _adam, _save, _replace
+    UAVWorldEnv._step, Update.step, torch.save, os.replace = _step, _update, _save, _replace
     register_configs()
     with initialize_config_dir(config_dir=plan["conf"], version_base="1.3"):
         cfg = compose(config_name="config", overrides=plan["overrides"])
@@ -123,7 +126,26 @@ def _child(run_dir: Path, kind: str, at: float, timeout: float = 90) -> int:
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
-    return train(_compose([*OVERRIDES, f"output_dir={tmp_path_factory.mktemp('ref') / 'run'}"])).run_dir
+    """The uninterrupted run, and how many env steps and updates it makes after its first
+    checkpoint (the range the kills are drawn from)."""
+    run_dir = tmp_path_factory.mktemp("ref") / "run"
+    counts = {"env_step": 0, "update": 0}
+    env_step, update_step = UAVWorldEnv._step, Update.step
+
+    def counted(kind, fn):
+        def wrapper(self, *args):
+            if any((run_dir / "checkpoints").glob("*.pt")):
+                counts[kind] += 1
+            return fn(self, *args)
+        return wrapper
+
+    UAVWorldEnv._step, Update.step = counted("env_step", env_step), counted("update", update_step)
+    try:
+        train(_compose([*OVERRIDES, f"output_dir={run_dir}"]))
+    finally:
+        UAVWorldEnv._step, Update.step = env_step, update_step
+    assert counts["env_step"] > 0 and counts["update"] > 0, counts
+    return run_dir, counts
 
 
 def _policy(run_dir: Path) -> dict:
@@ -136,11 +158,11 @@ SEED = int(os.environ.get("UAV_FAULT_SEED", random.SystemRandom().randrange(1 <<
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", ["env_step", "update", "checkpoint_write", "rename", "timer"])
 def test_sigkill_then_resume_equals_uninterrupted_run(tmp_path, reference, kind):
+    reference, counts = reference
     rng = random.Random(f"{SEED}-{kind}")
-    # Bounds that always fall inside the run after its first checkpoint (episodes 3..8):
-    # >= 4 learning episodes of >= 1 step, each step of delayed learning an actor and a critic
-    # step; checkpoints after episodes 4, 6 and 8.
-    at = {"env_step": rng.randint(1, 8), "update": rng.randint(1, 8),
+    # Moments after the first checkpoint (episode 2): any env step or update the uninterrupted
+    # run makes from there, any of the checkpoint writes after episodes 4, 6 and 8.
+    at = {"env_step": rng.randint(1, counts["env_step"]), "update": rng.randint(1, counts["update"]),
           "checkpoint_write": rng.randint(1, 3), "rename": rng.randint(1, 3),
           "timer": rng.uniform(0.0, 1.0)}[kind]
     where = f"UAV_FAULT_SEED={SEED}: SIGKILL at {kind} #{at}"
