@@ -1,6 +1,7 @@
 """The shared training pipeline: ``train(cfg)`` for every algorithm and trick combination.
 
-Env (``UAVWorldEnv`` + ``InitTracker`` [+ ``AdversarialObservation``]) -> ``Collector`` ->
+Env (``UAVWorldEnv`` + ``StepCounter``, ``RewardSum``, ``InitTracker`` [+ ``AdversarialObservation``])
+-> ``Collector`` ->
 ``TransitionReplay`` -> :class:`~uav_torchrl.trainers.DelayedLearning` (``mode="episode"`` with the
 delayed-learning trick, ``mode="step"`` for per-step updates) -> per-episode bookkeeping,
 checkpoints, figures and the exported policy. The protocol is the paper's Experiment I:
@@ -157,15 +158,6 @@ def _build(cfg: DictConfig) -> _Pipeline:
     return _Pipeline(env, base, agent, attack, buffer, buffer_rng, learner, collector)
 
 
-def _enter_exploiting(p: _Pipeline, cfg: DictConfig) -> None:
-    """Stop learning and exploring; switch the motion disturbances of Section 4.1 on."""
-    t = cfg.trainer
-    p.base.set_disturbance(t.exploit_sigma_xdot, t.exploit_sigma_ydot, t.exploit_sigma_psidot_deg)
-    p.collector.exploration_type = ExplorationType.DETERMINISTIC
-    if p.attack is not None:
-        p.attack.disable()
-
-
 # -- checkpoints -------------------------------------------------------------------------------
 def _checkpoint_state(p: _Pipeline, episodes: EpisodeLog, stage: str, extra: dict) -> dict:
     return {
@@ -274,110 +266,200 @@ def _write_outputs(run_dir: Path, cfg: DictConfig, p: _Pipeline, episodes: Episo
     return summary
 
 
-# -- the loop ----------------------------------------------------------------------------------
+# -- the loop, in named stages ---------------------------------------------------------------
+@dataclass
+class _Run:
+    """What the stages of :func:`train` share: the run directory, protocol and progress."""
+
+    cfg: DictConfig
+    run_dir: Path
+    episodes: EpisodeLog
+    stage: str
+    total: int  # episodes of the protocol
+    stop_at: int  # episodes after which this call stops
+    wall_before: float = 0.0  # wall-clock of earlier sessions (resume)
+    start: float = field(default_factory=time.perf_counter)
+    next_ckpt: int = 0
+    checked: int = 0  # episodes finished when the guard last found all finite
+    metrics: dict = field(default_factory=dict)
+    logger: Any = None
+    bar: Any = None
+    guard: FiniteGuard | None = None
+    stop: StopSignals = field(default_factory=StopSignals)
+
+    @property
+    def wall(self) -> float:
+        return self.wall_before + time.perf_counter() - self.start
+
+    def plan_next_checkpoint(self) -> None:
+        every = self.cfg.trainer.checkpoint_every
+        self.next_ckpt = (self.episodes.episodes // every + 1) * every
+
+
+def _open_run_dir(cfg: DictConfig) -> tuple[DictConfig, Path, dict | None]:
+    """Stage 1: a fresh run directory (refusing one that holds a run), or the one to resume."""
+    if cfg.resume:
+        run_dir = Path(cfg.resume)
+        cfg, resume_state = _open_resume(run_dir)
+        return cfg, run_dir, resume_state
+    run_dir = _run_dir(cfg)
+    if (run_dir / "run.json").exists() or (run_dir / "checkpoints").exists():
+        raise FileExistsError(f"{run_dir} already holds a uav_torchrl run; continue it with "
+                              f"resume={run_dir} or choose another output_dir")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(run_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
+    atomic_write_text(run_dir / "run.json", json.dumps({"format": RUN_FORMAT}))
+    return cfg, run_dir, None
+
+
+def _start(p: _Pipeline, cfg: DictConfig, run_dir: Path, resume_state: dict | None,
+           stop_after_episodes: int | None) -> _Run:
+    """Stage 3: restore a checkpoint (or start afresh) and set up logging and guards."""
+    t = cfg.trainer
+    total = t.learning_episodes + t.exploiting_episodes
+    run = _Run(cfg, run_dir, EpisodeLog(t.rate_window),
+               stage=LEARNING if t.learning_episodes > 0 else EXPLOITING, total=total,
+               stop_at=total if stop_after_episodes is None else min(total, stop_after_episodes))
+    if resume_state is not None:
+        run.stage = _restore(p, resume_state, run.episodes)
+        run.wall_before = resume_state.get("wall_clock_s", 0.0)
+        reconcile_metrics_csv(run_dir / "metrics.csv", CSV_FIELDS,
+                              [asdict(r) for r in run.episodes.records])
+        run.episodes.write_csv(run_dir / "metrics.csv")  # drop rows written after the checkpoint
+    else:
+        (run_dir / "metrics.csv").unlink(missing_ok=True)
+    if run.stage == EXPLOITING:
+        _switch_to_exploiting(p, cfg)
+    run.logger = _make_logger(cfg, run_dir)
+    run.bar = _progress(cfg, total, run.episodes.episodes)
+    run.plan_next_checkpoint()
+    run.guard = FiniteGuard.for_module(p.agent.loss)
+    run.checked = run.episodes.episodes
+    run.start = time.perf_counter()
+    return run
+
+
+def _collect(p: _Pipeline, run: _Run):
+    """Stage 4: the collector's batches (``[B, T]``), none if the protocol is already done."""
+    return iter(()) if run.episodes.episodes >= run.stop_at else iter(p.collector)
+
+
+def _learn(p: _Pipeline, run: _Run, batch: TensorDictBase) -> None:
+    """Stage 5: store the batch and make the updates its schedule asks for (learning stage)."""
+    if run.stage == LEARNING:
+        run.metrics = p.learner.on_batch(batch)
+        run.guard.watch_many("loss ", run.metrics, [k for k in run.metrics if k.startswith("loss")])
+    run.guard.watch("observation", batch.get(("next", "observation")))
+
+
+def _book_keep(p: _Pipeline, run: _Run, batch: TensorDictBase) -> list:
+    """Stage 6: record the episodes that ended in the batch (metrics.csv, logger, progress)."""
+    explores = run.stage == LEARNING and p.agent.exploration is not None
+    epsilon = p.agent.exploration.eps if explores else 0.0  # read only if an episode ended
+    episodes = run.episodes
+    finished = episodes.update(batch, run.stage, epsilon)
+    if finished or run.stop.received:  # the bookkeeping has synchronised anyway
+        checked = run.checked
+        run.guard.check(lambda: _episodes_span(checked, episodes.episodes, bool(finished),
+                                               run.stage, run.run_dir))
+        run.checked = episodes.episodes
+    if not finished:
+        return finished
+    # With B > 1 worlds the last batch may finish more episodes than the protocol has.
+    finished = finished[: max(run.total - (episodes.episodes - len(finished)), 0)]
+    EpisodeLog.append_csv(run.run_dir / "metrics.csv", finished)
+    rates = episodes.rates()
+    last = finished[-1]
+    losses = {k: v for k, v in run.metrics.items() if k.startswith("loss")}
+    for name, value in {**{f"{k}_rate": v for k, v in rates.items()}, "return": last.ret,
+                        "epsilon": last.epsilon, **losses}.items():
+        run.logger.log_scalar(name, value, step=last.episode)
+    if run.bar is not None:
+        run.bar.update(len(finished))
+        run.bar.set_postfix(stage=run.stage, hit=f"{rates['hit']:.2f}", crash=f"{rates['crash']:.2f}",
+                            lost=f"{rates['lost']:.2f}", eps=f"{last.epsilon:.3f}")
+    return finished
+
+
+def _switch_to_exploiting(p: _Pipeline, cfg: DictConfig) -> None:
+    """Stage 7: stop learning and exploring; switch the motion disturbances of Section 4.1 on.
+
+    The attack needs no switch for its own episodes (it ends with the last learning episode,
+    ``attack_until``); disabling it also stops it for episodes still running at ``B > 1``.
+    """
+    t = cfg.trainer
+    p.base.set_disturbance(t.exploit_sigma_xdot, t.exploit_sigma_ydot, t.exploit_sigma_psidot_deg)
+    p.collector.exploration_type = ExplorationType.DETERMINISTIC
+    if p.attack is not None:
+        p.attack.disable()
+
+
+def _checkpoint_if_due(p: _Pipeline, run: _Run, finished: list) -> bool:
+    """Stage 8: checkpoint every ``checkpoint_every`` episodes, at the end and on a signal.
+
+    Returns whether the run stops now.
+    """
+    episodes = run.episodes.episodes
+    if not finished:  # mid-episode: only a signal stops (the checkpoint holds its state)
+        if run.stop.received is not None:
+            _write_checkpoint(run.run_dir, p, run.episodes, run.stage, run.wall)
+            return True
+        return False
+    if episodes >= run.next_ckpt or episodes >= run.stop_at or run.stop.received:
+        _write_checkpoint(run.run_dir, p, run.episodes, run.stage, run.wall)
+        run.plan_next_checkpoint()
+    return episodes >= run.stop_at or run.stop.received is not None
+
+
 def train(cfg: DictConfig | TrainConfig | dict, *, stop_after_episodes: int | None = None) -> RunResult:
     """Run (or with ``cfg.resume`` continue) one training run; return its directory and summary.
+
+    The stages, in order: open the run directory, build the pipeline, restore (or start),
+    then per collected batch: learn, book-keep, switch to exploiting when the learning
+    episodes are done, checkpoint; finally write the outputs. The tricks are part of the
+    pipeline built once (see :func:`_build`), not steps of this loop.
 
     ``stop_after_episodes`` ends the run early after that many episodes in total, with a
     checkpoint, as an interruption would (used to test resuming and to cap time budgets).
     """
-    cfg = resolve_config(cfg)
-    resume_state = None
-    if cfg.resume:
-        run_dir = Path(cfg.resume)
-        cfg, resume_state = _open_resume(run_dir)
-    else:
-        run_dir = _run_dir(cfg)
-        if (run_dir / "run.json").exists() or (run_dir / "checkpoints").exists():
-            raise FileExistsError(f"{run_dir} already holds a uav_torchrl run; continue it with "
-                                  f"resume={run_dir} or choose another output_dir")
-        run_dir.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(run_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
-        atomic_write_text(run_dir / "run.json", json.dumps({"format": RUN_FORMAT}))
-
+    cfg, run_dir, resume_state = _open_run_dir(resolve_config(cfg))
     if cfg.threads is not None:
         torch.set_num_threads(cfg.threads)
     p = _build(cfg)
-    episodes = EpisodeLog(cfg.trainer.rate_window)
-    stage = LEARNING if cfg.trainer.learning_episodes > 0 else EXPLOITING
-    wall_before = 0.0
-    if resume_state is not None:
-        stage = _restore(p, resume_state, episodes)
-        wall_before = resume_state.get("wall_clock_s", 0.0)
-        reconcile_metrics_csv(run_dir / "metrics.csv", CSV_FIELDS, [asdict(r) for r in episodes.records])
-        episodes.write_csv(run_dir / "metrics.csv")  # drop rows written after the checkpoint
-        if stage == EXPLOITING:
-            _enter_exploiting(p, cfg)
-    elif stage == EXPLOITING:
-        _enter_exploiting(p, cfg)
-    else:
-        (run_dir / "metrics.csv").unlink(missing_ok=True)
-
-    total = cfg.trainer.learning_episodes + cfg.trainer.exploiting_episodes
-    stop_at = total if stop_after_episodes is None else min(total, stop_after_episodes)
-    logger = _make_logger(cfg, run_dir)
-    start = time.perf_counter()
-    bar = _progress(cfg, total, episodes.episodes)
-    next_ckpt = (episodes.episodes // cfg.trainer.checkpoint_every + 1) * cfg.trainer.checkpoint_every
-    metrics: dict[str, float] = {}
-    guard, stop = FiniteGuard.for_module(p.agent.loss), StopSignals()
-    checked = episodes.episodes  # episodes finished when the guard last found all finite
-    stop.install()
+    run = _start(p, cfg, run_dir, resume_state, stop_after_episodes)
+    run.stop.install()
     try:
-        for batch in ([] if episodes.episodes >= stop_at else p.collector):
-            explores = stage == LEARNING and p.agent.exploration is not None
-            epsilon = p.agent.exploration.eps if explores else 0.0  # read only if one ended
-            if stage == LEARNING:
-                metrics = p.learner.on_batch(batch)
-                guard.watch_many("loss ", metrics, [k for k in metrics if k.startswith("loss")])
-            guard.watch("observation", batch.get(("next", "observation")))
-            finished = episodes.update(batch, stage, epsilon)
-            if finished or stop.received:  # the bookkeeping has synchronised anyway
-                guard.check(lambda: _episodes_span(checked, episodes.episodes, bool(finished), stage, run_dir))
-                checked = episodes.episodes
-            if not finished:
-                if stop.received is not None:  # mid-episode: the checkpoint holds its state
-                    _write_checkpoint(run_dir, p, episodes, stage, wall_before + time.perf_counter() - start)
-                    break
-                continue
-            # With B > 1 worlds the last batch may finish more episodes than the protocol has.
-            finished = finished[: max(total - (episodes.episodes - len(finished)), 0)]
-            EpisodeLog.append_csv(run_dir / "metrics.csv", finished)
-            rates = episodes.rates()
-            last = finished[-1]
-            for name, value in {**{f"{k}_rate": v for k, v in rates.items()}, "return": last.ret,
-                                "epsilon": last.epsilon, **{k: v for k, v in metrics.items()
-                                                       if k.startswith("loss")}}.items():
-                logger.log_scalar(name, value, step=last.episode)
-            if bar is not None:
-                bar.update(len(finished))
-                bar.set_postfix(stage=stage, hit=f"{rates['hit']:.2f}", crash=f"{rates['crash']:.2f}",
-                                lost=f"{rates['lost']:.2f}", eps=f"{last.epsilon:.3f}")
-            if stage == LEARNING and episodes.episodes >= cfg.trainer.learning_episodes:
-                stage = EXPLOITING
-                _enter_exploiting(p, cfg)
-            if episodes.episodes >= next_ckpt or episodes.episodes >= stop_at or stop.received:
-                _write_checkpoint(run_dir, p, episodes, stage, wall_before + time.perf_counter() - start)
-                next_ckpt = (episodes.episodes // cfg.trainer.checkpoint_every + 1) * cfg.trainer.checkpoint_every
-            if episodes.episodes >= stop_at or stop.received:
+        for batch in _collect(p, run):
+            _learn(p, run, batch)
+            finished = _book_keep(p, run, batch)
+            if finished and run.stage == LEARNING and run.episodes.episodes >= cfg.trainer.learning_episodes:
+                run.stage = EXPLOITING
+                _switch_to_exploiting(p, cfg)
+            if _checkpoint_if_due(p, run, finished):
                 break
     except Exception as err:
         # A NaN parameter often shows first as an error elsewhere (the env refuses NaN actions).
-        bad = [] if isinstance(err, NonFiniteError) else guard.bad()
+        bad = [] if isinstance(err, NonFiniteError) else run.guard.bad()
         if bad:
             raise NonFiniteError(describe_nonfinite(
-                bad, _episodes_span(checked, episodes.episodes, False, stage, run_dir))) from err
+                bad, _episodes_span(run.checked, run.episodes.episodes, False, run.stage, run_dir))) from err
         raise
     finally:
-        stop.uninstall()
-        if bar is not None:
-            bar.close()
+        run.stop.uninstall()
+        if run.bar is not None:
+            run.bar.close()
         p.collector.shutdown()
-    del episodes.records[total:]
-    interrupted = None if stop.received is None else stop.received.name
-    summary = _write_outputs(run_dir, cfg, p, episodes, wall_before + time.perf_counter() - start,
-                             completed=episodes.episodes >= total, interrupted=interrupted)
-    return RunResult(run_dir, summary, list(episodes.records), interrupted)
+    return _finish(p, run)
+
+
+def _finish(p: _Pipeline, run: _Run) -> RunResult:
+    """Stage 9: metrics.csv, figures, exported policy and summary.json."""
+    episodes = run.episodes
+    del episodes.records[run.total:]
+    interrupted = None if run.stop.received is None else run.stop.received.name
+    summary = _write_outputs(run.run_dir, run.cfg, p, episodes, run.wall,
+                             completed=episodes.episodes >= run.total, interrupted=interrupted)
+    return RunResult(run.run_dir, summary, list(episodes.records), interrupted)
 
 
 def _episodes_span(checked: int, done: int, at_end: bool, stage: str, run_dir: Path) -> str:
