@@ -36,8 +36,12 @@ def cast_rays(
         ``[B, R]`` distances in ``[0, max_range]``.
 
     A ray ``o + t u`` meets circle ``(c, r)`` where ``t^2 - 2 t b + |w|^2 - r^2 = 0`` with
-    ``w = c - o`` and ``b = w . u``; the first non-negative root is ``b - sqrt(b^2 - |w|^2 + r^2)``
-    clamped at 0 (0 when the origin is inside).
+    ``w = c - o`` and ``b = w . u``. From outside (``|w|^2 - r^2 > 0``) it hits iff ``b >= 0``
+    and ``b^2 >= |w|^2 - r^2``, at ``b - sqrt(b^2 - |w|^2 + r^2)``; from inside or on the
+    circle it reads 0.
+
+    The ``[B, M, R]`` pair terms are written elementwise (no ``einsum``) with the rays last, so
+    that ``torch.compile`` fuses them and the reduction over threats into one loop nest.
     """
     inf = torch.full((), float("inf"), dtype=origin.dtype, device=origin.device)
     # ``+ max_range`` rather than ``float(max_range)``: a tensor range stays on the device
@@ -45,13 +49,13 @@ def cast_rays(
     dist = torch.zeros(directions.shape[:-1], dtype=origin.dtype, device=origin.device) + max_range
     if centres.shape[-2] > 0:
         w = centres - origin.unsqueeze(-2)  # [B, M, 2]
-        b = torch.einsum("brk,bmk->brm", directions, w)  # [B, R, M]
-        c = (w * w).sum(-1) - radii * radii  # [B, M]
-        disc = b * b - c.unsqueeze(-2)
-        root = torch.sqrt(torch.clamp(disc, min=0.0))
-        far = b + root
-        t = torch.where((disc >= 0) & (far >= 0), torch.clamp(b - root, min=0.0), inf)
-        dist = torch.minimum(dist, t.amin(-1))
+        c = ((w * w).sum(-1) - radii * radii).unsqueeze(-1)  # [B, M, 1]
+        ux, uy = directions[..., 0].unsqueeze(-2), directions[..., 1].unsqueeze(-2)  # [B, 1, R]
+        b = ux * w[..., 0].unsqueeze(-1) + uy * w[..., 1].unsqueeze(-1)  # [B, M, R]
+        disc = b * b - c
+        t = torch.where((disc >= 0) & (b >= 0), b - torch.sqrt(torch.clamp(disc, min=0.0)), inf)
+        t = torch.where(c <= 0, torch.zeros_like(t), t)
+        dist = torch.minimum(dist, torch.clamp(t.amin(-2), min=0.0))
     if bounds is not None:
         ox, oy = origin[..., 0:1], origin[..., 1:2]  # [B, 1]
         ux, uy = directions[..., 0], directions[..., 1]  # [B, R]
