@@ -14,7 +14,8 @@ Rounds of each variant are interleaved and the median per-update time is reporte
 ratio stock / ours. The largest parameter difference to the stock path at the end shows the
 results are equal: to the last bit for DDPG when our update uses the stock's (unfused) Adam,
 to rounding with fused Adam (whose rounding Adam amplifies where a gradient is near zero). ``stock_core_ms`` is the stock loss + backward + Adam on a batch
-sampled once (no sampling, no soft update).
+sampled once (no sampling, no soft update). ``ours_S_seeds`` is :class:`~uav_torchrl.trainers.SeedStack`:
+S independent DDPG learners updated as one on stacked parameters (DDPG only).
 """
 from __future__ import annotations
 
@@ -43,6 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--no-compile", action="store_true", help="skip the torch.compile variant")
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--seeds", type=int, default=4,
+                        help="S for the stacked-seeds variant (S DDPG learners as one update); 0: skip")
 
 
 def _transitions(n: int, device) -> TensorDict:
@@ -160,6 +163,23 @@ def _ours(algo: str, data: TensorDict, args, device, compile: bool, fused: bool 
     return _Variant("ours_compiled" if compile else "ours", update.run, agent.loss)
 
 
+def _stacked(data: TensorDict, args, device) -> _Variant:
+    from uav_torchrl.trainers import SeedStack, TransitionReplay
+
+    losses, replays = [], []
+    for s in range(args.seeds):
+        agent, cfg = _agent("ddpg", device)
+        losses.append(agent.loss)
+        replay = TransitionReplay(args.buffer_size, keys=KEYS, device=device,
+                                  generator=torch.Generator(device=device).manual_seed(1 + s))
+        replay.extend(data)
+        replays.append(replay)
+    stack = SeedStack(losses, replays, actor_lr=cfg.algo.actor_lr, critic_lr=cfg.algo.critic_lr,
+                      adam_eps=cfg.algo.adam_eps, batch_size=args.batch_size, tau=cfg.algo.tau,
+                      target_update_interval=args.target_update_interval)
+    return _Variant(f"ours_{args.seeds}_seeds", stack.run, None)
+
+
 def _max_diff(a: torch.nn.Module, b: torch.nn.Module) -> float:
     sa, sb = a.state_dict(), b.state_dict()
     return max(float((sa[k].float() - sb[k].float()).abs().max()) for k in sa if sa[k].numel())
@@ -175,15 +195,19 @@ def run(args: argparse.Namespace) -> tuple[str, dict]:
     if not args.no_compile:
         variants.append(_ours(args.algo, data, args, device, True))
     core = _stock_core(args.algo, data, args, device)
+    extra = [core]
+    if args.seeds and args.algo == "ddpg":
+        extra.append(_stacked(data, args, device))
     for v in variants:  # warm-up; the compiled variant compiles here
         elapsed = v.round(20, timed=False)
         if v.name == "ours_compiled":
             compile_s = elapsed
-    core.round(20, timed=False)
+    for v in extra:
+        v.round(20, timed=False)
     for _ in range(args.rounds):
-        for v in [*variants, core]:
+        for v in [*variants, *extra]:
             v.round(args.updates)
-    ms = {v.name: statistics.median(v.times) for v in [*variants, core]}
+    ms = {v.name: statistics.median(v.times) for v in [*variants, *extra]}
     diff = max(_max_diff(v.loss, variants[0].loss) for v in variants[1:])
     same_adam = _ours(args.algo, data, args, device, False, fused=False)  # untimed check
     same_adam.round(20 + args.rounds * args.updates, timed=False)
@@ -202,12 +226,19 @@ def run(args: argparse.Namespace) -> tuple[str, dict]:
         "target_update_interval": args.target_update_interval,
         "updates_per_variant": 20 + args.rounds * args.updates, "device": str(device),
     }
+    stacked = f"ours_{args.seeds}_seeds"
+    if stacked in ms:
+        figures["seeds"] = {"S": args.seeds, "stacked_ms": ms[stacked], "one_seed_ms": ms["ours"],
+                            "cost_ratio": ms[stacked] / ms["ours"]}
     lines = [f"learner update, {args.algo}, batch {args.batch_size}, paper networks, "
              f"{args.threads} thread(s), K={args.target_update_interval}, device {device}",
              f"{'variant':<16}{'ms/update':>10}{'stock/x':>9}"]
     for name in ("stock", "stock_core", "ours", "ours_compiled"):
         if name in ms:
             lines.append(f"{name:<16}{ms[name]:>10.3f}{ms['stock'] / ms[name]:>9.2f}")
+    if stacked in ms:
+        lines.append(f"{stacked:<16}{ms[stacked]:>10.3f}   ({ms[stacked] / ms['ours']:.2f}x the cost "
+                     f"of one seed, for {args.seeds} seeds)")
     lines.append(f"max |param difference| vs stock after {figures['updates_per_variant']} "
                  f"updates: {diff:.2e} (fused Adam rounding), {diff_same_adam:.2e} with the "
                  f"stock's Adam")

@@ -1,6 +1,7 @@
 """The learner: one shared update, its replay storage, and the paper's delayed-learning schedule."""
 from uav_torchrl.trainers.delayed_learning import DelayedLearning
 from uav_torchrl.trainers.replay import TransitionReplay
+from uav_torchrl.trainers.seeds import SeedStack
 from uav_torchrl.trainers.update import (
     DDPGObjective,
     LossModuleObjective,
@@ -13,6 +14,7 @@ from uav_torchrl.trainers.update import (
 __all__ = [
     "DelayedLearning",
     "TransitionReplay",
+    "SeedStack",
     "Update",
     "make_objective",
     "DDPGObjective",
