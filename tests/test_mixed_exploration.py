@@ -257,3 +257,34 @@ def _run_and_keep(m: MixedExploration, steps: int) -> TensorDict:
             td["is_init"] = torch.zeros_like(td["is_init"])
             m.step(4)
     return td
+
+
+# ---------------------------------------------------------------- white Gaussian noise
+def test_gaussian_noise_is_white_with_the_given_std_and_projected():
+    n = 20_000
+    torch.manual_seed(7)
+    m = MixedExploration(SPEC, eps_init=0.0, noise="gaussian", gaussian_sigma=0.1)
+    with set_exploration_type(RANDOM):
+        first = m(_td(n, action=0.0, is_init=True))["action"].clone()
+        second = m(_td(n, action=0.0, is_init=False))["action"].clone()
+        edge = m(_td(n, action=2.0, is_init=False))["action"]  # at the bound of [-2, 2]
+    for a in (first, second):
+        assert a.std().item() == pytest.approx(0.1, rel=0.05)
+        assert a.mean().item() == pytest.approx(0.0, abs=0.005)
+    # white: consecutive calls are uncorrelated (OU with theta = 0.15 would give ~0.86)
+    corr = torch.corrcoef(torch.stack((first.flatten(), second.flatten())))[0, 1].item()
+    assert abs(corr) < 0.05
+    assert (edge <= 2.0).all() and (edge < 2.0).float().mean().item() == pytest.approx(0.5, abs=0.02)
+
+
+def test_gaussian_choice_reaches_the_module_from_config():
+    from uav_torchrl.pipeline.agent import _exploration
+    from uav_torchrl.pipeline.run import resolve_config
+    from uav_torchrl.pipeline.schema import Algorithm
+
+    cfg = resolve_config({"algo": {"exploration_noise": "gaussian"},
+                          "exploration": {"gaussian_sigma": 0.25}})
+    m = _exploration(cfg, Algorithm.ddpg, Bounded(-1.0, 1.0, shape=(2,)), device="cpu")
+    assert m.noise == "gaussian" and float(m.ou.sigma) == pytest.approx(0.25)
+    with pytest.raises(ValueError, match="noise must be 'ou' or 'gaussian', got 'pink'"):
+        MixedExploration(SPEC, noise="pink")

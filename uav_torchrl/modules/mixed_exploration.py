@@ -19,7 +19,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torchrl.data import Bounded, Categorical, Composite, OneHot, TensorSpec
-from torchrl.modules import EGreedyModule, OrnsteinUhlenbeckProcessModule
+from torchrl.modules import AdditiveGaussianModule, EGreedyModule, OrnsteinUhlenbeckProcessModule
 
 __all__ = ["MixedExploration", "PaperEGreedyModule"]
 
@@ -102,6 +102,11 @@ class MixedExploration(TensorDictModuleBase):
     eps_min=1e-4``: ``eps`` falls by ``4e-5`` per frame and reaches ``eps_min`` after
     12,498 frames).
 
+    ``noise="gaussian"`` replaces the OU process by TorchRL's
+    :class:`~torchrl.modules.AdditiveGaussianModule`: ``a_b = clip(mu(s_b) + gaussian_sigma W_b)``
+    with ``W_b`` drawn afresh at every call (white noise; README "Modelling choices" says why the
+    training pipeline uses it).
+
     Variants: ``eps_init=0`` (or ``eps_init < eps_min``: ``eps`` then stays at
     ``eps_init``; at 0 the eps-greedy module never runs nor draws) is plain OU exploration (paper Eq.
     15); ``ou_enabled=False`` (and any discrete spec) is plain annealed eps-greedy.
@@ -135,6 +140,8 @@ class MixedExploration(TensorDictModuleBase):
         ou_dt (float): OU time step per env step. Default 1.0.
         ou_enabled (bool): if ``False`` the greedy branch is the actor's action without
             noise. Default ``True``.
+        noise (str): ``"ou"`` (Algorithm 3) or ``"gaussian"`` (white noise). Default ``"ou"``.
+        gaussian_sigma (float): std of the white noise, action units. Default 0.1.
         action_key (NestedKey): action entry to modify. Default ``"action"``.
         is_init_key (NestedKey): episode-start flag written by ``InitTracker``. Default
             ``"is_init"``.
@@ -154,6 +161,8 @@ class MixedExploration(TensorDictModuleBase):
         ou_sigma: float = 0.4,
         ou_dt: float = 1.0,
         ou_enabled: bool = True,
+        noise: str = "ou",
+        gaussian_sigma: float = 0.1,
         action_key: NestedKey = "action",
         is_init_key: NestedKey = "is_init",
         device: torch.device | str | None = None,
@@ -165,6 +174,8 @@ class MixedExploration(TensorDictModuleBase):
         _check(ou_theta >= 0.0, f"ou_theta must be >= 0, got {ou_theta}")
         _check(ou_sigma >= 0.0, f"ou_sigma must be >= 0, got {ou_sigma}")
         _check(ou_dt > 0.0, f"ou_dt must be > 0, got {ou_dt}")
+        _check(noise in ("ou", "gaussian"), f"noise must be 'ou' or 'gaussian', got {noise!r}")
+        _check(gaussian_sigma >= 0.0, f"gaussian_sigma must be >= 0, got {gaussian_sigma}")
         if isinstance(spec, Composite):
             spec = spec[action_key]
         if not isinstance(spec, (Bounded, Categorical, OneHot)):
@@ -179,14 +190,19 @@ class MixedExploration(TensorDictModuleBase):
         self.eps_lr = float(eps_lr)
         self.eps_grad = float(eps_grad)
         self.ou_enabled = bool(ou_enabled) and spec.dtype.is_floating_point
-        self.ou = (
-            OrnsteinUhlenbeckProcessModule(
+        self.noise = noise
+        if not self.ou_enabled:
+            self.ou = None
+        elif noise == "gaussian":
+            self.ou = AdditiveGaussianModule(
+                spec, sigma_init=float(gaussian_sigma), sigma_end=float(gaussian_sigma),
+                annealing_num_steps=1, action_key=action_key, device=device,
+            )
+        else:
+            self.ou = OrnsteinUhlenbeckProcessModule(
                 spec, eps_init=1.0, eps_end=1.0, theta=ou_theta, mu=ou_mu, sigma=ou_sigma,
                 dt=ou_dt, action_key=action_key, is_init_key=is_init_key, device=device,
             )
-            if self.ou_enabled
-            else None
-        )
         # eps_init < eps_min: eps stays at eps_init (0: the eps-greedy branch never runs)
         self.egreedy = PaperEGreedyModule(spec, eps_init, min(eps_min, eps_init), self.eps_decay,
                                           action_key=action_key, device=device)
@@ -194,7 +210,7 @@ class MixedExploration(TensorDictModuleBase):
         parts = [m for m in (self.ou, self.egreedy) if m is not None]
         self.in_keys = sorted({k for m in parts for k in m.in_keys}, key=str)
         self.out_keys = sorted({k for m in parts for k in m.out_keys}, key=str)
-        if self.ou is not None:
+        if self.ou is not None and noise == "ou":
             self.in_keys = sorted(set(self.in_keys) | {is_init_key, *self.ou.ou.out_keys}, key=str)
 
     # ------------------------------------------------------------- annealing
@@ -232,4 +248,4 @@ class MixedExploration(TensorDictModuleBase):
 
     def extra_repr(self) -> str:
         return (f"eps_init={self.eps_init}, eps_min={self.eps_min}, "
-                f"eps_decay={self.eps_decay:g}, ou_enabled={self.ou_enabled}")
+                f"eps_decay={self.eps_decay:g}, ou_enabled={self.ou_enabled}, noise={self.noise!r}")

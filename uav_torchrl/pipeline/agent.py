@@ -124,12 +124,13 @@ def _exploration(cfg: TrainConfig, name: Algorithm, action_spec: TensorSpec, *,
     """The exploration module: mixed (paper) if the trick is on, else the algorithm's own.
 
     eps-greedy branch: on with ``tricks.mixed_exploration`` or ``algo.epsilon_greedy`` (DQN).
-    OU branch: on for ``algo.exploration_noise=ou`` (DDPG, TD3). SAC explores by sampling.
+    Noise branch: ``algo.exploration_noise=ou`` (the paper's OU) or ``gaussian`` (white,
+    ``exploration.gaussian_sigma``) for DDPG and TD3. SAC explores by sampling.
     """
     e = cfg.exploration
     use_eps = cfg.tricks.mixed_exploration or cfg.algo.epsilon_greedy
     noise = Noise(getattr(cfg.algo.exploration_noise, "value", cfg.algo.exploration_noise))
-    use_ou = noise is Noise.ou and action_spec.dtype.is_floating_point
+    use_ou = noise in (Noise.ou, Noise.gaussian) and action_spec.dtype.is_floating_point
     if not use_eps and not use_ou:
         return None
     return MixedExploration(
@@ -138,5 +139,6 @@ def _exploration(cfg: TrainConfig, name: Algorithm, action_spec: TensorSpec, *,
         eps_min=e.eps_min if use_eps else 0.0,
         eps_lr=e.eps_lr, eps_grad=e.eps_grad,
         ou_mu=e.ou_mu, ou_theta=e.ou_theta, ou_sigma=e.ou_sigma, ou_dt=e.ou_dt,
-        ou_enabled=use_ou, device=device,
+        ou_enabled=use_ou, noise="gaussian" if noise is Noise.gaussian else "ou",
+        gaussian_sigma=e.gaussian_sigma, device=device,
     )

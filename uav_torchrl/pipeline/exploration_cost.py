@@ -49,7 +49,8 @@ def exploration_cost(overrides: list[str], *, num_worlds: int, seed: int,
     env = UAVWorldEnv(world, batch_size=1, seed=0)
     controller = heuristic_policy(env)
     name = Algorithm(getattr(cfg.algo.name, "value", cfg.algo.name))
-    explore = _exploration(cfg, name, env.action_spec_unbatched, seed=seed + 1, device="cpu")
+    torch.manual_seed(seed + 1)  # exploration modules draw from torch's global generator
+    explore = _exploration(cfg, name, env.action_spec_unbatched, device="cpu")
     policy = controller if explore is None else (lambda td: explore(controller(td)))
     res = fly_policy(policy, world, num_worlds=num_worlds, seed=seed,
                      exploration=ExplorationType.RANDOM)

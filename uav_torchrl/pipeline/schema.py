@@ -29,9 +29,11 @@ class Algorithm(str, enum.Enum):
 
 
 class Noise(str, enum.Enum):
-    """Temporally correlated action noise added to a deterministic actor."""
+    """Action noise added to a deterministic actor: Ornstein-Uhlenbeck (temporally
+    correlated, the paper's), white Gaussian, or none."""
 
     ou = "ou"
+    gaussian = "gaussian"
     none = "none"
 
 
@@ -128,6 +130,8 @@ class ExplorationConf:
     ou_sigma: float = 0.4
     #: OU time step per env step (N <- N + theta (mu - N) dt + sigma sqrt(dt) W).
     ou_dt: float = 1.0
+    #: std of white Gaussian action noise (``algo.exploration_noise=gaussian``), action units.
+    gaussian_sigma: float = 0.1
 
 
 @dataclass
