@@ -11,7 +11,7 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from uav_torchrl.pipeline import load_policy, register_configs, train
-from uav_torchrl.pipeline.checkpoint import NoGoodCheckpointError
+from uav_torchrl.pipeline.checkpoint import CorruptFileError, NoGoodCheckpointError
 
 CONF = Path(__file__).resolve().parent.parent / "conf"
 register_configs()
@@ -87,3 +87,28 @@ def test_resume_refuses_a_checkpoint_that_carries_code(tmp_path):
     with pytest.raises(NoGoodCheckpointError, match=rf"{last}: refused"):
         _resume(cut)
     assert not marker.exists()
+
+
+@pytest.mark.parametrize("damage, message", [
+    (lambda t: t[: len(t) // 2], "config.yaml: changed or damaged since the run started"),
+    (lambda t: t.replace("seed: 0", "seed: 1"), "config.yaml: changed or damaged since the run started"),
+])
+def test_resume_refuses_a_changed_config_yaml(tmp_path, damage, message):
+    cut = train(_cfg(tmp_path / "run", "trainer.checkpoint_every=100"), stop_after_episodes=1).run_dir
+    config = cut / "config.yaml"
+    config.write_text(damage(config.read_text()))
+    with pytest.raises(CorruptFileError, match=message):
+        _resume(cut)
+
+
+def test_resume_names_a_damaged_run_json_or_unparsable_config(tmp_path):
+    cut = train(_cfg(tmp_path / "run", "trainer.checkpoint_every=100"), stop_after_episodes=1).run_dir
+    marker = cut / "run.json"
+    good = marker.read_text()
+    marker.write_text(good[:10])
+    with pytest.raises(CorruptFileError, match=r"run\.json: corrupt JSON"):
+        _resume(cut)
+    marker.write_text(good.replace('"config_sha256"', '"no_digest"'))  # as written before digests
+    (cut / "config.yaml").write_text("trainer: [unclosed\n")
+    with pytest.raises(CorruptFileError, match=r"config\.yaml: not valid YAML"):
+        _resume(cut)

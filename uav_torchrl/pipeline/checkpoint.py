@@ -42,7 +42,7 @@ __all__ = [
     "FileError", "UnsafeFileError", "CorruptFileError", "NoGoodCheckpointError",
     "to_plain", "from_plain", "register_plain_type", "save_file", "load_file",
     "save_checkpoint", "load_latest_checkpoint", "atomic_write_text", "check_metrics_csv",
-    "reconcile_metrics_csv", "LAST", "PREV",
+    "reconcile_metrics_csv", "read_json", "read_run_config", "text_digest", "LAST", "PREV",
 ]
 
 log = logging.getLogger(__name__)
@@ -498,3 +498,48 @@ def reconcile_metrics_csv(path: str | os.PathLike, fields: list[str], records: I
     else:
         log.warning("%s; rewriting it from the checkpoint", problem)
     return True
+
+
+# -- the run's text files ------------------------------------------------------------------------
+def text_digest(text: str) -> str:
+    """SHA-256 of ``text`` (UTF-8), as stored beside a file to detect later changes."""
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def read_json(path: str | os.PathLike) -> Any:
+    """Parse the JSON file ``path``; a damaged one raises :class:`CorruptFileError` naming it."""
+    import json
+
+    path = Path(path)
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: no such file") from None
+    except (ValueError, UnicodeDecodeError) as err:
+        raise CorruptFileError(f"{path}: corrupt JSON ({_first_line(str(err))})") from None
+
+
+def read_run_config(path: str | os.PathLike, digest: str | None = None):
+    """Load a run's ``config.yaml`` as a DictConfig. With ``digest`` (written with the run),
+    a file whose content changed since (a truncated one still parses) raises
+    :class:`CorruptFileError` naming it; so does YAML that does not parse."""
+    from omegaconf import OmegaConf
+
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: no such file") from None
+    except UnicodeDecodeError as err:
+        raise CorruptFileError(f"{path}: not UTF-8 text ({_first_line(str(err))})") from None
+    if digest is not None and text_digest(text) != digest:
+        raise CorruptFileError(f"{path}: changed or damaged since the run started (its SHA-256 "
+                               "differs from the one in run.json); restore it, or remove "
+                               "'config_sha256' from run.json to resume with the edited file")
+    try:
+        cfg = OmegaConf.create(text)
+    except Exception as err:  # yaml.YAMLError and OmegaConf's errors share no base class
+        raise CorruptFileError(f"{path}: not valid YAML ({_first_line(str(err))})") from None
+    if not OmegaConf.is_dict(cfg):
+        raise CorruptFileError(f"{path}: not a mapping of config keys")
+    return cfg

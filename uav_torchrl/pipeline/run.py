@@ -28,8 +28,9 @@ from torchrl.envs.utils import ExplorationType
 
 from uav_torchrl.envs import UAVWorldConfig, UAVWorldEnv
 from uav_torchrl.pipeline.agent import Agent, build_agent
-from uav_torchrl.pipeline.checkpoint import (atomic_write_text, load_latest_checkpoint,
-                                             reconcile_metrics_csv, save_checkpoint)
+from uav_torchrl.pipeline.checkpoint import (atomic_write_text, load_latest_checkpoint, read_json,
+                                             read_run_config, reconcile_metrics_csv,
+                                             save_checkpoint, text_digest)
 from uav_torchrl.pipeline.episodes import CSV_FIELDS, EpisodeLog
 from uav_torchrl.pipeline.export import export_policy
 from uav_torchrl.pipeline.figures import plot_learning_curves
@@ -307,8 +308,10 @@ def _open_run_dir(cfg: DictConfig) -> tuple[DictConfig, Path, dict | None]:
         raise FileExistsError(f"{run_dir} already holds a uav_torchrl run; continue it with "
                               f"resume={run_dir} or choose another output_dir")
     run_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(run_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
-    atomic_write_text(run_dir / "run.json", json.dumps({"format": RUN_FORMAT}))
+    text = OmegaConf.to_yaml(cfg, resolve=True)
+    atomic_write_text(run_dir / "config.yaml", text)
+    atomic_write_text(run_dir / "run.json", json.dumps({"format": RUN_FORMAT,
+                                                        "config_sha256": text_digest(text)}))
     return cfg, run_dir, None
 
 
@@ -475,10 +478,11 @@ def _open_resume(run_dir: Path) -> tuple[DictConfig, dict]:
     if not run_dir.is_dir():
         raise FileNotFoundError(f"resume={run_dir}: no such run directory")
     marker = run_dir / "run.json"
-    if not marker.exists() or json.loads(marker.read_text()).get("format") != RUN_FORMAT:
+    info = read_json(marker) if marker.exists() else None
+    if not isinstance(info, dict) or info.get("format") != RUN_FORMAT:
         raise ValueError(f"resume={run_dir}: not a uav_torchrl run directory (no run.json of "
                          f"format {RUN_FORMAT})")
-    cfg = resolve_config(OmegaConf.load(run_dir / "config.yaml"))
+    cfg = resolve_config(read_run_config(run_dir / "config.yaml", info.get("config_sha256")))
     cfg.resume = None
     try:
         state, ckpt = load_latest_checkpoint(run_dir / "checkpoints", map_location=cfg.device)
