@@ -125,8 +125,34 @@ class UAVWorldConfig:
     def __post_init__(self) -> None:
         for name in ("x_range", "y_range", "threat_radius_range", "threat_speed_range",
                      "reward_weights"):
-            setattr(self, name, tuple(float(v) for v in getattr(self, name)))
+            value = getattr(self, name)
+            try:
+                setattr(self, name, tuple(float(v) for v in value))
+            except (TypeError, ValueError) as err:
+                raise TypeError(f"UAVWorldConfig.{name}={value!r}: expected a sequence of "
+                                "numbers") from err
+        self._check_types()
         self.validate()
+
+    def _check_types(self) -> None:
+        """Raise ``TypeError`` naming the first scalar field whose value has the wrong type
+        (the type of its default: bool, integer or number; ``threat_density`` may be None)."""
+        for f in dataclasses.fields(self):
+            value, default = getattr(self, f.name), f.default
+            if isinstance(default, bool):
+                ok, want = isinstance(value, bool), "a bool"
+            elif isinstance(default, int):  # a float goes on to validate()'s ValueError
+                ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+                want = "an integer"
+            elif isinstance(default, float) or f.name == "threat_density":
+                ok = (isinstance(value, (int, float)) and not isinstance(value, bool)) or (
+                    default is None and value is None)
+                want = "a number" if default is not None else "a number or None"
+            else:
+                continue
+            if not ok:
+                raise TypeError(f"UAVWorldConfig.{f.name}={value!r}: expected {want}, got "
+                                f"{type(value).__name__}")
 
     # -- validation -------------------------------------------------------------------------
     def validate(self) -> None:
@@ -141,8 +167,9 @@ class UAVWorldConfig:
                 bad(name, "expected two finite numbers (low, high)")
             if rng[0] > rng[1]:
                 bad(name, "low must not exceed high")
-        if self.x_range[0] == self.x_range[1] or self.y_range[0] == self.y_range[1]:
-            bad("x_range", "the world must have a positive area")
+        for name in ("x_range", "y_range"):
+            if getattr(self, name)[0] == getattr(self, name)[1]:
+                bad(name, "the world must have a positive area")
         if self.observation_encoding not in OBSERVATION_ENCODINGS:
             bad("observation_encoding", f"expected one of {OBSERVATION_ENCODINGS}")
         if self.threat_radius_range[0] < 0:
@@ -181,8 +208,9 @@ class UAVWorldConfig:
             bad("front_half_angle_deg", "expected an angle in [0, sensor_half_angle_deg]")
         if len(self.reward_weights) != 4 or not all(math.isfinite(w) for w in self.reward_weights):
             bad("reward_weights", "expected four finite weights mu_1..mu_4")
-        if not (math.isfinite(self.reward_hit) and math.isfinite(self.reward_crash)):
-            bad("reward_hit", "terminal rewards must be finite")
+        for name in ("reward_hit", "reward_crash"):
+            if not math.isfinite(getattr(self, name)):
+                bad(name, "terminal rewards must be finite")
         if self.initial_speed > self.v_max:
             bad("initial_speed", f"must not exceed v_max={self.v_max}")
         if not (math.isfinite(self.min_speed) and 0.0 <= self.min_speed <= self.v_max):
@@ -290,6 +318,11 @@ class Scenario:
         for i, r in enumerate(self.threat_radii):
             if not (math.isfinite(r) and r >= 0):
                 raise ValueError(f"Scenario.threat_radii[{i}]={r!r}: radii must be finite and >= 0")
+        for name in ("threat_centers", "threat_velocities"):
+            for i, v in enumerate(getattr(self, name) or ()):
+                if not all(math.isfinite(x) and abs(x) < 1e30 for x in v):
+                    raise ValueError(f"Scenario.{name}[{i}]={list(v)!r}: expected two finite "
+                                     "numbers of float32 range")
         for name in ("start", "target"):
             p = getattr(self, name)
             if len(p) != 2 or not all(math.isfinite(v) for v in p):

@@ -141,7 +141,9 @@ def deploy_scenario(n: int, scenario: Scenario, config: UAVWorldConfig, device,
     if scenario.start_heading is None:
         heading = torch.atan2(target[1] - start[1], target[0] - start[0])
     else:
-        heading = wrap_angle(torch.tensor(float(scenario.start_heading), **kw))
+        # wrapped in float64 first: a finite heading beyond float32's range would become inf
+        heading = wrap_angle(torch.tensor(math.remainder(float(scenario.start_heading),
+                                                         2 * math.pi), **kw))
     speed = config.initial_speed if scenario.start_speed is None else scenario.start_speed
     return _state(
         start.expand(n, 2).clone(),
