@@ -55,6 +55,7 @@ def base():
     ("exploration.ou_sigma=-1", "exploration.ou_sigma=-1.0: expected a finite number >= 0"),
     ("exploration.ou_dt=0", "exploration.ou_dt=0.0: expected a finite number > 0"),
     ("exploration.ou_mu=inf", "exploration.ou_mu=inf: expected a finite number"),
+    ("exploration.gaussian_sigma=-0.1", "exploration.gaussian_sigma=-0.1: expected a finite number >= 0"),
     ("network.hidden=[100,0]", "network.hidden=[100, 0]: expected a list of layer widths"),
     ("experiment_name=../escape", "experiment_name='../escape': expected a non-empty name without /"),
     ("device=cuda:0", "device='cuda:0': CUDA is not available"),

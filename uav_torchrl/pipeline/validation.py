@@ -72,6 +72,7 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "exploration.ou_sigma": _NON_NEGATIVE,
     "exploration.ou_dt": _POSITIVE,
     "exploration.gaussian_sigma": _NON_NEGATIVE,
+    "exploration.gaussian_sigma": _NON_NEGATIVE,
     "network.hidden": ((lambda v: all(isinstance(h, int) and h >= 1 for h in v)),
                        "a list of layer widths, each an integer >= 1"),
     "experiment_name": ((lambda v: bool(re.fullmatch(r"[^/\\\x00]+", v)) and v not in (".", "..")),
