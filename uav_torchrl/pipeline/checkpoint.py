@@ -73,6 +73,8 @@ class NoGoodCheckpointError(FileError):
 # -- the tagged conversion ---------------------------------------------------------------------
 _PLAIN_SCALARS = (type(None), bool, int, float, complex, str, bytes, torch.Size, torch.device,
                   torch.dtype)
+_SCALARS = frozenset(_PLAIN_SCALARS)
+_KEYS = frozenset((str, int, float, bool, type(None)))
 #: Dataclasses and enums our code lets a checkpoint rebuild, by qualified name.
 _REGISTERED: dict[str, type] = {}
 
@@ -127,17 +129,22 @@ def to_plain(obj: Any, where: str = "payload") -> Any:
     if type(obj) in (dict, OrderedDict):
         if TAG in obj:
             raise TypeError(f"{where}: a dict key may not be {TAG!r} (reserved for tagged objects)")
+        if (not getattr(obj, "__dict__", None) and all(type(v) in _SCALARS for v in obj.values())
+                and all(type(k) in _KEYS for k in obj)):
+            return type(obj)(obj)  # e.g. an episode record
         out = type(obj)()
         for k, v in obj.items():
-            if not isinstance(k, (str, int, float, bool, type(None))):
+            if type(k) not in _KEYS:
                 raise TypeError(f"{where}: dict key {k!r} of type {type(k).__name__} cannot be "
                                 "stored safely (use str, int, float, bool or None keys)")
-            out[k] = to_plain(v, f"{where}.{k}")
+            # Scalars and plain tensors as they are (no path string built for them).
+            out[k] = v if type(v) in _SCALARS or type(v) is torch.Tensor else to_plain(v, f"{where}.{k}")
         if getattr(obj, "__dict__", None):  # e.g. the ``_metadata`` of a module's state dict
             out.__dict__.update(to_plain(dict(obj.__dict__), f"{where}.__dict__"))
         return out
     if type(obj) in (list, tuple):
-        return type(obj)(to_plain(v, f"{where}[{i}]") for i, v in enumerate(obj))
+        return type(obj)(v if type(v) in _SCALARS or type(v) is torch.Tensor else to_plain(v, f"{where}[{i}]")
+                         for i, v in enumerate(obj))
     if type(obj) in (set, frozenset):
         return type(obj)(to_plain(v, f"{where}{{}}") for v in obj)
     raise TypeError(f"{where}: an object of type {_qualname(type(obj))} cannot be stored in a safe "
@@ -232,13 +239,19 @@ def _feed(h, obj: Any) -> None:
         if t.numel():
             h.update(t.cpu().contiguous().reshape(-1).view(torch.uint8).numpy().data)
     elif isinstance(obj, dict):
-        h.update(f"D{len(obj)};".encode())
-        for k, v in obj.items():
-            _feed(h, k)
-            _feed(h, v)
+        if all(type(v) in _SCALARS for v in obj.values()):  # e.g. an episode record: one repr
+            h.update(f"R{type(obj).__name__}{obj!r};".encode())
+        else:
+            h.update(f"D{len(obj)};".encode())
+            for k, v in obj.items():
+                _feed(h, k)
+                _feed(h, v)
         if getattr(obj, "__dict__", None):
             _feed(h, dict(obj.__dict__))
     elif isinstance(obj, (list, tuple)):
+        if all(type(v) in _SCALARS for v in obj):
+            h.update(f"r{obj!r};".encode())
+            return
         h.update(f"{type(obj).__name__[0]}{len(obj)};".encode())
         for v in obj:
             _feed(h, v)
