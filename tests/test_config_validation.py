@@ -106,3 +106,23 @@ def test_every_rule_names_a_key_of_the_schema(base):
 def test_every_experiment_passes_validation(name):
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         resolve_config(compose(config_name="config", overrides=[f"+experiment={name}"]))
+
+
+@pytest.mark.parametrize("override, code, message", [
+    ("algo.tau=2", 2, "error: algo.tau=2.0: expected a soft-update factor in (0, 1]"),
+    ("resume={tmp}/nowhere", 1, "error: resume={tmp}/nowhere: no such run directory"),
+])
+def test_cli_reports_a_bad_config_or_file_in_one_line(tmp_path, override, code, message):
+    import os
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parent.parent
+    override, message = override.format(tmp=tmp_path), message.format(tmp=tmp_path)
+    out = subprocess.run([sys.executable, "-m", "uav_torchrl.train", "+experiment=ddpg", override,
+                          f"output_dir={tmp_path / 'run'}", f"hydra.run.dir={tmp_path / 'hydra'}"],
+                         cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(root)},
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == code, out.stderr
+    assert out.stderr.strip().splitlines()[-1] == message and "Traceback" not in out.stderr
+    assert not (tmp_path / "run").exists()

@@ -13,6 +13,9 @@ import hydra
 from omegaconf import DictConfig
 
 from uav_torchrl.pipeline import register_configs, train
+from uav_torchrl.pipeline.checkpoint import FileError
+from uav_torchrl.pipeline.guard import NonFiniteError
+from uav_torchrl.pipeline.validation import ConfigError
 
 CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 if not Path(CONFIG_DIR).is_dir():  # pragma: no cover - only for non-editable installs
@@ -24,7 +27,12 @@ register_configs()
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="config")
 def main(cfg: DictConfig) -> dict:
-    result = train(cfg)
+    try:
+        result = train(cfg)
+    except (ConfigError, FileError, NonFiniteError, FileExistsError, FileNotFoundError) as err:
+        # Errors that explain themselves: one line, no traceback; 2 for a bad config (usage).
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2 if isinstance(err, ConfigError) else 1)
     print(f"run directory: {result.run_dir}")
     if result.interrupted:
         # The shell's convention for a process ended by a signal: 128 + its number.

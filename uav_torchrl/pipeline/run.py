@@ -28,7 +28,8 @@ from torchrl.envs.utils import ExplorationType
 
 from uav_torchrl.envs import UAVWorldConfig, UAVWorldEnv
 from uav_torchrl.pipeline.agent import Agent, build_agent
-from uav_torchrl.pipeline.checkpoint import (atomic_write_text, load_latest_checkpoint, read_json,
+from uav_torchrl.pipeline.checkpoint import (CorruptFileError, atomic_write_text,
+                                             load_latest_checkpoint, read_json,
                                              read_run_config, reconcile_metrics_csv,
                                              save_checkpoint, text_digest)
 from uav_torchrl.pipeline.episodes import CSV_FIELDS, EpisodeLog
@@ -37,7 +38,7 @@ from uav_torchrl.pipeline.figures import plot_learning_curves
 from uav_torchrl.pipeline.guard import FiniteGuard, NonFiniteError, StopSignals
 from uav_torchrl.pipeline.guard import describe as describe_nonfinite
 from uav_torchrl.pipeline.schema import LoggerBackend, TrainConfig
-from uav_torchrl.pipeline.validation import validate
+from uav_torchrl.pipeline.validation import ConfigError, validate
 from uav_torchrl.trainers import DelayedLearning, TransitionReplay, Update
 from uav_torchrl.transforms import AdversarialObservation
 
@@ -69,18 +70,19 @@ def resolve_config(cfg: DictConfig | TrainConfig | dict) -> DictConfig:
     """Merge ``cfg`` onto the schema and check every value; raise before any work is done.
 
     Raises ``omegaconf`` errors naming the key for unknown keys or wrong types / enum
-    values, and ``ValueError`` naming the key for out-of-range values.
+    values, and :class:`~uav_torchrl.pipeline.validation.ConfigError` (a ``ValueError``)
+    naming the key for out-of-range or inconsistent values.
     """
     merged = OmegaConf.merge(OmegaConf.structured(TrainConfig), cfg)
     validate(merged)
     try:
         world_config(merged)  # UAVWorldConfig validates every world value
     except (TypeError, ValueError) as err:
-        raise ValueError(str(err).replace("UAVWorldConfig.", "env.world.", 1)) from None
+        raise ConfigError(str(err).replace("UAVWorldConfig.", "env.world.", 1)) from None
     _logger_backend(merged)
     discrete = merged.env.world.discrete_actions
     if (merged.algo.name.value == "dqn") != bool(discrete):
-        raise ValueError(f"algo.name={merged.algo.name.value} with env.world.discrete_actions="
+        raise ConfigError(f"algo.name={merged.algo.name.value} with env.world.discrete_actions="
                          f"{discrete}: DQN needs discrete actions, the other algorithms continuous")
     return merged
 
@@ -223,7 +225,7 @@ def _logger_backend(cfg: DictConfig) -> LoggerBackend:
         try:
             import tensorboard  # noqa: F401
         except ImportError as err:
-            raise ValueError("logger.backend=tensorboard needs the 'tensorboard' package: "
+            raise ConfigError("logger.backend=tensorboard needs the 'tensorboard' package: "
                              "pip install 'uav_torchrl[tensorboard]'") from err
     return backend
 
@@ -480,7 +482,7 @@ def _open_resume(run_dir: Path) -> tuple[DictConfig, dict]:
     marker = run_dir / "run.json"
     info = read_json(marker) if marker.exists() else None
     if not isinstance(info, dict) or info.get("format") != RUN_FORMAT:
-        raise ValueError(f"resume={run_dir}: not a uav_torchrl run directory (no run.json of "
+        raise CorruptFileError(f"resume={run_dir}: not a uav_torchrl run directory (no run.json of "
                          f"format {RUN_FORMAT})")
     cfg = resolve_config(read_run_config(run_dir / "config.yaml", info.get("config_sha256")))
     cfg.resume = None
@@ -490,7 +492,7 @@ def _open_resume(run_dir: Path) -> tuple[DictConfig, dict]:
         raise FileNotFoundError(f"resume={run_dir}: the run has no checkpoint yet "
                                 f"({run_dir / 'checkpoints'})") from None
     if not isinstance(state, dict) or state.get("format") != RUN_FORMAT:
-        raise ValueError(f"{ckpt}: not a uav_torchrl checkpoint of format {RUN_FORMAT}")
+        raise CorruptFileError(f"{ckpt}: not a uav_torchrl checkpoint of format {RUN_FORMAT}")
     log.info("resuming %s from %s", run_dir, ckpt)
     return cfg, state
 

@@ -16,7 +16,11 @@ from typing import Any, Callable
 import torch
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
-__all__ = ["validate", "RULES"]
+__all__ = ["validate", "RULES", "ConfigError"]
+
+
+class ConfigError(ValueError):
+    """A config value is out of range, inconsistent or unusable; the message names the key."""
 
 
 def _int_at_least(low: int) -> tuple[Callable[[Any], bool], str]:
@@ -81,7 +85,7 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
 
 
 def validate(cfg: DictConfig) -> None:
-    """Raise ``ValueError`` ``"<key>=<value>: expected ..."`` for the first bad value of ``cfg``
+    """Raise :class:`ConfigError` ``"<key>=<value>: expected ..."`` for the first bad value of ``cfg``
     (a config merged onto the schema)."""
     _finite_floats(cfg, "")
     for key, (ok, what) in RULES.items():
@@ -89,15 +93,15 @@ def validate(cfg: DictConfig) -> None:
             continue  # a key the schema no longer has
         value = _plain(OmegaConf.select(cfg, key))
         if not ok(value):
-            raise ValueError(f"{key}={value!r}: expected {what}")
+            raise ConfigError(f"{key}={value!r}: expected {what}")
     t, a, e = cfg.trainer, cfg.algo, cfg.exploration
     if t.learning_episodes + t.exploiting_episodes < 1:
-        raise ValueError("trainer.learning_episodes + trainer.exploiting_episodes must be >= 1")
+        raise ConfigError("trainer.learning_episodes + trainer.exploiting_episodes must be >= 1")
     if e.eps_min > e.eps_init:
-        raise ValueError(f"exploration.eps_min={e.eps_min!r}: expected <= exploration.eps_init="
+        raise ConfigError(f"exploration.eps_min={e.eps_min!r}: expected <= exploration.eps_init="
                          f"{e.eps_init!r}")
     if t.learning_episodes > 0 and a.learning_starts > a.buffer_size:
-        raise ValueError(f"algo.learning_starts={a.learning_starts!r}: expected <= algo.buffer_size="
+        raise ConfigError(f"algo.learning_starts={a.learning_starts!r}: expected <= algo.buffer_size="
                          f"{a.buffer_size!r} (learning would never start)")
     for key in ("device", "env.device"):
         _check_device(key, OmegaConf.select(cfg, key, default=None))
@@ -124,7 +128,7 @@ def _finite_floats(node: Any, prefix: str) -> None:
         for i, item in enumerate(node):
             _finite_floats(item, f"{prefix[:-1]}[{i}].")
     elif isinstance(node, float) and not math.isfinite(node):
-        raise ValueError(f"{prefix[:-1]}={node!r}: expected a finite number")
+        raise ConfigError(f"{prefix[:-1]}={node!r}: expected a finite number")
 
 
 def _check_device(key: str, value: Any) -> None:
@@ -133,8 +137,8 @@ def _check_device(key: str, value: Any) -> None:
     try:
         device = torch.device(value)
     except (RuntimeError, TypeError, ValueError) as err:
-        raise ValueError(f"{key}={value!r}: not a torch device ({err})") from None
+        raise ConfigError(f"{key}={value!r}: not a torch device ({err})") from None
     if device.type == "cuda" and not torch.cuda.is_available():
-        raise ValueError(f"{key}={value!r}: CUDA is not available on this machine")
+        raise ConfigError(f"{key}={value!r}: CUDA is not available on this machine")
     if device.type == "mps" and not torch.backends.mps.is_available():
-        raise ValueError(f"{key}={value!r}: MPS is not available on this machine")
+        raise ConfigError(f"{key}={value!r}: MPS is not available on this machine")
