@@ -91,6 +91,23 @@ def test_reward_terms_by_hand():
     assert (terms[:, 2] <= 0).all() and (terms[:, 3] <= 0).all()
 
 
+def test_reward_functions_broadcast_over_any_batch_shape():
+    """``[..., 4]`` terms: a [2, 3] batch of worlds gives, entry by entry, what each world
+    gives alone (the terms stack and the weighted sum run over the last dim only)."""
+    g = torch.Generator().manual_seed(0)
+    args = [torch.rand(2, 3, generator=g, dtype=F64) * s for s in (100, 100, 45, math.pi, 40)]
+    terms = reward_terms(*args, 45.0, 40.0)
+    weights = torch.tensor(MU, dtype=F64)
+    reward = shaped_reward(terms, weights)
+    assert terms.shape == (2, 3, 4) and reward.shape == (2, 3)
+    for i in range(2):
+        for j in range(3):
+            alone = reward_terms(*[a[i, j] for a in args], 45.0, 40.0)
+            torch.testing.assert_close(terms[i, j], alone, rtol=0, atol=0)
+            assert reward[i, j].item() == pytest.approx(shaped_reward(alone, weights).item(),
+                                                        abs=1e-12)
+
+
 def test_default_weights_and_front_rays():
     env = UAVWorldEnv(batch_size=1, seed=0)
     assert env.config.reward_weights == MU
