@@ -112,3 +112,17 @@ def test_resume_names_a_damaged_run_json_or_unparsable_config(tmp_path):
     (cut / "config.yaml").write_text("trainer: [unclosed\n")
     with pytest.raises(CorruptFileError, match=r"config\.yaml: not valid YAML"):
         _resume(cut)
+
+
+def test_resume_refuses_a_config_yaml_naming_code(tmp_path):
+    """Nothing in config.yaml is instantiated: a key the schema does not know is refused."""
+    from omegaconf.errors import ConfigKeyError
+
+    cut = train(_cfg(tmp_path / "run", "trainer.checkpoint_every=100"), stop_after_episodes=1).run_dir
+    marker = cut / "run.json"
+    marker.write_text(marker.read_text().replace('"config_sha256"', '"no_digest"'))
+    config = cut / "config.yaml"
+    config.write_text(config.read_text() + "payload:\n  _target_: os.system\n  command: touch pwned\n")
+    with pytest.raises(ConfigKeyError, match="payload"):
+        _resume(cut)
+    assert not (tmp_path / "pwned").exists() and not (cut / "pwned").exists()
