@@ -333,6 +333,8 @@ def test_target_critic_from_ddpg_loss_uses_target_params():
         target_q(td.clone())["state_action_value"], torch.zeros(5, 1)
     )
     torch.testing.assert_close(critic(td.clone())["state_action_value"], online)  # restored
+    SoftUpdate(loss, tau=1.0).step()  # in-place soft update: Q' follows, Q' == Q again
+    torch.testing.assert_close(target_q(td.clone())["state_action_value"], online)
     attack = AdversarialObservation(actor, target_q, attack_from=0, seed=0)
     assert not list(attack.parameters())  # nothing registered
     attack.attack(td.exclude("action"))  # runs end to end

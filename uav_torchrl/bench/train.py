@@ -17,7 +17,10 @@ JSON (key ``train``)::
     {"s_per_1000_frames": [{"experiment": "robust_ddpg", "s_per_1000_frames": ..,
                             "frames": .., "updates": .., "episodes": ..}, ...],
      "experiment": ["robust_ddpg", "ddpg"],
-     "collect_ms_per_frame": {"attack": .., "no_attack": ..}}
+     "collect_ms_per_frame": {"attack": {"wall": .., "cpu": ..}, "no_attack": {..}}}
+
+``cpu`` figures are this process's CPU time (``time.process_time``): on a loaded machine they
+are closer to what the same run costs on a quiet one than the wall-clock figures.
 
 Timings on a shared machine are noisy: compare figures of the same run.
 """
@@ -77,16 +80,21 @@ def measure_training(name: str, episodes: int, warmup_episodes: int, seed: int =
         if warmup_episodes > 0:  # compile caches, allocator, imports
             train(experiment_config(name, *_protocol(warmup_episodes, seed, f"{tmp}/warm"),
                                     *overrides))
+        cpu = time.process_time()
         result = train(experiment_config(name, *_protocol(episodes, seed + 1, f"{tmp}/run"),
                                          *overrides))
+        cpu = time.process_time() - cpu  # includes the final outputs (figures, export)
     s = result.summary
-    return {"experiment": name, "s_per_1000_frames": 1000.0 * s["wall_clock_s"] / max(s["frames"], 1),
+    frames = max(s["frames"], 1)
+    return {"experiment": name, "s_per_1000_frames": 1000.0 * s["wall_clock_s"] / frames,
+            "cpu_s_per_1000_frames": 1000.0 * cpu / frames,
             "frames": s["frames"], "updates": s["updates"], "episodes": s["episodes"]}
 
 
 def measure_collection(frames: int, attack: bool, seed: int = 0,
-                       overrides: tuple[str, ...] = ()) -> float:
-    """Milliseconds per collected frame at ``B = 1`` (robust_ddpg's pipeline, no learning)."""
+                       overrides: tuple[str, ...] = ()) -> dict[str, float]:
+    """Milliseconds per collected frame at ``B = 1`` (robust_ddpg's pipeline, no learning):
+    ``{"wall": .., "cpu": ..}`` (process CPU time, less sensitive to a shared machine's load)."""
     from uav_torchrl.pipeline.run import _build
 
     cfg = experiment_config("robust_ddpg", "env.batch_size=1", "attack.attack_point=1",
@@ -98,24 +106,26 @@ def measure_collection(frames: int, attack: bool, seed: int = 0,
         for _ in range(max(frames // 10, 20)):  # warm-up (compiled step, first calls)
             next(batches)
         n = 0
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         while n < frames:
             n += next(batches).numel()
-        return 1000.0 * (time.perf_counter() - start) / n
+        return {"wall": 1000.0 * (time.perf_counter() - start) / n,
+                "cpu": 1000.0 * (time.process_time() - cpu) / n}
     finally:
         p.collector.shutdown()
 
 
-def format_table(rows: list[dict[str, Any]], collect: dict[str, float]) -> str:
-    lines = [f"{'experiment':<14}{'s / 1000 frames':>17}{'frames':>9}{'updates':>9}{'episodes':>10}"]
+def format_table(rows: list[dict[str, Any]], collect: dict[str, dict[str, float]]) -> str:
+    lines = [f"{'experiment':<14}{'s / 1000 frames':>17}{'cpu s / 1000':>14}{'frames':>9}"
+             f"{'updates':>9}{'episodes':>10}"]
     for r in rows:
-        lines.append(f"{r['experiment']:<14}{r['s_per_1000_frames']:>17.2f}{r['frames']:>9}"
-                     f"{r['updates']:>9}{r['episodes']:>10}")
+        lines.append(f"{r['experiment']:<14}{r['s_per_1000_frames']:>17.2f}"
+                     f"{r['cpu_s_per_1000_frames']:>14.2f}{r['frames']:>9}{r['updates']:>9}"
+                     f"{r['episodes']:>10}")
     lines.append("")
-    lines.append("collection only, B = 1 (ms / frame): "
-                 + ", ".join(f"{k.replace('_', ' ')} {v:.3f}" for k, v in collect.items()))
-    if collect.get("no_attack"):
-        lines.append(f"attack / no attack: {collect['attack'] / collect['no_attack']:.2f}x")
+    lines.append(f"{'collection, B = 1':<20}{'ms / frame':>12}{'cpu ms / frame':>16}")
+    for k, v in collect.items():
+        lines.append(f"{k.replace('_', ' '):<20}{v['wall']:>12.3f}{v['cpu']:>16.3f}")
     return "\n".join(lines)
 
 

@@ -9,6 +9,7 @@ replay buffer can store the clean ``s_t`` (Algorithm 4, lines 7-14); see
 """
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -171,13 +172,25 @@ class TargetCritic(TensorDictModuleBase):
             self._ensemble_call = torch.vmap(member, (None, 0), randomness="different")
         return self._ensemble_call
 
+    def _single(self, network: torch.nn.Module, params: TensorDictBase) -> torch.nn.Module:
+        # A copy of the critic bound once to the target tensors themselves: the soft updates
+        # (in place) show through it without swapping parameters in and out at every call.
+        leaves = tuple(params.values(True, True))
+        bound = self.__dict__.get("_bound")
+        if bound is None or len(bound[1]) != len(leaves) or any(
+            a is not b for a, b in zip(bound[1], leaves)
+        ):
+            copy_ = copy.deepcopy(network)
+            params.to_module(copy_)
+            self.__dict__["_bound"] = bound = (copy_, leaves)
+        return bound[0]
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         loss = self.__dict__["_loss"]
         network = getattr(loss, self.network_name)
         params = getattr(loss, self.params_name)
         if params.batch_dims == 0:
-            with params.to_module(network):
-                return network(tensordict)
+            return self._single(network, params)(tensordict)
         out = self._ensemble()(tensordict.select(*self.in_keys, strict=False), params)
         for key in self.out_keys:
             tensordict.set(key, out.get(key).amin(0))
