@@ -68,13 +68,15 @@ class PaperEGreedyModule(EGreedyModule):
         super().__init__(spec, eps_init=float(eps_init), eps_end=float(eps_end),
                          action_key=action_key, device=device)
         self.eps_decay = float(eps_decay)
+        self._bounds = (float(eps_init), float(eps_end))  # host copies: no device read per step
         self.register_buffer("frames", torch.zeros((), dtype=torch.int64, device=device))
 
     def eps_at(self, frames: int | torch.Tensor) -> torch.Tensor:
-        """``max(eps_init - frames * eps_decay, eps_end)`` (float32 scalar)."""
-        frames = torch.as_tensor(frames, dtype=torch.float64, device=self.eps.device)
-        eps = self.eps_init.double() - frames * self.eps_decay
-        return torch.maximum(eps, self.eps_end.double()).to(torch.float32)
+        """``max(eps_init - frames * eps_decay, eps_end)`` (float32 scalar, computed in float64)."""
+        frames = torch.as_tensor(frames, device=self.eps.device).double()
+        eps_init, eps_end = self._bounds
+        eps = frames.mul(-self.eps_decay).add_(eps_init).clamp_min_(eps_end)
+        return eps.float()
 
     def step(self, frames: int = 1) -> None:
         """Advance the schedule by ``frames`` collected frames (no loop, no host sync)."""
@@ -185,6 +187,10 @@ class MixedExploration(TensorDictModuleBase):
             )
         super().__init__()
         self.action_spec = spec
+        self.action_key = action_key
+        if spec.dtype.is_floating_point:
+            self.register_buffer("_low", spec.space.low.to(device=device, dtype=spec.dtype).clone())
+            self.register_buffer("_high", spec.space.high.to(device=device, dtype=spec.dtype).clone())
         self.eps_init = float(eps_init)
         self.eps_min = float(eps_min)
         self.eps_lr = float(eps_lr)
@@ -202,6 +208,7 @@ class MixedExploration(TensorDictModuleBase):
             self.ou = OrnsteinUhlenbeckProcessModule(
                 spec, eps_init=1.0, eps_end=1.0, theta=ou_theta, mu=ou_mu, sigma=ou_sigma,
                 dt=ou_dt, action_key=action_key, is_init_key=is_init_key, device=device,
+                safe=False,  # clipped below: one clamp instead of the spec's checked projection
             )
         # eps_init < eps_min: eps stays at eps_init (0: the eps-greedy branch never runs)
         self.egreedy = PaperEGreedyModule(spec, eps_init, min(eps_min, eps_init), self.eps_decay,
@@ -242,6 +249,8 @@ class MixedExploration(TensorDictModuleBase):
         """Replace ``action_key`` by the explored action; see the class docstring."""
         if self.ou is not None:
             tensordict = self.ou(tensordict)
+            action = tensordict.get(self.action_key)
+            tensordict.set(self.action_key, torch.minimum(torch.maximum(action, self._low), self._high))
         if self._uniform_branch:
             tensordict = self.egreedy(tensordict)
         return tensordict
