@@ -25,8 +25,10 @@ def compile_on(monkeypatch):
     """Let UAVWorldEnv compile (conftest turns it off for the other tests)."""
     monkeypatch.delenv("UAV_TORCHRL_COMPILE", raising=False)
     uav_world._compiler_check.cache_clear()
+    uav_world._compiled.cache_clear()
     yield
     uav_world._compiler_check.cache_clear()
+    uav_world._compiled.cache_clear()
 
 
 @pytest.mark.slow
@@ -49,6 +51,12 @@ def test_compiled_step_equals_eager_within_float32_rounding(compile_on):
             torch.testing.assert_close(b[key], a[key], rtol=1e-4, atol=1e-3, msg=str(key))
         else:
             assert torch.equal(b[key], a[key]), key
+    # envs of the same shapes and config share the compiled code: many of them neither
+    # recompile nor exhaust dynamo's per-function cache (which would fall back to eager)
+    for seed in range(10):
+        env = UAVWorldEnv(compile_step=True, **{**kw, "seed": seed})
+        _fly(env, steps=2)
+        assert env.compiled, seed
 
 
 def test_env_variable_turns_compilation_off(monkeypatch):
@@ -65,7 +73,7 @@ def test_failing_compiler_falls_back_to_eager_with_a_warning(compile_on, monkeyp
     monkeypatch.setattr(uav_world, "compiler_available", lambda *a, **k: True)
 
     def broken_compile(fn, **kwargs):
-        def run(*args):
+        def run(*args, **kwargs):
             raise RuntimeError("inductor: no working C++ toolchain")
         return run
 

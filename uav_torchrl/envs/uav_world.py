@@ -119,15 +119,14 @@ class UAVWorldEnv(EnvBase):
         opt = Outputs(c.output_threats, c.output_front_distance, c.output_reward_terms,
                       observation=c.observation_encoding)
         compile_ok = c.compile_step and compiler_available(self.device, warn=True)
-        self._step_fn = _MaybeCompiled(functools.partial(
-            step_worlds, dt=c.dt, substeps=c.substeps, discrete=c.discrete_actions,
-            sense_border=c.sense_border, opt=opt), compile_ok, "step")
-        self._reset_fn = _MaybeCompiled(functools.partial(
-            reset_worlds, dt=c.dt, opt=opt, by_world=self._fixed is not None), compile_ok, "reset")
-        self._step_reset_fn = _MaybeCompiled(functools.partial(
-            step_and_reset_worlds, dt=c.dt, substeps=c.substeps, discrete=c.discrete_actions,
-            sense_border=c.sense_border, opt=opt, by_world=self._fixed is not None),
-            compile_ok, "step with auto-reset")
+        physics = dict(dt=c.dt, substeps=c.substeps, discrete=c.discrete_actions,
+                       sense_border=c.sense_border, opt=opt)
+        by_world = self._fixed is not None
+        self._step_fn = _MaybeCompiled(step_worlds, physics, compile_ok, "step")
+        self._reset_fn = _MaybeCompiled(reset_worlds, dict(dt=c.dt, opt=opt, by_world=by_world),
+                                        compile_ok, "reset")
+        self._step_reset_fn = _MaybeCompiled(step_and_reset_worlds, dict(physics, by_world=by_world),
+                                             compile_ok, "step with auto-reset")
         self._outputs = functools.partial(outputs, dt=c.dt, opt=opt)
         self.deploy_rng = torch.Generator(device=self.device)
         self.noise_rng = torch.Generator(device=self.device)
@@ -483,13 +482,20 @@ class UAVWorldEnv(EnvBase):
 
 
 class _MaybeCompiled:
-    """``fn`` through ``torch.compile(fullgraph=True)``; eager if that is off or fails once."""
+    """``fn(*args, **static)`` through ``torch.compile(fullgraph=True)``; eager if that is off
+    or fails once.
 
-    def __init__(self, fn: Callable, enabled: bool, name: str) -> None:
-        self.eager = fn
+    The compiled function is shared by every env (one per pure function, see
+    :func:`_compiled`): dynamo keeps one entry per (shapes, ``static`` values) and at most
+    ``torch._dynamo.config.recompile_limit`` (8) entries per function; past that the env
+    warns and steps eagerly.
+    """
+
+    def __init__(self, fn: Callable, static: dict, enabled: bool, name: str) -> None:
+        self.eager = functools.partial(fn, **static)
         self.name = name
         self.compiled = enabled
-        self._fn = torch.compile(fn, fullgraph=True, dynamic=False) if enabled else fn
+        self._fn = functools.partial(_compiled(fn), **static) if enabled else self.eager
 
     def __call__(self, *args):
         if not self.compiled:
@@ -501,6 +507,11 @@ class _MaybeCompiled:
                         self.name, type(err).__name__, str(err).splitlines()[0][:200])
             self.compiled, self._fn = False, self.eager
             return self.eager(*args)
+
+
+@functools.lru_cache(maxsize=None)
+def _compiled(fn: Callable) -> Callable:
+    return torch.compile(fn, fullgraph=True, dynamic=False)
 
 
 @functools.lru_cache(maxsize=None)
