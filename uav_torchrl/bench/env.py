@@ -10,8 +10,9 @@ Beside it, in the same run, the per-world NumPy reference of the same model
 (:mod:`uav_torchrl.envs.reference_numpy`, one world at a time in a Python loop; its cost per
 world-step does not depend on ``B``) and the ratio.
 
-Figures are world-steps per second (``B x steps / wall-clock s``). The machine's load is
-printed before and after: on a shared machine, compare ratios measured in the same run.
+Figures are world-steps per second (``B x steps / wall-clock s``) and per CPU-second of
+this process (all its threads: less sensitive to other processes on a shared machine). The
+machine's load is printed before and after: compare ratios measured in the same run.
 """
 
 from __future__ import annotations
@@ -61,12 +62,13 @@ def measure_env(batch_size: int, *, compiled: bool, steps: int, warmup: int = 3,
         for _ in range(warmup):
             _, td = env.step_and_maybe_reset(td.set("action", action))
         _sync(env.device)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for _ in range(steps):
             _, td = env.step_and_maybe_reset(td.set("action", action))
         _sync(env.device)
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     return {"world_steps_per_s": batch_size * steps / wall,
+            "world_steps_per_cpu_s": batch_size * steps / cpu,
             "compile_s": first if env.compiled else 0.0, "compiled_ok": env.compiled,
             "steps": steps}
 
@@ -91,7 +93,7 @@ def measure_numpy_reference(world_steps: int, *, seed: int = 0, num_worlds: int 
 
 def format_table(rows: list[dict[str, Any]]) -> str:
     head = (f"{'threads':>7} | {'B':>6} | {'path':>8} | {'world-steps/s':>14} | "
-            f"{'compile s':>9} | {'numpy ref ws/s':>14} | {'ratio':>7}")
+            f"{'per CPU-s':>11} | {'compile s':>9} | {'numpy ref ws/s':>14} | {'ratio':>7}")
     lines = [head, "-" * len(head)]
     for r in rows:
         path = "compiled" if r["compiled"] else "eager"
@@ -100,7 +102,7 @@ def format_table(rows: list[dict[str, Any]]) -> str:
         compile_s = f"{r['compile_s']:.1f}" if r["compiled"] else "-"
         lines.append(
             f"{r['threads']:>7} | {r['B']:>6} | {path:>8} | {r['world_steps_per_s']:>14,.0f} | "
-            f"{compile_s:>9} | "
+            f"{r.get('world_steps_per_cpu_s', float('nan')):>11,.0f} | {compile_s:>9} | "
             f"{r['numpy_ref_world_steps_per_s']:>14,.0f} | "
             f"{r['world_steps_per_s'] / r['numpy_ref_world_steps_per_s']:>6.0f}x")
     return "\n".join(lines)
@@ -124,6 +126,7 @@ def run(args: argparse.Namespace) -> tuple[str, list[dict[str, Any]]]:
                 rows.append({"B": b, "threads": threads, "compiled": compiled,
                              "world_steps_per_s": r["world_steps_per_s"],
                              "numpy_ref_world_steps_per_s": ref, "compile_s": r["compile_s"],
+                             "world_steps_per_cpu_s": r["world_steps_per_cpu_s"],
                              "compiled_ok": r["compiled_ok"], "steps": r["steps"]})
                 print(f"  threads={threads} B={b} {'compiled' if compiled else 'eager'}: "
                       f"{r['world_steps_per_s']:,.0f} world-steps/s", flush=True)
