@@ -1,11 +1,12 @@
-"""Proof that the pipeline learns: DDPG and Robust-DDPG on an easy world (no threats).
+"""Proof that the pipeline learns the paper's task: DDPG on the default paper world.
 
-Budget (documented in README "Learning check"): 150 learning episodes, then 30 exploiting
-episodes flown by the deterministic policy *with* the exploiting-stage motion disturbances
-(sigma_x = sigma_y = 10 m/s, sigma_psi = 5 deg/s). The exploiting hit rate must reach 90 %.
-The easy world has no threats and a 100 m minimum start-target distance; learning uses
-faster settings than the paper's (lr 1e-3, batch 128, soft update tau = 0.005 after every
-update) so that the check fits in CI. Robust-DDPG is attacked from episode 100 on.
+The default world (24 threats, half of them moving, v_max 45 m/s) with the pipeline's default
+settings (README "Modelling choices"), 200 learning episodes (CI budget), then the exported
+policy is re-flown deterministically on 100 fresh worlds that training never saw, beside the
+same network before training on the very same worlds. The learnt policy must hit at least 60 %
+of them and beat the untrained one by 50 points. For scale: over 400-episode runs with these
+settings DDPG hits 84-96 % of the learning episodes from episode ~100 on (seeds 0-2,
+outputs/reference/LEARNING.md); an untrained actor hits ~0 %.
 """
 
 from __future__ import annotations
@@ -15,27 +16,32 @@ from pathlib import Path
 import pytest
 from hydra import compose, initialize_config_dir
 
-from uav_torchrl.pipeline import register_configs, train
+from uav_torchrl.envs import UAVWorldEnv
+from uav_torchrl.pipeline import load_policy, register_configs, resolve_config, train
+from uav_torchrl.pipeline.agent import build_agent
+from uav_torchrl.pipeline.evaluation import fly_policy
 
 CONF = Path(__file__).resolve().parent.parent / "conf"
 register_configs()
 
-EASY = [
-    "env.world.num_threats=0", "env.world.min_start_target_distance=100",
-    "algo.actor_lr=1e-3", "algo.critic_lr=1e-3", "algo.batch_size=128",
-    "algo.target_update_interval=1", "algo.tau=0.005",
-    "trainer.learning_episodes=150", "trainer.exploiting_episodes=30", "trainer.rate_window=30",
-    "trainer.progress=false", "trainer.checkpoint_every=1000", "attack.attack_point=100",
-]
+BUDGET = ["trainer.learning_episodes=200", "trainer.exploiting_episodes=0",
+          "trainer.progress=false", "trainer.checkpoint_every=1000"]
+FRESH_WORLDS, WORLD_SEED = 100, 10_000
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("experiment", ["ddpg", "robust_ddpg"])
-def test_learns_to_hit_the_target_on_an_easy_world(tmp_path, experiment):
+def test_ddpg_learns_to_hit_the_target_in_the_paper_world(tmp_path):
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         cfg = compose(config_name="config",
-                      overrides=[f"+experiment={experiment}", *EASY, f"output_dir={tmp_path}"])
+                      overrides=["+experiment=ddpg", "seed=0", *BUDGET, f"output_dir={tmp_path}"])
     result = train(cfg)
-    exploiting = result.summary["exploiting"]
-    assert exploiting["episodes"] == 30
-    assert exploiting["hit"] >= 0.9, result.summary
+    actor, world = load_policy(result.run_dir / "policy.pt")
+    assert world.num_threats == 24 and world.moving_fraction == 0.5 and world.v_max == 45.0
+    learnt = fly_policy(actor, world, num_worlds=FRESH_WORLDS, seed=WORLD_SEED)
+
+    rcfg = resolve_config(cfg)
+    spec = UAVWorldEnv(world, batch_size=1, seed=0).action_spec_unbatched
+    untrained = build_agent(rcfg, world.observation_size, spec, seed=rcfg.seed).actor
+    before = fly_policy(untrained, world, num_worlds=FRESH_WORLDS, seed=WORLD_SEED)
+    assert learnt.rate("hit") >= 0.6, (learnt.rates(), before.rates(), result.summary)
+    assert learnt.rate("hit") - before.rate("hit") >= 0.5, (learnt.rates(), before.rates())

@@ -1,0 +1,13 @@
+# @package _global_
+# The paper's literal values for the keys where the pipeline's defaults differ, shared by every
+# algorithm: `python -m uav_torchrl.train +experiment=ddpg +settings=paper`. For the DDPG family
+# (ddpg, td3, robust_ddpg, robust_td3) add `algo.exploration_noise=ou` for the paper's OU noise
+# (ours: white Gaussian, sigma 0.1); SAC and DQN have no additive noise. With these values DDPG
+# and Robust-DDPG do not learn the task in our discretisation (dt = 0.1 s): README "Modelling
+# choices" and outputs/reference/LEARNING.md give the runs.
+env:
+  world:
+    observation_encoding: paper    # ours: relative (eq. (3) + target bearing and distance)
+algo:
+  target_update_interval: 200      # ours: 1 (a soft update after every gradient update)
+  tau: 0.01                        # ours: 0.005
