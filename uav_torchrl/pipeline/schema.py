@@ -85,6 +85,9 @@ class AlgoConf:
     target_update_interval: int = 200
     loss_function: str = "l2"
     exploration_noise: Noise = Noise.ou
+    #: DDPG / TD3: lambda of lambda * mean(u^2) added to the actor loss, u the actor's pre-tanh
+    #: output (0: none, the paper's actor loss).
+    actor_logit_penalty: float = 0.0
     epsilon_greedy: bool = False
     # TD3 only: target policy smoothing and TD3's own *delayed policy update* (another idea
     # than the paper's delayed learning).

@@ -59,6 +59,7 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "algo.buffer_size": _int_at_least(1),
     "algo.learning_starts": _int_at_least(0),
     "algo.tau": ((lambda v: 0 < v <= 1), "a soft-update factor in (0, 1]"),
+    "algo.actor_logit_penalty": _NON_NEGATIVE,
     "algo.target_update_interval": _int_at_least(1),
     "algo.loss_function": ((lambda v: v in ("l1", "l2", "smooth_l1")), "one of l1, l2, smooth_l1"),
     "algo.policy_noise": _NON_NEGATIVE,

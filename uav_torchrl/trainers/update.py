@@ -32,6 +32,7 @@ that reads the loss keep working. :func:`make_objective` picks:
 from __future__ import annotations
 
 import copy
+import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
 
@@ -112,7 +113,8 @@ class _TensorNet:
         self.module = module
         self.out_key = out_key
 
-    def __call__(self, **inputs: torch.Tensor) -> torch.Tensor:
+    def all_outputs(self, **inputs: torch.Tensor) -> dict[NestedKey, torch.Tensor]:
+        """Every entry the module writes (e.g. the actor's pre-tanh ``action_logits``)."""
         env: dict[NestedKey, torch.Tensor] = dict(inputs)
         for fn, in_keys, out_keys in self.steps:
             out = fn(*(env[k] for k in in_keys))
@@ -120,7 +122,10 @@ class _TensorNet:
                 env[out_keys[0]] = out
             else:
                 env.update(zip(out_keys, out))
-        return env[self.out_key]
+        return env
+
+    def __call__(self, **inputs: torch.Tensor) -> torch.Tensor:
+        return self.all_outputs(**inputs)[self.out_key]
 
 
 def _arg(key: NestedKey) -> str:
@@ -153,6 +158,26 @@ class _FastObjective:
     """Shared key handling of the tensor-level DDPG and TD3 objectives."""
 
     wants_tensordict = False
+    #: ``lambda`` of the actor's pre-activation penalty (see :func:`make_objective`).
+    logit_penalty = 0.0
+
+    def _set_logit_penalty(self, actor: torch.nn.Module, coef: float) -> None:
+        if not coef:
+            return
+        squash = [m for m in getattr(actor, "module", []) if isinstance(m, TanhModule)]
+        if len(squash) != 1:
+            raise ValueError(f"actor_logit_penalty={coef!r} needs an actor squashed by one "
+                             f"TanhModule, got {type(actor).__name__}")
+        self.logit_key = squash[0].in_keys[0]
+        self.logit_penalty = float(coef)
+
+    def _actor_loss(self, q_of, o: torch.Tensor) -> torch.Tensor:
+        """``-Q(s, mu(s))`` (+ ``lambda * mean(u^2)`` over the pre-tanh outputs ``u``)."""
+        if not self.logit_penalty:
+            return (-q_of(self.actor(**{self._obs: o})).squeeze(-1)).mean()
+        out = self.actor.all_outputs(**{self._obs: o})
+        loss = (-q_of(out[self.action_key]).squeeze(-1)).mean()
+        return loss + self.logit_penalty * out[self.logit_key].pow(2).mean()
 
     def _keys(self, loss, actor: torch.nn.Module, critic: torch.nn.Module) -> None:
         if getattr(loss, "reduction", "mean") != "mean":
@@ -222,8 +247,7 @@ class DDPGObjective(_FastObjective):
         out = {"loss_value": loss_value.detach()}
         if not policy:
             return loss_value, out
-        q = self.critic_detached(**{ko: o, ka: self.actor(**{ko: o})})
-        loss_actor = (-q.squeeze(-1)).mean()
+        loss_actor = self._actor_loss(lambda act: self.critic_detached(**{ko: o, ka: act}), o)
         out["loss_actor"] = loss_actor.detach()
         return loss_actor + loss_value, out
 
@@ -264,8 +288,7 @@ class TD3Objective(_FastObjective):
         out = {"loss_qvalue": loss_q.detach()}
         if not policy:
             return loss_q, out
-        q = self.critic_detached(**{ko: o, ka: self.actor(**{ko: o})})
-        loss_actor = (-q.squeeze(-1)).mean()
+        loss_actor = self._actor_loss(lambda act: self.critic_detached(**{ko: o, ka: act}), o)
         out["loss_actor"] = loss_actor.detach()
         return loss_actor + loss_q, out
 
@@ -315,17 +338,32 @@ class LossModuleObjective:
         return total, {k: v.detach() for k, v in zip(keys, values)}
 
 
-def make_objective(loss: torch.nn.Module, *, fast: bool = True):
-    """The objective of ``loss``: the tensor-level one for DDPG / TD3 where possible, else generic."""
+def make_objective(loss: torch.nn.Module, *, fast: bool = True, actor_logit_penalty: float = 0.0):
+    """The objective of ``loss``: the tensor-level one for DDPG / TD3 where possible, else generic.
+
+    ``actor_logit_penalty`` (``lambda >= 0``, DDPG / TD3 only) adds ``lambda * mean(u^2)`` to
+    the actor loss, ``u`` the actor's pre-tanh outputs: it keeps the tanh squashing out of
+    saturation, where the actor's gradient vanishes and a deterministic policy cannot leave
+    the action bound it sits on (README "Modelling choices").
+    """
+    if not (actor_logit_penalty >= 0.0 and math.isfinite(actor_logit_penalty)):
+        raise ValueError(f"actor_logit_penalty={actor_logit_penalty!r}: expected a finite number >= 0")
+    objective = None
     if fast:
         try:
             if type(loss) is DDPGLoss:
-                return DDPGObjective(loss)
-            if type(loss) is TD3Loss:
-                return TD3Objective(loss)
+                objective = DDPGObjective(loss)
+            elif type(loss) is TD3Loss:
+                objective = TD3Objective(loss)
         except _Unsupported:
-            pass
-    return LossModuleObjective(loss)
+            objective = None
+    if objective is None:
+        if actor_logit_penalty:
+            raise ValueError(f"actor_logit_penalty={actor_logit_penalty!r} is supported by the "
+                             f"DDPG / TD3 objectives only, not {type(loss).__name__}")
+        return LossModuleObjective(loss)
+    objective._set_logit_penalty(loss.actor_network, actor_logit_penalty)
+    return objective
 
 
 # ----------------------------------------------------------------- target networks
@@ -520,12 +558,14 @@ class Update:
         self.target_updates = 0
 
     @classmethod
-    def for_loss(cls, loss: torch.nn.Module, optimizers, *, fast: bool = True, **kwargs) -> Update:
+    def for_loss(cls, loss: torch.nn.Module, optimizers, *, fast: bool = True,
+                 actor_logit_penalty: float = 0.0, **kwargs) -> Update:
         """The update of a TorchRL ``loss`` (objective from :func:`make_objective`)."""
         kwargs.setdefault("loss", loss)
         if kwargs.get("tau") is not None and kwargs.get("target_updater") is None:
             _own_targets(loss)  # before the objective reads the targets
-        return cls(make_objective(loss, fast=fast), optimizers, **kwargs)
+        return cls(make_objective(loss, fast=fast, actor_logit_penalty=actor_logit_penalty),
+                   optimizers, **kwargs)
 
     # ---------------------------------------------------------------- batches
     def _batches(self, n: int) -> Iterable[Any]:
