@@ -40,16 +40,25 @@ def test_experiment_composes_and_instantiates(name):
     assert cfg.experiment_name == name
     world = world_config(cfg)
     env = UAVWorldEnv(world, batch_size=2, seed=0)
-    agent = build_agent(cfg, 38, env.action_spec_unbatched, seed=0)
+    agent = build_agent(cfg, world.observation_size, env.action_spec_unbatched, seed=0)
     td = agent.policy(env.reset())
     assert env.action_spec.is_in(td["action"])
 
 
-def test_paper_defaults():
-    cfg = resolve_config(_compose("+experiment=robust_ddpg"))
+@pytest.mark.parametrize("settings", ["ours", "paper"])
+def test_paper_defaults(settings):
+    """The paper's Section 4.1 values, except the three documented deviations (README
+    "Modelling choices"), which ``+settings=paper`` restores."""
+    extra = ["+settings=paper", "algo.exploration_noise=ou"] if settings == "paper" else []
+    cfg = resolve_config(_compose("+experiment=robust_ddpg", *extra))
+    paper = settings == "paper"
+    assert cfg.env.world.observation_encoding == ("paper" if paper else "relative")
+    assert cfg.algo.target_update_interval == (200 if paper else 1)
+    assert cfg.algo.exploration_noise.value == ("ou" if paper else "gaussian")
+    assert cfg.exploration.gaussian_sigma == pytest.approx(0.1)
     assert cfg.algo.gamma == pytest.approx(0.9)
     assert (cfg.algo.actor_lr, cfg.algo.critic_lr) == (pytest.approx(1e-4), pytest.approx(1e-4))
-    assert (cfg.algo.batch_size, cfg.algo.buffer_size, cfg.algo.target_update_interval) == (256, 10_000, 200)
+    assert (cfg.algo.batch_size, cfg.algo.buffer_size) == (256, 10_000)
     assert cfg.algo.tau == pytest.approx(0.01)
     assert (cfg.attack.attack_point, cfg.attack.num_candidates) == (4000, 5)
     assert cfg.attack.sigma == pytest.approx(0.5)
@@ -63,14 +72,17 @@ def test_paper_defaults():
     assert all(cfg.tricks[k] for k in ("delayed_learning", "adversarial_attack", "mixed_exploration"))
 
 
-def test_network_shapes_match_the_paper():
-    cfg = resolve_config(_compose("+experiment=ddpg"))
-    env = UAVWorldEnv(batch_size=1, seed=0)
-    agent = build_agent(cfg, 38, env.action_spec_unbatched, seed=0)
+@pytest.mark.parametrize("encoding, n_obs", [("paper", 38), ("relative", 43)])
+def test_network_shapes_match_the_paper(encoding, n_obs):
+    """38 x 100 x 100 x 2 and 40 x 100 x 100 x 1 on eq. (3); 5 more inputs when relative."""
+    cfg = resolve_config(_compose("+experiment=ddpg", f"env.world.observation_encoding={encoding}"))
+    env = UAVWorldEnv(world_config(cfg), batch_size=1, seed=0)
+    assert env.observation_spec["observation"].shape[-1] == n_obs
+    agent = build_agent(cfg, n_obs, env.action_spec_unbatched, seed=0)
     actor_shapes = [tuple(p.shape) for p in agent.loss.actor_network_params.values(True, True)]
     critic_shapes = [tuple(p.shape) for p in agent.loss.value_network_params.values(True, True)]
-    assert [s for s in actor_shapes if len(s) == 2] == [(100, 38), (100, 100), (2, 100)]
-    assert [s for s in critic_shapes if len(s) == 2] == [(100, 40), (100, 100), (1, 100)]
+    assert [s for s in actor_shapes if len(s) == 2] == [(100, n_obs), (100, 100), (2, 100)]
+    assert [s for s in critic_shapes if len(s) == 2] == [(100, n_obs + 2), (100, 100), (1, 100)]
 
 
 def test_dqn_flies_discrete_at_constant_speed():
@@ -78,7 +90,7 @@ def test_dqn_flies_discrete_at_constant_speed():
     in {-1, 0, 1} (actions {0, 1, 2}) and flies at 20 m/s whatever it commands."""
     cfg = resolve_config(_compose("+experiment=dqn", "env.world.num_threats=0"))
     env = TransformedEnv(UAVWorldEnv(world_config(cfg), batch_size=8, seed=0), InitTracker())
-    agent = build_agent(cfg, 38, env.action_spec_unbatched, seed=0)
+    agent = build_agent(cfg, world_config(cfg).observation_size, env.action_spec_unbatched, seed=0)
     with set_exploration_type(ExplorationType.RANDOM):
         data = env.rollout(12, agent.policy, break_when_any_done=False)
     action = data["action"]
@@ -99,7 +111,7 @@ def test_tricks_compose_with_every_algorithm():
         cfg = resolve_config(_compose(f"+experiment={name}", "tricks.delayed_learning=true",
                                       "tricks.adversarial_attack=true", "tricks.mixed_exploration=true"))
         env = UAVWorldEnv(world_config(cfg), batch_size=2, seed=0)
-        agent = build_agent(cfg, 38, env.action_spec_unbatched, seed=0)
+        agent = build_agent(cfg, world_config(cfg).observation_size, env.action_spec_unbatched, seed=0)
         assert agent.exploration is not None and agent.exploration.eps_init == pytest.approx(0.5)
 
 

@@ -1,4 +1,5 @@
 # @package algo
-# DDPG (Lillicrap et al.): deterministic actor, Q(s, a) critic, OU exploration.
+# DDPG (Lillicrap et al.): deterministic actor, Q(s, a) critic, additive action noise
+# (white Gaussian by default; the paper's OU with exploration_noise=ou).
 name: ddpg
-exploration_noise: ou
+exploration_noise: gaussian

@@ -1,5 +1,5 @@
 # @package algo
 # TD3 (Fujimoto et al.): twin critics, target policy smoothing, TD3's delayed policy update.
 name: td3
-exploration_noise: ou
+exploration_noise: gaussian
 loss_function: l2

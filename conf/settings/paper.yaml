@@ -9,5 +9,4 @@ env:
   world:
     observation_encoding: paper    # ours: relative (eq. (3) + target bearing and distance)
 algo:
-  target_update_interval: 200      # ours: 1 (a soft update after every gradient update)
-  tau: 0.01                        # ours: 0.005
+  target_update_interval: 200      # ours: 1 (the paper's tau = 0.01 after every gradient update)

@@ -54,11 +54,16 @@ class EnvConf:
 
     Training steps without the NaN/inf action check (``world.check_actions=false``: the
     policy's actions are finite by construction, and the check is the step's only host sync).
+    The policy observes eq. (3) followed by the target's bearing and distance
+    (``world.observation_encoding=relative``; the paper's eq. (3) alone: ``paper``): with eq.
+    (3) alone DDPG and Robust-DDPG do not learn the task in 400 episodes (README "Modelling
+    choices").
     """
 
     batch_size: int = 1
     device: str = "cpu"
-    world: UAVWorldConfig = field(default_factory=lambda: UAVWorldConfig(check_actions=False))
+    world: UAVWorldConfig = field(default_factory=lambda: UAVWorldConfig(
+        check_actions=False, observation_encoding="relative"))
 
 
 @dataclass
@@ -71,7 +76,14 @@ class NetworkConf:
 
 @dataclass
 class AlgoConf:
-    """The off-policy learner: loss, optimiser and replay settings (paper Section 4.1)."""
+    """The off-policy learner: loss, optimiser and replay settings (paper Section 4.1).
+
+    Paper values except two, chosen from runs (README "Modelling choices"): the targets are
+    soft-updated after every update (``target_update_interval=1``; paper K = 200, with which
+    DDPG had not learnt after 275 episodes), and DDPG / TD3 explore with white Gaussian noise
+    (``exploration_noise=gaussian``; the paper's OU, ``ou``, caps even a 93 %-hit controller at
+    28 % hit while it explores).
+    """
 
     name: Algorithm = Algorithm.ddpg
     gamma: float = 0.9
@@ -82,9 +94,9 @@ class AlgoConf:
     buffer_size: int = 10_000
     learning_starts: int = 256
     tau: float = 0.01
-    target_update_interval: int = 200
+    target_update_interval: int = 1
     loss_function: str = "l2"
-    exploration_noise: Noise = Noise.ou
+    exploration_noise: Noise = Noise.gaussian
     #: DDPG / TD3: lambda of lambda * mean(u^2) added to the actor loss, u the actor's pre-tanh
     #: output (0: none, the paper's actor loss).
     actor_logit_penalty: float = 0.0
