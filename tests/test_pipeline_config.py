@@ -49,13 +49,15 @@ def test_experiment_composes_and_instantiates(name):
 def test_paper_defaults(settings):
     """The paper's Section 4.1 values, except the three documented deviations (README
     "Modelling choices"), which ``+settings=paper`` restores."""
-    extra = ["+settings=paper", "algo.exploration_noise=ou"] if settings == "paper" else []
+    extra = (["+settings=paper", "algo.exploration_noise=ou", "algo.actor_logit_penalty=0"]
+             if settings == "paper" else [])
     cfg = resolve_config(_compose("+experiment=robust_ddpg", *extra))
     paper = settings == "paper"
     assert cfg.env.world.observation_encoding == ("paper" if paper else "relative")
     assert cfg.algo.target_update_interval == (200 if paper else 1)
     assert cfg.algo.exploration_noise.value == ("ou" if paper else "gaussian")
     assert cfg.exploration.gaussian_sigma == pytest.approx(0.1)
+    assert cfg.algo.actor_logit_penalty == pytest.approx(0.0 if paper else 0.01)
     assert cfg.algo.gamma == pytest.approx(0.9)
     assert (cfg.algo.actor_lr, cfg.algo.critic_lr) == (pytest.approx(1e-4), pytest.approx(1e-4))
     assert (cfg.algo.batch_size, cfg.algo.buffer_size) == (256, 10_000)
