@@ -5,8 +5,5 @@
 # (ours: white Gaussian, sigma 0.1); SAC and DQN have no additive noise. With these values DDPG
 # and Robust-DDPG do not learn the task in our discretisation (dt = 0.1 s): README "Modelling
 # choices" and outputs/reference/LEARNING.md give the runs.
-env:
-  world:
-    observation_encoding: paper    # ours: relative (eq. (3) + target bearing and distance)
 algo:
   target_update_interval: 200      # ours: 1 (the paper's tau = 0.01 after every gradient update)

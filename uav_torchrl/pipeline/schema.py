@@ -54,16 +54,14 @@ class EnvConf:
 
     Training steps without the NaN/inf action check (``world.check_actions=false``: the
     policy's actions are finite by construction, and the check is the step's only host sync).
-    The policy observes eq. (3) followed by the target's bearing and distance
-    (``world.observation_encoding=relative``; the paper's eq. (3) alone: ``paper``): with eq.
-    (3) alone DDPG and Robust-DDPG do not learn the task in 400 episodes (README "Modelling
-    choices").
+    The policy observes eq. (3) (``world.observation_encoding=paper``); ``relative`` appends
+    the target's bearing and distance, with which DDPG learns about twice as fast (README
+    "Modelling choices").
     """
 
     batch_size: int = 1
     device: str = "cpu"
-    world: UAVWorldConfig = field(default_factory=lambda: UAVWorldConfig(
-        check_actions=False, observation_encoding="relative"))
+    world: UAVWorldConfig = field(default_factory=lambda: UAVWorldConfig(check_actions=False))
 
 
 @dataclass
