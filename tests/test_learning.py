@@ -6,9 +6,9 @@ settings (README "Modelling choices") and, to fit CI's budget, the relative obse
 on eq. (3) alone); 200 learning episodes, then the exported
 policy is re-flown deterministically on 100 fresh worlds that training never saw, beside the
 same network before training on the very same worlds. The learnt policy must hit at least 60 %
-of them and beat the untrained one by 50 points. For scale: over 400-episode runs with these
-settings DDPG hits 84-96 % of the learning episodes from episode ~100 on (seeds 0-2,
-outputs/reference/LEARNING.md); an untrained actor hits ~0 %.
+of them and beat the untrained one by 50 points. For scale (outputs/reference/LEARNING.md):
+400-episode DDPG runs with the relative observation hit 93-96 % of their last 100 learning
+episodes and 90-93 % of 500 fresh worlds (3 runs); an untrained actor hits ~0 %.
 """
 
 from __future__ import annotations
