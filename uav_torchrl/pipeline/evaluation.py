@@ -122,7 +122,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     """``python -m uav_torchrl.pipeline.evaluation RUN_DIR_OR_POLICY... [--worlds N] [--seed S]``
 
     Re-flies each policy (a ``policy.pt`` or a run directory holding one) on ``N`` fresh
-    worlds, clean and disturbed, prints the rates and writes ``reflight.json`` beside it.
+    worlds, clean and disturbed, prints the rates and writes ``reflight.json`` beside a
+    ``policy.pt`` (``<name>.reflight.json`` beside any other ``<name>.pt``).
     """
     import argparse
     import json
@@ -142,7 +143,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
         if not policy.exists():
             raise FileNotFoundError(f"{policy}: no exported policy there")
         res = reflight(policy, num_worlds=args.worlds, seed=args.seed)
-        (policy.parent / "reflight.json").write_text(json.dumps(res, indent=2))
+        out = policy.parent / ("reflight.json" if policy.name == "policy.pt"
+                               else f"{policy.stem}.reflight.json")
+        out.write_text(json.dumps(res, indent=2))
         c, d = res["clean"], res["disturbed"]
         print(f"{policy}: clean hit {100 * c['hit']:.1f}% crash {100 * c['crash']:.1f}% "
               f"lost {100 * c['lost']:.1f}% | disturbed hit {100 * d['hit']:.1f}% "
