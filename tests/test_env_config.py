@@ -178,6 +178,22 @@ def test_threats_for_density_formula():
         threats_for_density(0.3, area, (0.0, 0.0))
 
 
+@pytest.mark.parametrize("density, count, measured", [(0.1, 17, 0.094), (0.3, 58, 0.287),
+                                                     (0.5, 113, 0.480)])
+def test_readme_density_figures(density, count, measured):
+    """The counts and measured coverages README "Modelling choices" states for the default world."""
+    cfg = UAVWorldConfig(threat_density=density)
+    assert cfg.threat_count == count
+    gen = torch.Generator().manual_seed(5)
+    state = deploy_random(256, cfg, gen, "cpu")
+    lo = torch.tensor([cfg.x_range[0], cfg.y_range[0]])
+    hi = torch.tensor([cfg.x_range[1], cfg.y_range[1]])
+    pts = lo + (hi - lo) * torch.rand(256, 4000, 2, generator=gen)
+    d = torch.cdist(pts, state["threat_centres"])
+    covered = (d <= state["threat_radii"].unsqueeze(1)).any(-1).float().mean().item()
+    assert covered == pytest.approx(measured, abs=0.005)  # seeded; spread over worlds ~0.002
+
+
 @pytest.mark.parametrize("density", [0.1, 0.3, 0.5])
 def test_density_gives_covered_fraction(density):
     cfg = UAVWorldConfig(threat_density=density)
