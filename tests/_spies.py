@@ -16,8 +16,10 @@ from torch import nn
 from torchrl.envs import TransformedEnv
 
 from uav_torchrl.envs import UAVWorldEnv
+from uav_torchrl.pipeline.schema import EnvConf
 
-OBS_DIM = 38
+#: Width of the policy's observation in the pipeline's default world (eq. (3) + relative: 43).
+OBS_DIM = EnvConf().world.observation_size
 
 
 def row_keys(x: torch.Tensor) -> set[bytes]:
@@ -112,8 +114,8 @@ class Call:
 class LinearInputs:
     """Inputs of every ``nn.Linear`` with ``in_features`` in ``widths``, in call order.
 
-    The first layer of the actor (or of DQN's Q-network) reads the observation (38 values),
-    the first layer of a critic reads (observation, action) (40 values): what a network was
+    The first layer of the actor (or of DQN's Q-network) reads the observation (``OBS_DIM``
+    values), the first layer of a critic reads (observation, action) (``OBS_DIM + 2``): what a network was
     evaluated on is what its first layer saw. Use as a context manager (the hook is global
     to torch while installed).
     """

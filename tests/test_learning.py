@@ -1,10 +1,8 @@
 """Proof that the pipeline learns the paper's task: DDPG on the default paper world.
 
 The default world (24 threats, half of them moving, v_max 45 m/s) with the pipeline's default
-settings (README "Modelling choices") and, to fit CI's budget, the relative observation
-(``env.world.observation_encoding=relative``, with which DDPG learns about twice as fast as
-on eq. (3) alone); 200 learning episodes, then the exported
-policy is re-flown deterministically on 100 fresh worlds that training never saw, beside the
+settings (README "Modelling choices", the relative observation included); 200 learning
+episodes, then the exported policy is re-flown deterministically on 100 fresh worlds that training never saw, beside the
 same network before training on the very same worlds. The learnt policy must hit at least 60 %
 of them and beat the untrained one by 50 points. For scale (outputs/reference/LEARNING.md):
 400-episode DDPG runs with the relative observation hit 93-96 % of their last 100 learning
@@ -26,8 +24,7 @@ from uav_torchrl.pipeline.evaluation import fly_policy
 CONF = Path(__file__).resolve().parent.parent / "conf"
 register_configs()
 
-BUDGET = ["env.world.observation_encoding=relative",
-          "trainer.learning_episodes=200", "trainer.exploiting_episodes=0",
+BUDGET = ["trainer.learning_episodes=200", "trainer.exploiting_episodes=0",
           "trainer.progress=false", "trainer.checkpoint_every=1000"]
 FRESH_WORLDS, WORLD_SEED = 100, 10_000
 

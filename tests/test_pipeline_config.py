@@ -53,7 +53,7 @@ def test_paper_defaults(settings):
              if settings == "paper" else [])
     cfg = resolve_config(_compose("+experiment=robust_ddpg", *extra))
     paper = settings == "paper"
-    assert cfg.env.world.observation_encoding == "paper"
+    assert cfg.env.world.observation_encoding == ("paper" if paper else "relative")
     assert cfg.algo.target_update_interval == (200 if paper else 1)
     assert cfg.algo.exploration_noise.value == ("ou" if paper else "gaussian")
     assert cfg.exploration.gaussian_sigma == pytest.approx(0.1)

@@ -7,3 +7,6 @@
 # choices" and outputs/reference/LEARNING.md give the runs.
 algo:
   target_update_interval: 200      # ours: 1 (the paper's tau = 0.01 after every gradient update)
+env:
+  world:
+    observation_encoding: paper   # ours: relative (eq. (3) + the target's bearing and distance)

@@ -54,14 +54,16 @@ class EnvConf:
 
     Training steps without the NaN/inf action check (``world.check_actions=false``: the
     policy's actions are finite by construction, and the check is the step's only host sync).
-    The policy observes eq. (3) (``world.observation_encoding=paper``); ``relative`` appends
-    the target's bearing and distance, with which DDPG learns about twice as fast (README
-    "Modelling choices").
+    The policy observes eq. (3) followed by the target's bearing and distance
+    (``world.observation_encoding=relative``, 43 values): on eq. (3) alone (``paper``, the
+    env's own default, restored by ``+settings=paper``) Robust-DDPG plateaus at 80-88 % hit
+    over 3200 learning episodes, below the paper's 92.6 % (README "Modelling choices").
     """
 
     batch_size: int = 1
     device: str = "cpu"
-    world: UAVWorldConfig = field(default_factory=lambda: UAVWorldConfig(check_actions=False))
+    world: UAVWorldConfig = field(default_factory=lambda: UAVWorldConfig(
+        check_actions=False, observation_encoding="relative"))
 
 
 @dataclass
