@@ -1,0 +1,201 @@
+"""stable-baselines3's SAC, with its own defaults, on our gymnasium id: the outside yardstick.
+
+Issue 7 asks that our ``sac`` learn at least as fast as SB3's SAC with its defaults on the same
+world. This module trains ``stable_baselines3.SAC("MlpPolicy", env, seed=seed)`` -- every
+hyper-parameter left at SB3's default -- on ``gymnasium.make("uav_torchrl/UAVWorld-v0",
+**world)`` and writes what a run of ours writes, so the two compare with the same tools:
+
+- ``metrics.csv``: one row per finished episode in the pipeline's columns (stage
+  ``learning``; ``epsilon`` empty);
+- ``summary.json``: SB3's version and hyper-parameters, the episodes needed to reach a
+  rolling hit rate (:func:`~uav_torchrl.pipeline.ablation.episodes_to_reach`), and the final
+  deterministic policy re-flown on fresh worlds, clean and disturbed, with
+  :func:`~uav_torchrl.pipeline.evaluation.fly_policy` (the worlds our policies are re-flown on).
+
+``python -m uav_torchrl.pipeline.sb3_reference --out DIR --steps 100000 --seed 0
+[--observation-encoding relative]``; needs the optional extra ``pip install -e '.[sb3]'``.
+``python -m uav_torchrl.pipeline.sb3_reference --compare SB3_DIR OUR_RUN_DIR`` prints the
+side-by-side table (episodes to 50 / 70 / 90 % rolling hit, re-flown rates).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+
+from uav_torchrl.envs import UAVWorldConfig
+from uav_torchrl.pipeline.ablation import episodes_to_reach
+from uav_torchrl.pipeline.evaluation import EXPLOITING_DISTURBANCE, fly_policy
+
+COLUMNS = ("episode", "stage", "outcome", "ret", "length", "path_length", "flight_time",
+           "epsilon", "world")
+#: Rolling-hit thresholds of the comparison, and its window (episodes).
+THRESHOLDS, WINDOW = (0.5, 0.7, 0.9), 100
+
+
+def _sb3():
+    try:
+        import stable_baselines3
+    except ImportError as err:  # an optional extra, not a dependency of the package
+        raise SystemExit("stable-baselines3 is not installed: pip install -e '.[sb3]'") from err
+    return stable_baselines3
+
+
+class SB3Policy:
+    """``td -> td`` view of an SB3 model: writes its deterministic ``"action"`` ``[B, 2]``."""
+
+    def __init__(self, model) -> None:
+        self.model = model
+
+    def __call__(self, td: TensorDictBase) -> TensorDictBase:
+        obs = td["observation"].detach().cpu().numpy()
+        action, _ = self.model.predict(obs, deterministic=True)
+        return td.set("action", torch.as_tensor(np.asarray(action, dtype=np.float32),
+                                                device=td.device).reshape(*td.batch_size, -1))
+
+
+def _episode_logger(path: Path, total_steps: int, progress: bool):
+    """An SB3 callback writing one ``metrics.csv`` row per finished episode."""
+    from stable_baselines3.common.callbacks import BaseCallback
+    from tqdm.auto import tqdm
+
+    class EpisodeCSV(BaseCallback):
+        def _on_training_start(self) -> None:
+            self.fh = path.open("w", newline="")
+            self.writer = csv.writer(self.fh)
+            self.writer.writerow(COLUMNS)
+            self.episodes, self.ret, self.length, self.hits = 0, 0.0, 0, []
+            self.bar = tqdm(total=total_steps, desc="sb3 sac", unit="step", disable=not progress)
+
+        def _on_step(self) -> bool:
+            self.ret += float(self.locals["rewards"][0])
+            self.length += 1
+            self.bar.update(1)
+            if bool(self.locals["dones"][0]):
+                info: dict[str, Any] = self.locals["infos"][0]
+                self.episodes += 1
+                self.writer.writerow([self.episodes, "learning", info["outcome"].lower(),
+                                      self.ret, self.length, info["path_length"],
+                                      info["flight_time"], "", 0])
+                self.hits.append(info["outcome"].lower() == "hit")
+                self.bar.set_postfix(episodes=self.episodes,
+                                     hit100=f"{np.mean(self.hits[-WINDOW:]):.2f}")
+                self.ret, self.length = 0.0, 0
+            return True
+
+        def _on_training_end(self) -> None:
+            self.bar.close()
+            self.fh.close()
+
+    return EpisodeCSV()
+
+
+def train_sb3_sac(out: Path, *, steps: int, seed: int, world: dict[str, Any],
+                  reflight_worlds: int = 500, reflight_seed: int = 10_000,
+                  progress: bool = True) -> dict:
+    """Train SB3's SAC with its defaults for ``steps`` env steps; write and return the summary."""
+    sb3 = _sb3()
+    import gymnasium as gym
+
+    import uav_torchrl.envs.gym  # noqa: F401  (registers the id)
+
+    if steps < 1:
+        raise ValueError(f"steps={steps!r}: expected an integer >= 1")
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(1)
+    env = gym.make("uav_torchrl/UAVWorld-v0", **world)
+    model = sb3.SAC("MlpPolicy", env, seed=seed, verbose=0)
+    model.learn(total_timesteps=steps, callback=_episode_logger(out / "metrics.csv", steps, progress))
+    config = env.unwrapped.config
+    outcomes = _outcomes(out / "metrics.csv")
+    summary = {
+        "library": f"stable-baselines3 {sb3.__version__}", "algorithm": "SAC", "seed": seed,
+        "steps": steps, "episodes": len(outcomes), "world": world,
+        "hyper_parameters": {k: _plain(getattr(model, k)) for k in (
+            "learning_rate", "buffer_size", "learning_starts", "batch_size", "tau", "gamma",
+            "train_freq", "gradient_steps", "ent_coef", "target_update_interval")},
+        "episodes_to_rolling_hit": {f"{t:.0%}": episodes_to_reach(outcomes, t, WINDOW)
+                                    for t in THRESHOLDS},
+        "rolling_window": WINDOW,
+        "reflight": _reflight(SB3Policy(model), config, reflight_worlds, reflight_seed),
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def _plain(v):
+    if isinstance(v, (int, float, str, bool)) or v is None:
+        return v
+    return repr(v)
+
+
+def _outcomes(metrics: Path) -> list[str]:
+    with metrics.open() as fh:
+        return [r["outcome"] for r in csv.DictReader(fh) if r["stage"] == "learning"]
+
+
+def _reflight(policy, world: UAVWorldConfig, worlds: int, seed: int) -> dict:
+    res = {"worlds": worlds, "seed": seed}
+    for name, dist in (("clean", None), ("disturbed", EXPLOITING_DISTURBANCE)):
+        r = fly_policy(policy, world, num_worlds=worlds, seed=seed, disturbance=dist)
+        res[name] = r.rates()
+    return res
+
+
+def compare(sb3_dir: Path, ours_dir: Path) -> str:
+    """Markdown table: episodes to each rolling hit rate, and re-flown rates, side by side."""
+    rows = []
+    for label, d in (("stable-baselines3 SAC (its defaults)", sb3_dir), ("ours: sac", ours_dir)):
+        outcomes = _outcomes(d / "metrics.csv")
+        reach = [episodes_to_reach(outcomes, t, WINDOW) for t in THRESHOLDS]
+        fl = {}
+        for f in ("summary.json", "reflight.json"):
+            if (d / f).exists():
+                fl = json.loads((d / f).read_text()).get("reflight", fl) if f == "summary.json" \
+                    else json.loads((d / f).read_text())
+        clean, dist = (fl.get(k, {}).get("hit", math.nan) for k in ("clean", "disturbed"))
+        rows.append(f"| {label} | {len(outcomes)} | " + " | ".join(
+            "never" if r is None else str(r) for r in reach)
+            + f" | {100 * clean:.1f} / {100 * dist:.1f} |")
+    head = ("| learner | episodes | " + " | ".join(
+        f"episodes to {t:.0%} hit (rolling {WINDOW})" for t in THRESHOLDS)
+        + " | re-flown clean / disturbed hit (%) |\n|---|---:|" + "---:|" * len(THRESHOLDS) + "---|")
+    return "\n".join([head, *rows])
+
+
+def main(argv: list[str] | None = None) -> dict | str:
+    ap = argparse.ArgumentParser(prog="python -m uav_torchrl.pipeline.sb3_reference",
+                                 description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", type=Path, help="run directory to write")
+    ap.add_argument("--steps", type=int, default=100_000, help="environment steps to train")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--observation-encoding", default=UAVWorldConfig.observation_encoding,
+                    help="the world's observation (paper or relative); both learners must match")
+    ap.add_argument("--reflight-worlds", type=int, default=500)
+    ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--compare", nargs=2, type=Path, metavar=("SB3_DIR", "OUR_RUN_DIR"))
+    args = ap.parse_args(argv)
+    if args.compare:
+        text = compare(*args.compare)
+        print(text)
+        return text
+    if args.out is None:
+        ap.error("--out is required unless --compare is given")
+    summary = train_sb3_sac(args.out, steps=args.steps, seed=args.seed,
+                            world={"observation_encoding": args.observation_encoding},
+                            reflight_worlds=args.reflight_worlds, progress=not args.no_progress)
+    print(json.dumps({k: summary[k] for k in ("episodes", "episodes_to_rolling_hit", "reflight")},
+                     indent=2))
+    return summary
+
+
+if __name__ == "__main__":
+    main()
