@@ -1,0 +1,73 @@
+"""Gathering protocol runs: layout, refusal of unfinished runs, the per-seed table."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+import yaml
+
+from uav_torchrl.pipeline.protocol import collect, load, main, table
+
+
+def _run(root, name, seed, outcomes, *, completed=True, exploit_hit=0.5):
+    d = root / f"{name}_{seed}"
+    d.mkdir(parents=True)
+    (d / "config.yaml").write_text(yaml.safe_dump({"experiment_name": name, "seed": seed}))
+    n = len(outcomes)
+    rates = {o: outcomes[-500:].count(o) / len(outcomes[-500:]) for o in ("hit", "crash", "lost")}
+    (d / "summary.json").write_text(json.dumps({
+        "episodes": n + 4, "completed": completed, "interrupted": None if completed else "SIGTERM",
+        "learning": rates,
+        "exploiting": {"hit": exploit_hit, "crash": 1 - exploit_hit, "lost": 0.0}}))
+    with (d / "metrics.csv").open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["episode", "stage", "outcome", "ret", "length"])
+        for i, o in enumerate(outcomes, 1):
+            w.writerow([i, "learning", o, 1.0, 10])
+        for i in range(4):
+            w.writerow([n + i + 1, "exploiting", "crash", 0.0, 10])
+    (d / "reflight.json").write_text(json.dumps({"clean": {"hit": 0.9}, "disturbed": {"hit": 0.8}}))
+    (d / "policy.pt").write_bytes(f"{name}{seed}".encode())
+    return d
+
+
+def test_collect_lays_runs_out_by_experiment_and_seed(tmp_path):
+    runs = [_run(tmp_path / "r", "ddpg", s, ["hit"] * 10) for s in (0, 2)]
+    collect(runs, tmp_path / "ref")
+    for s in (0, 2):
+        assert (tmp_path / "ref/policies/ddpg" / f"seed{s}.pt").read_bytes() == f"ddpg{s}".encode()
+        got = sorted(p.name for p in (tmp_path / "ref/runs/ddpg" / f"seed{s}").iterdir())
+        assert got == ["config.yaml", "metrics.csv", "reflight.json", "summary.json"]
+
+
+def test_collect_refuses_an_unfinished_run_unless_partial(tmp_path):
+    run = _run(tmp_path / "r", "dqn", 1, ["hit"], completed=False)
+    with pytest.raises(ValueError, match=r"dqn_1.*SIGTERM.*--partial"):
+        collect([run], tmp_path / "ref")
+    assert not (tmp_path / "ref").exists()
+    collect([run], tmp_path / "ref", partial=True)
+    assert (tmp_path / "ref/policies/dqn/seed1.pt").exists()
+
+
+def test_table_gives_each_seed_and_the_mean_over_seeds(tmp_path):
+    # seed 0: 100 crashes then 100 hits -> last-500 hit 50 %, 70 % rolling hit at episode 170;
+    # seed 1: all hits -> 100 %, reached at episode 100. Mean 75.0 ± 35.4 (sd, ddof 1).
+    runs = [_run(tmp_path / "r", "robust_ddpg", 0, ["crash"] * 100 + ["hit"] * 100, exploit_hit=0.6),
+            _run(tmp_path / "r", "robust_ddpg", 1, ["hit"] * 200, exploit_hit=0.8)]
+    collect(runs, tmp_path / "ref")
+    text = table(load(tmp_path / "ref"))
+    rows = [line for line in text.splitlines() if line.startswith("| robust_ddpg |")]
+    assert rows[0].split("|")[3:8] == [" 204 ", " 50.0 / 50.0 / 0.0 ", " 60.0 / 40.0 / 0.0 ",
+                                       " 90.0 / 80.0 ", " 170 "]
+    assert rows[1].split("|")[7] == " 100 "
+    assert rows[2].split("|")[2:7] == [" 2 ", " 75.0 ± 35.4 ", " 92.6 ", " 70.0 ± 14.1 ", " 91.0 "]
+
+
+def test_report_writes_the_table_and_one_figure_per_experiment(tmp_path):
+    collect([_run(tmp_path / "r", "sac", 0, ["hit"] * 30)], tmp_path / "ref")
+    main(["report", "--dest", str(tmp_path / "ref")])
+    out = tmp_path / "ref/learning"
+    assert "| sac | 0 | 34 |" in (out / "protocol.md").read_text()
+    assert (out / "protocol_sac.png").stat().st_size > 1000 and (out / "protocol_all.png").exists()

@@ -1,0 +1,213 @@
+"""The paper's protocol, per experiment and seed: gather finished runs, tabulate, plot.
+
+``python -m uav_torchrl.pipeline.protocol collect RUN_DIR... --dest outputs/reference`` copies
+each run's small artifacts to ``DEST/runs/<experiment>/seed<k>/`` (``metrics.csv``,
+``config.yaml``, ``summary.json``, ``reflight.json``, ``learning_curves.png``) and its exported
+policy to ``DEST/policies/<experiment>/seed<k>.pt`` (experiment and seed read from the run's
+``config.yaml``). A run that has not finished both stages is refused unless ``--partial``.
+
+``python -m uav_torchrl.pipeline.protocol report --dest outputs/reference`` writes
+``DEST/learning/protocol.md`` (the rates of Table 1 per experiment and seed, their mean and
+spread over seeds beside the paper's) and one Figure-7 PNG per experiment with a line per
+seed, plus ``protocol_all.png`` (every experiment's seed-mean curve).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from uav_torchrl.pipeline.ablation import episodes_to_reach
+from uav_torchrl.pipeline.figures import rolling_rate
+
+ARTIFACTS = ("metrics.csv", "config.yaml", "summary.json", "reflight.json", "learning_curves.png")
+OUTCOMES = ("hit", "crash", "lost")
+#: Table 1 of the paper: (learning, exploiting) x (hit, crash, lost), in percent.
+PAPER_TABLE1 = {
+    "dqn": ((82.4, 15.1, 2.5), (70.2, 22.1, 7.7)),
+    "ddpg": ((88.7, 9.8, 1.5), (78.9, 17.9, 3.2)),
+    "robust_ddpg": ((92.6, 6.8, 0.6), (91.0, 7.4, 1.6)),
+}
+ORDER = ("dqn", "ddpg", "robust_ddpg", "td3", "robust_td3", "sac")
+
+
+def _run_identity(run: Path) -> tuple[str, int]:
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    try:
+        return str(cfg["experiment_name"]), int(cfg["seed"])
+    except (KeyError, TypeError, ValueError) as err:
+        raise ValueError(f"{run / 'config.yaml'}: no experiment_name / seed") from err
+
+
+def collect(runs: list[Path], dest: Path, *, partial: bool = False) -> list[Path]:
+    """Copy each run's artifacts and policy under ``dest``; return the seed directories."""
+    written = []
+    for run in runs:
+        summary_path = run / "summary.json"
+        if not summary_path.exists():
+            raise FileNotFoundError(f"{summary_path}: the run has written no summary yet")
+        summary = json.loads(summary_path.read_text())
+        if not summary.get("completed") and not partial:
+            raise ValueError(f"{run}: the run stopped at episode {summary.get('episodes')} "
+                             f"({summary.get('interrupted') or 'not completed'}); pass --partial to collect "
+                             "it anyway")
+        name, seed = _run_identity(run)
+        out = dest / "runs" / name / f"seed{seed}"
+        out.mkdir(parents=True, exist_ok=True)
+        for f in ARTIFACTS:
+            if (run / f).exists():
+                shutil.copy2(run / f, out / f)
+        (dest / "policies" / name).mkdir(parents=True, exist_ok=True)
+        shutil.copy2(run / "policy.pt", dest / "policies" / name / f"seed{seed}.pt")
+        written.append(out)
+    return written
+
+
+@dataclass
+class SeedResult:
+    experiment: str
+    seed: int
+    episodes: int
+    learning: dict
+    exploiting: dict
+    reflight: dict
+    outcomes: list[str]
+    returns: list[float]
+    completed: bool
+
+    @property
+    def to70(self) -> int | None:
+        return episodes_to_reach(self.outcomes, 0.7, 100)
+
+
+def load(dest: Path) -> dict[str, list[SeedResult]]:
+    """Every ``dest/runs/<experiment>/seed<k>``, grouped by experiment, seeds in order."""
+    found: dict[str, list[SeedResult]] = {}
+    for d in sorted((dest / "runs").glob("*/seed*")):
+        summary = json.loads((d / "summary.json").read_text())
+        with (d / "metrics.csv").open() as fh:
+            rows = list(csv.DictReader(fh))
+        learning = [r for r in rows if r["stage"] == "learning"]
+        reflight = json.loads((d / "reflight.json").read_text()) if (d / "reflight.json").exists() else {}
+        found.setdefault(d.parent.name, []).append(SeedResult(
+            d.parent.name, int(d.name.removeprefix("seed")), int(summary["episodes"]),
+            summary["learning"], summary["exploiting"], reflight,
+            [r["outcome"] for r in learning], [float(r["ret"]) for r in learning],
+            bool(summary.get("completed"))))
+    return dict(sorted(found.items(), key=lambda kv: ORDER.index(kv[0]) if kv[0] in ORDER else 99))
+
+
+def _pct(x) -> str:
+    return "–" if x is None or (isinstance(x, float) and np.isnan(x)) else f"{100 * x:.1f}"
+
+
+def _mean_sd(values: list[float]) -> str:
+    v = np.asarray([x for x in values if x is not None and not np.isnan(x)], dtype=float)
+    if v.size == 0:
+        return "–"
+    return f"{100 * v.mean():.1f}" + (f" ± {100 * v.std(ddof=1):.1f}" if v.size > 1 else "")
+
+
+def table(results: dict[str, list[SeedResult]]) -> str:
+    """Markdown: one row per experiment and seed, then the mean ± sd over seeds and the paper."""
+    head = ("| experiment | seed | episodes | learning hit / crash / lost (%) | exploiting hit / "
+            "crash / lost (%) | re-flown clean / disturbed hit (%) | episodes to 70 % (rolling 100) |\n"
+            "|---|---|---:|---|---|---|---:|")
+    lines = [head]
+    for name, seeds in results.items():
+        for r in seeds:
+            lines.append(
+                f"| {name} | {r.seed} | {r.episodes}{'' if r.completed else ' (stopped)'} | "
+                + " / ".join(_pct(r.learning.get(o)) for o in OUTCOMES) + " | "
+                + " / ".join(_pct(r.exploiting.get(o)) for o in OUTCOMES) + " | "
+                + " / ".join(_pct(r.reflight.get(k, {}).get("hit")) for k in ("clean", "disturbed"))
+                + f" | {r.to70 if r.to70 is not None else 'never'} |")
+    lines += ["", "Mean ± sd over seeds (hit rates, %), beside the paper's Table 1:", "",
+              "| experiment | seeds | learning hit | paper | exploiting hit | paper | re-flown clean | re-flown disturbed |",
+              "|---|---:|---|---:|---|---:|---|---|"]
+    for name, seeds in results.items():
+        paper = PAPER_TABLE1.get(name)
+        lines.append(
+            f"| {name} | {len(seeds)} | {_mean_sd([r.learning.get('hit') for r in seeds])} | "
+            f"{paper[0][0] if paper else '–'} | {_mean_sd([r.exploiting.get('hit') for r in seeds])} | "
+            f"{paper[1][0] if paper else '–'} | "
+            f"{_mean_sd([r.reflight.get('clean', {}).get('hit') for r in seeds])} | "
+            f"{_mean_sd([r.reflight.get('disturbed', {}).get('hit') for r in seeds])} |")
+    return "\n".join(lines)
+
+
+def plot(results: dict[str, list[SeedResult]], out_dir: Path, window: int = 500) -> list[Path]:
+    """Hit rate over the latest ``window`` learning episodes, per seed and per experiment."""
+    from matplotlib.figure import Figure
+
+    paths = []
+    fig_all = Figure(figsize=(7, 4.2), layout="constrained")
+    ax_all = fig_all.subplots()
+    for name, seeds in results.items():
+        fig = Figure(figsize=(7, 4.2), layout="constrained")
+        ax = fig.subplots()
+        curves = []
+        for r in seeds:
+            hit = 100 * rolling_rate(r.outcomes, "hit", window)
+            ax.plot(np.arange(1, hit.size + 1), hit, label=f"seed {r.seed}")
+            curves.append(hit)
+        n = min(c.size for c in curves)
+        ax_all.plot(np.arange(1, n + 1), np.mean([c[:n] for c in curves], axis=0),
+                    label=f"{name} ({len(seeds)} seeds)")
+        ax.set(xlabel="learning episode", ylabel=f"hit rate over latest {window} (%)",
+               title=f"{name}: learning stage", ylim=(0, 100))
+        ax.grid(alpha=0.3)
+        ax.legend()
+        p = out_dir / f"protocol_{name}.png"
+        fig.savefig(p, dpi=110)
+        paths.append(p)
+    ax_all.set(xlabel="learning episode", ylabel=f"hit rate over latest {window} (%)",
+               title="learning stage, mean over seeds", ylim=(0, 100))
+    ax_all.grid(alpha=0.3)
+    ax_all.legend()
+    p = out_dir / "protocol_all.png"
+    fig_all.savefig(p, dpi=110)
+    return [*paths, p]
+
+
+def main(argv: list[str] | None = None):
+    ap = argparse.ArgumentParser(prog="python -m uav_torchrl.pipeline.protocol",
+                                 description=__doc__.split("\n\n")[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    c = sub.add_parser("collect", help="copy finished runs under DEST")
+    c.add_argument("runs", nargs="+", type=Path)
+    c.add_argument("--dest", type=Path, default=Path("outputs/reference"))
+    c.add_argument("--partial", action="store_true", help="also collect runs that stopped early")
+    r = sub.add_parser("report", help="write DEST/learning/protocol.md and its figures")
+    r.add_argument("--dest", type=Path, default=Path("outputs/reference"))
+    args = ap.parse_args(argv)
+    if args.cmd == "collect":
+        out = collect(args.runs, args.dest, partial=args.partial)
+        print("\n".join(map(str, out)))
+        return out
+    results = load(args.dest)
+    if not results:
+        raise SystemExit(f"{args.dest / 'runs'}: no collected runs")
+    out_dir = args.dest / "learning"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    text = table(results)
+    (out_dir / "protocol.md").write_text(
+        "# The paper's protocol (5000 learning + 2000 exploiting episodes), per experiment and seed\n\n"
+        "Written by `python -m uav_torchrl.pipeline.protocol report`. Learning-stage rates: the last "
+        "500 learning episodes; exploiting-stage: all exploiting episodes (disturbed, σ = 10 / 10 / "
+        "5°); re-flown: the exported policy on 500 fresh worlds (seed 10000), clean and disturbed.\n\n"
+        + text + "\n")
+    plot(results, out_dir)
+    print(text)
+    return text
+
+
+if __name__ == "__main__":
+    main()
