@@ -63,7 +63,7 @@ def test_paper_defaults(settings):
     assert (cfg.algo.batch_size, cfg.algo.buffer_size) == (256, 10_000)
     assert cfg.algo.tau == pytest.approx(0.01)
     assert (cfg.attack.attack_point, cfg.attack.num_candidates) == (4000, 5)
-    assert cfg.attack.sigma == pytest.approx(0.5)
+    assert cfg.attack.sigma == pytest.approx(0.5 if paper else 0.05)
     e = cfg.exploration
     assert (e.eps_init, e.eps_min, e.eps_lr, e.eps_grad) == tuple(map(pytest.approx, (0.5, 1e-4, 1e-4, 0.4)))
     assert (e.ou_mu, e.ou_theta, e.ou_sigma) == tuple(map(pytest.approx, (0.0, 0.15, 0.4)))

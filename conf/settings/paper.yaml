@@ -10,3 +10,5 @@ algo:
 env:
   world:
     observation_encoding: paper   # ours: relative (eq. (3) + the target's bearing and distance)
+attack:
+  sigma: 0.5                      # ours: 0.05 (normalised units; 0.5 makes every attacked episode crash)

@@ -125,10 +125,17 @@ class TricksConf:
 @dataclass
 class AttackConf:
     """Adversarial attack (Algorithm 2): from episode ``attack_point`` on, ``num_candidates``
-    Gaussian perturbations of std ``sigma`` (normalised observation units)."""
+    Gaussian perturbations of std ``sigma`` (normalised observation units).
+
+    ``sigma`` is 0.05, not the paper's 0.5 (``+settings=paper`` restores it): in our
+    normalised observation, 0.5 makes every attacked episode crash (0 hits in 646 attacked
+    episodes over two seeds), while the paper counts 92.6 % hits over its last 500 learning
+    episodes, all attacked. 0.05 is the largest value of our sweep (0.05, 0.1, 0.2, 0.5) at
+    which attacked episodes still hit above 92 % (README "Modelling choices").
+    """
 
     attack_point: int = 4000
-    sigma: float = 0.5
+    sigma: float = 0.05
     num_candidates: int = 5
 
 
