@@ -1,7 +1,7 @@
-"""Benchmarks of uav_torchrl: ``python -m uav_torchrl.bench {env,learner,train} [--json FILE]``.
+"""Benchmarks of uav_torchrl: ``python -m uav_torchrl.bench {env,learner,train,soak} [--json FILE]``.
 
 Each subcommand lives in its own module of this package (``env.py``, ``learner.py``,
-``train.py``) that defines ``add_arguments(parser)`` and ``run(args) -> (table: str, figures)``;
+``train.py``, ``soak.py``) that defines ``add_arguments(parser)`` and ``run(args) -> (table: str, figures)``;
 ``figures`` is what goes under the subcommand's key of the JSON file. See :mod:`.__main__`.
 """
 
@@ -10,4 +10,5 @@ SUBCOMMANDS = {
     "env": "uav_torchrl.bench.env",
     "learner": "uav_torchrl.bench.learner",
     "train": "uav_torchrl.bench.train",
+    "soak": "uav_torchrl.bench.soak",
 }
