@@ -36,6 +36,7 @@ import argparse
 import csv
 import math
 import os
+import signal
 import tempfile
 import threading
 import time
@@ -60,6 +61,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--episodes", type=int, default=300, help="train part: learning episodes")
     p.add_argument("--experiment", default="robust_ddpg", help="train part: conf/experiment/NAME.yaml")
     p.add_argument("--sample-seconds", type=float, default=1.0, help="train part: s between RSS samples")
+    p.add_argument("--max-minutes", type=float, default=None,
+                   help="train part: stop the run cleanly (SIGTERM, as an operator would) after "
+                        "this long; growth is then measured up to the last episode done")
     p.add_argument("--warmup", type=float, default=0.1,
                    help="fraction of each part's span left out before the first window")
     p.add_argument("--window", type=float, default=0.1,
@@ -94,7 +98,8 @@ def memory_summary(x: np.ndarray, rss: np.ndarray, *, start: float, end: float, 
 
     The span's first ``warmup`` fraction is left out; the first window is the next ``window``
     fraction of the span, the last window its last ``window`` fraction, each at least
-    ``resolution`` wide (the step of ``x``: 1 for episodes). Figures in MiB:
+    ``resolution`` wide (the step of ``x``: 1 for episodes), the warm-up rounded down to
+    whole ``resolution`` steps. Figures in MiB:
     ``first``/``last`` (medians of the windows), ``growth = last - first``, ``peak`` (over
     every sample); ``leak`` is ``growth > tolerance_mib``.
     """
@@ -105,7 +110,8 @@ def memory_summary(x: np.ndarray, rss: np.ndarray, *, start: float, end: float, 
     if not end > start:
         raise ValueError(f"memory span [{start}, {end}) is empty: nothing ran after its start")
     span = end - start
-    lo = start + warmup * span
+    skip = warmup * span
+    lo = start + (skip // resolution * resolution if resolution > 0 else skip)
     width = max(window * span, resolution)
     first = rss[(x >= lo) & (x <= lo + width) & (x < end)]
     last = rss[(x >= end - width) & (x < end)]
@@ -135,8 +141,8 @@ def soak_env(world_steps: int, batch_size: int, world_config, *, sample_every: i
 
     ``world_config`` is a :class:`~uav_torchrl.envs.UAVWorldConfig` (the experiment's, from
     :func:`uav_torchrl.pipeline.run.world_config`). ``on_step(step, tensordict)`` is called
-    after every step (tests inject a leak through it). Returns the RSS samples (``steps``,
-    ``rss_mib``), :func:`memory_summary`'s figures over world-steps, ``nonfinite`` (entries
+    after every step, before the checks (tests inject a leak or a NaN through it). Returns
+    the RSS samples (``x``: world-steps, ``rss_mib``), :func:`memory_summary`'s figures over world-steps, ``nonfinite`` (entries
     of observations and rewards), ``world_steps_per_s`` (after the first, compiling, step)
     and ``episodes`` (worlds that ended).
     """
@@ -161,11 +167,11 @@ def soak_env(world_steps: int, batch_size: int, world_config, *, sample_every: i
         for k in range(1, steps + 1):
             td.set("action", env.action_spec.rand())
             out, td = env.step_and_maybe_reset(td)
+            if on_step is not None:
+                on_step(k, out)
             nxt = out["next"]
             bad += (~torch.isfinite(nxt["observation"])).sum() + (~torch.isfinite(nxt["reward"])).sum()
             ended += nxt["done"].sum()
-            if on_step is not None:
-                on_step(k, out)
             if k == 1:
                 t1 = time.perf_counter()  # the first step compiles (compile_step)
             if k % sample_every == 0 or k == steps:
@@ -227,15 +233,20 @@ class _Sampler(threading.Thread):
 
 
 def soak_train(cfg, *, sample_seconds: float = 1.0, warmup: float = 0.1, window: float = 0.1,
-               tolerance_mib: float = 16.0) -> dict[str, Any]:
+               tolerance_mib: float = 16.0, max_seconds: float | None = None) -> dict[str, Any]:
     """One :func:`uav_torchrl.pipeline.train` run of the composed ``cfg``, memory sampled.
 
     Growth is measured over episodes, from the episode at which the replay buffer became
     full (``frames >= cfg.algo.buffer_size``) to the last learning episode; if the buffer
     never fills, from the first episode (and ``buffer_full_episode`` is None). Returns the
-    samples (``episodes``, ``frames``, ``rss_mib``), :func:`memory_summary`'s figures,
+    samples (``x``: episodes, ``frames_at_sample``, ``t_s``, ``rss_mib``), the episode
+    ``lengths``, :func:`memory_summary`'s figures,
     ``nonfinite`` (non-finite returns, path lengths, flight times in ``metrics.csv``) and
     the run's episodes, frames, updates and wall-clock.
+
+    ``max_seconds`` caps the run: then this process sends itself SIGTERM, which the pipeline
+    answers by checkpointing and stopping cleanly (``interrupted``); growth is then measured
+    up to the episodes done.
     """
     from uav_torchrl.pipeline import train
 
@@ -243,30 +254,44 @@ def soak_train(cfg, *, sample_seconds: float = 1.0, warmup: float = 0.1, window:
     sampler = _Sampler(metrics, sample_seconds)
     sampler.sample()
     sampler.start()
+    total = cfg.trainer.learning_episodes + cfg.trainer.exploiting_episodes
+
+    def stop_run() -> None:
+        if _read_metrics(metrics)[0] < total:  # not during the final outputs
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    timer = None if max_seconds is None else threading.Timer(max_seconds, stop_run)
+    if timer is not None:
+        timer.daemon = True
+        timer.start()
     try:
         result = train(cfg)
     finally:
+        if timer is not None:
+            timer.cancel()
         sampler.stop()
     t, ep, fr, rss = (np.array(c, dtype=float) for c in zip(*sampler.samples))
-    total = cfg.trainer.learning_episodes + cfg.trainer.exploiting_episodes
+    s = result.summary
+    end = min(total, s["episodes"])
     _, _, rows = _read_metrics(metrics)
-    frames = np.cumsum([int(r["length"]) for r in rows])
+    lengths = [int(r["length"]) for r in rows]
+    frames = np.cumsum(lengths)
     full = np.flatnonzero(frames >= cfg.algo.buffer_size)
     full_episode = int(full[0]) + 1 if full.size else None
-    figures = memory_summary(ep, rss, start=full_episode or 0, end=total, warmup=warmup,
+    figures = memory_summary(ep, rss, start=full_episode or 0, end=end, warmup=warmup,
                              window=window, tolerance_mib=tolerance_mib, resolution=1)
     nonfinite = sum(not math.isfinite(float(r[k])) for r in rows
                     for k in ("ret", "path_length", "flight_time"))
-    s = result.summary
     figures.update(
-        experiment=cfg.experiment_name, episodes=s["episodes"], frames=s["frames"],
+        experiment=cfg.experiment_name, interrupted=result.interrupted,
+        episodes=s["episodes"], frames=s["frames"],
         updates=s["updates"], wall_s=s["wall_clock_s"], buffer_size=int(cfg.algo.buffer_size),
         buffer_full_episode=full_episode, completed=bool(s["completed"]),
         episodes_per_s=s["episodes"] / max(s["wall_clock_s"], 1e-9),
         frames_per_s=s["frames"] / max(s["wall_clock_s"], 1e-9), nonfinite=int(nonfinite),
-        x=ep.astype(int).tolist(), frames_at_sample=fr.astype(int).tolist(),
+        lengths=lengths, x=ep.astype(int).tolist(), frames_at_sample=fr.astype(int).tolist(),
         t_s=(t - t[0]).tolist(), rss_mib=(rss / MIB).tolist())
-    figures["ok"] = not figures["leak"] and nonfinite == 0 and figures["completed"]
+    figures["ok"] = not figures["leak"] and nonfinite == 0
     return figures
 
 
@@ -292,7 +317,7 @@ def plot_soak(figures: dict[str, Any], path: str | Path) -> None:
             if f["buffer_full_episode"] is not None:
                 ax.axvline(f["buffer_full_episode"], color="k", ls="--", lw=0.8,
                            label=f"replay buffer full ({f['buffer_size']:,} transitions)")
-            ax.axvline(f["episodes"], color="0.5", lw=0.8, ls="-.",
+            ax.axvline(min(f["episodes"], f["x"][-1]), color="0.5", lw=0.8, ls="-.",
                        label="end of the loop (then figures, export)")
             ax.legend(loc="lower right", fontsize=8)
             ax.set_xlabel("episodes done")
@@ -351,7 +376,9 @@ def run(args: argparse.Namespace) -> tuple[str, dict[str, Any]]:
                 *overrides)
             figures["train"] = soak_train(cfg, sample_seconds=args.sample_seconds,
                                           warmup=args.warmup, window=args.window,
-                                          tolerance_mib=args.tolerance_mib)
+                                          tolerance_mib=args.tolerance_mib,
+                                          max_seconds=None if args.max_minutes is None
+                                          else 60.0 * args.max_minutes)
     png = args.figure or (str(Path(args.json).with_suffix(".png")) if args.json else "soak.png")
     plot_soak(figures, png)
     figures["figure"] = png
