@@ -358,3 +358,92 @@ def test_target_critic_of_twin_critics_is_their_minimum():
     assert not torch.allclose(members[0], members[1])
     got = target_critic_from_loss(loss)(td.clone())["state_action_value"]
     torch.testing.assert_close(got, torch.minimum(*members))
+
+
+# ------------------------------------------------- switch, state, keys (mutation testing)
+def test_enable_disable_switch_forward_and_the_switch_travels_in_the_state_dict():
+    s = TensorDict(observation=torch.randn(6, 3), batch_size=[6])
+    attack = make_attack(seed=5)
+    attack.disable()
+    assert attack.enabled is False
+    torch.testing.assert_close(attack.forward(s.clone())["observation"], s["observation"])
+    attack.enable()
+    assert attack.enabled is True
+    assert not torch.equal(attack.forward(s.clone())["observation"], s["observation"])
+    attack.disable()
+    state = attack.get_extra_state()
+    assert set(state) == {"enabled", "generator", "generator_device"}
+    assert state["enabled"] is False and state["generator_device"] == "cpu"
+    assert torch.equal(state["generator"], attack.generator.get_state())
+    fresh = make_attack()  # enabled, global RNG: both come from the state
+    fresh.load_state_dict(attack.state_dict())
+    assert fresh.enabled is False
+    assert torch.equal(fresh.generator.get_state(), attack.generator.get_state())
+    attack.enable()
+    off = make_attack(enabled=False)
+    off.load_state_dict(attack.state_dict())
+    assert off.enabled is True
+    assert make_attack(enabled=False).get_extra_state() == {
+        "enabled": False, "generator": None, "generator_device": None}
+    # a state without the switch keeps it; one without the device gets a CPU generator
+    kept = make_attack()
+    kept.set_extra_state({})
+    assert kept.enabled is True and kept.generator is None
+    kept.set_extra_state({"generator": attack.generator.get_state()})
+    assert kept.generator.device == torch.device("cpu")
+    assert torch.equal(kept.generator.get_state(), attack.generator.get_state())
+
+
+def test_a_loaded_state_checks_again_whether_any_world_is_attacked():
+    attack = make_attack(attack_from=3, seed=0)
+    assert attack._attacked_rows(torch.tensor([[4], [5]])) is not None
+    assert attack._all_attacked  # every world past attack_from: no more host reads
+    fresh = make_attack(attack_from=3)
+    fresh.load_state_dict(attack.state_dict())
+    # episodes before attack_from again (a resumed run): no attack, no noise drawn
+    before = fresh.generator.get_state()
+    assert fresh._attacked_rows(torch.tensor([[1], [2]])) is None
+    assert torch.equal(fresh.generator.get_state(), before)
+
+
+def test_restore_clean_method_uses_the_transforms_clean_keys_and_passes_options():
+    attack = make_attack(clean_keys=["obs_true"], seed=1)
+    td = TensorDict(observation=torch.randn(4, 3), batch_size=[4])
+    td["obs_true"] = td["observation"].clone()
+    attack.forward(td)  # attacks "observation"; the clean copy stays under obs_true
+    out = attack.restore_clean(td, perturbed_keys=["observation_attacked"])
+    torch.testing.assert_close(out["observation"], td["obs_true"])
+    torch.testing.assert_close(out["observation_attacked"], td["observation"])
+    assert "obs_true" not in out.keys()
+
+
+def test_target_critic_names_a_network_the_loss_has_no_target_of():
+    actor = Actor(MLP(in_features=3, out_features=1, num_cells=[8]), in_keys=["observation"])
+    loss = DDPGLoss(actor, ValueOperator(_Q(), in_keys=["observation", "action"]),
+                    delay_actor=True, delay_value=True)
+    with pytest.raises(ValueError, match="DDPGLoss has no 'target_qvalue_network_params'.*"
+                                         "network_name='qvalue_network'"):
+        target_critic_from_loss(loss, "qvalue_network")
+    assert target_critic_from_loss(loss).network_name == "value_network"
+
+
+def test_target_critic_copies_the_critic_once_not_at_every_call(monkeypatch):
+    import uav_torchrl.transforms.adversarial as adversarial
+
+    copies = []
+    deepcopy = adversarial.copy.deepcopy
+    monkeypatch.setattr(adversarial.copy, "deepcopy", lambda m: copies.append(m) or deepcopy(m))
+    actor = Actor(MLP(in_features=3, out_features=1, num_cells=[8]), in_keys=["observation"])
+    critic = ValueOperator(_Q(), in_keys=["observation", "action"])
+    loss = DDPGLoss(actor, critic, delay_actor=True, delay_value=True)
+    target_q = target_critic_from_loss(loss)
+    td = TensorDict(observation=torch.randn(5, 3), action=torch.randn(5, 1), batch_size=[5])
+    for _ in range(3):  # the attack calls it at every step: bound once to the target tensors
+        target_q(td.clone())
+    assert len(copies) == 1
+
+
+def test_repr_names_the_attack_settings():
+    assert repr(make_attack(sigma=0.3, num_candidates=4, attack_from=2, attack_until=9)) == (
+        "AdversarialObservation(in_keys=['observation'], clean_keys=['observation_clean'], "
+        "sigma=0.3, num_candidates=4, attack_from=2, attack_until=9, enabled=True)")
