@@ -432,7 +432,13 @@ def test_target_critic_copies_the_critic_once_not_at_every_call(monkeypatch):
 
     copies = []
     deepcopy = adversarial.copy.deepcopy
-    monkeypatch.setattr(adversarial.copy, "deepcopy", lambda m: copies.append(m) or deepcopy(m))
+
+    def counting(x, memo=None, *args):
+        if memo is None:  # a top-level copy, not deepcopy's own recursion
+            copies.append(x)
+        return deepcopy(x, memo, *args)
+
+    monkeypatch.setattr(adversarial.copy, "deepcopy", counting)
     actor = Actor(MLP(in_features=3, out_features=1, num_cells=[8]), in_keys=["observation"])
     critic = ValueOperator(_Q(), in_keys=["observation", "action"])
     loss = DDPGLoss(actor, critic, delay_actor=True, delay_value=True)

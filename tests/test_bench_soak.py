@@ -17,7 +17,7 @@ TINY_WORLD = UAVWorldConfig(num_threats=4, max_steps=20, check_actions=False)
 def test_memory_summary_compares_the_first_and_last_windows_after_the_warmup():
     x = np.arange(101.0)
     rss = np.full(101, 100 * MIB)
-    rss[:5] = 10 * MIB  # start-up, inside the warm-up
+    rss[:12] = 10 * MIB  # start-up: the warm-up (10 %) and 2 of the first window's 21 samples
     rss[60:] += 3 * MIB  # a step of 3 MiB in the second half
     rss[100] = 500 * MIB  # at x == end: after the loop, left out of the windows
     s = memory_summary(x, rss, start=0, end=100, warmup=0.1, window=0.2, tolerance_mib=2.0)
