@@ -141,7 +141,7 @@ def _build(cfg: DictConfig) -> _Pipeline:
         agent.loss, agent.optimizers, source=buffer, batch_size=cfg.algo.batch_size,
         tau=cfg.algo.tau, target_update_interval=cfg.algo.target_update_interval,
         policy_delay=cfg.algo.policy_delay if cfg.algo.name.value == "td3" else 1,
-        actor_logit_penalty=cfg.algo.actor_logit_penalty,
+        actor_logit_penalty=cfg.algo.actor_logit_penalty, compile=cfg.algo.compile_update,
     )
     learner = DelayedLearning(
         update, mode="episode" if cfg.tricks.delayed_learning else "step",

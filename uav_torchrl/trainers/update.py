@@ -32,6 +32,7 @@ that reads the loss keep working. :func:`make_objective` picks:
 from __future__ import annotations
 
 import copy
+import logging
 import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
@@ -57,6 +58,7 @@ __all__ = [
 ]
 
 Batch = Mapping[NestedKey, torch.Tensor]
+log = logging.getLogger(__name__)
 
 
 # --------------------------------------------------------------- networks on tensors
@@ -160,6 +162,35 @@ class _FastObjective:
     wants_tensordict = False
     #: ``lambda`` of the actor's pre-activation penalty (see :func:`make_objective`).
     logit_penalty = 0.0
+    #: whether :meth:`compile` put the loss under ``torch.compile``
+    compiled = False
+
+    @property
+    def _core(self) -> Callable:
+        return self.__dict__.get("_compiled_loss") or self._loss
+
+    def compile(self) -> None:
+        """Evaluate the loss (forward and backward graphs) through ``torch.compile``.
+
+        Inductor reorders float32 arithmetic, so losses and gradients agree with the eager
+        ones to rounding, not bit for bit (``tests/test_update_compile.py`` holds the
+        parameters after 30 updates within 1e-5 absolute). If compiling fails on the first
+        call, a warning is logged and the loss runs eagerly from then on.
+        """
+        compiled = torch.compile(self._loss, fullgraph=True, dynamic=False)
+
+        def guarded(*args):
+            try:
+                return compiled(*args)
+            except Exception as err:  # noqa: BLE001 - any compiler failure: warn, go eager
+                log.warning("Update: torch.compile of the %s failed (%s: %s); running eagerly",
+                            type(self).__name__, type(err).__name__, str(err).splitlines()[0][:200])
+                self.__dict__.pop("_compiled_loss", None)
+                self.compiled = False
+                return self._loss(*args)
+
+        self.__dict__["_compiled_loss"] = guarded
+        self.compiled = True
 
     def _set_logit_penalty(self, actor: torch.nn.Module, coef: float) -> None:
         if not coef:
@@ -237,6 +268,9 @@ class DDPGObjective(_FastObjective):
         self.target_critic = _TensorNet(loss.value_network, loss.target_value_network_params, v)
 
     def __call__(self, batch: Batch, policy: bool = True) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        return self._core(batch, policy)
+
+    def _loss(self, batch: Batch, policy: bool = True) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         o, a, o2 = batch[self.obs_key], batch[self.action_key], batch[self.next_obs_key]
         ko, ka = self._obs, self._act
         with torch.no_grad():
@@ -276,9 +310,15 @@ class TD3Objective(_FastObjective):
         self.min_action, self.max_action = loss.min_action, loss.max_action
 
     def __call__(self, batch: Batch, policy: bool = True) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        # drawn outside the (possibly compiled) loss: Inductor's own RNG would change the stream
+        noise = torch.randn_like(batch[self.action_key])
+        return self._core(batch, noise, policy)
+
+    def _loss(self, batch: Batch, noise: torch.Tensor, policy: bool = True
+              ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         o, a, o2 = batch[self.obs_key], batch[self.action_key], batch[self.next_obs_key]
         ko, ka = self._obs, self._act
-        noise = (torch.randn_like(a) * self.policy_noise).clamp(-self.noise_clip, self.noise_clip)
+        noise = (noise * self.policy_noise).clamp(-self.noise_clip, self.noise_clip)
         with torch.no_grad():
             a2 = (self.target_actor(**{ko: o2}) + noise).clamp(self.min_action, self.max_action)
             q2 = torch.stack([c(**{ko: o2, ka: a2}) for c in self.target_critics]).squeeze(-1)
@@ -394,6 +434,12 @@ def _own_targets(loss: torch.nn.Module) -> None:
         loss._has_update_associated[k] = True
 
 
+def _compiler_works(device) -> bool:
+    from uav_torchrl.envs import compiler_available
+
+    return compiler_available(device if device is not None else "cpu")
+
+
 # ------------------------------------------------------------------------ optimisers
 def _step_hooks(opt: torch.optim.Optimizer) -> bool:
     from torch.optim import optimizer as _optimizer
@@ -495,7 +541,11 @@ class Update:
         policy_optimizers: names of the optimizers stepped on policy updates only.
         clip_grad_norm: max global gradient norm (``None``: off).
         device: where mini-batches from a TorchRL buffer are moved.
-        compile: ``torch.compile`` the objective (forward and backward graphs).
+        compile: evaluate the objective through ``torch.compile`` (its forward and backward
+            graphs; the optimiser steps and the soft update are single fused / foreach kernels
+            already). Only the tensor-level DDPG / TD3 objectives compile (they have a
+            ``compile()`` method); any other objective runs eagerly. :attr:`compiled` tells
+            which ran. Where no compiler works, or ``UAV_TORCHRL_COMPILE=0``, it stays eager.
     """
 
     def __init__(
@@ -527,14 +577,17 @@ class Update:
         if clip_grad_norm is not None and not clip_grad_norm > 0:
             raise ValueError(f"clip_grad_norm must be > 0 or None, got {clip_grad_norm}")
         self.objective = objective
-        self._objective_fn = torch.compile(objective) if compile else objective
         self.optimizers = _as_named(optimizers)
+        self.params = [p for o in self.optimizers.values() for g in o.param_groups for p in g["params"]]
+        if compile and hasattr(objective, "compile") and _compiler_works(
+                self.params[0].device if self.params else device):
+            objective.compile()
+        self._objective_fn = objective
         policy_names = set(policy_optimizers) & set(self.optimizers) if policy_delay > 1 else set()
         steppers = {k: _FusedAdamStep(o) if _FusedAdamStep.supports(o) else o
                     for k, o in self.optimizers.items()}
         self._every = [s for k, s in steppers.items() if k not in policy_names]
         self._all = list(steppers.values())
-        self.params = [p for o in self.optimizers.values() for g in o.param_groups for p in g["params"]]
         self.source = source
         self.batch_size = batch_size
         self.device = device
@@ -556,6 +609,11 @@ class Update:
         self.clip_grad_norm = clip_grad_norm
         self.updates_done = 0
         self.target_updates = 0
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the objective runs through ``torch.compile`` (see ``compile``)."""
+        return bool(getattr(self.objective, "compiled", False))
 
     @classmethod
     def for_loss(cls, loss: torch.nn.Module, optimizers, *, fast: bool = True,
