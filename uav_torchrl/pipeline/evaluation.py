@@ -16,6 +16,7 @@ from typing import Callable
 
 import torch
 from tensordict import TensorDictBase
+from torchrl.envs import Transform, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from uav_torchrl.envs import Outcome, UAVWorldConfig, UAVWorldEnv
@@ -49,11 +50,13 @@ def fly_policy(
     policy: Callable[[TensorDictBase], TensorDictBase],
     world: UAVWorldConfig,
     *,
-    num_worlds: int,
+    num_worlds: int | None = None,
     seed: int,
     disturbance: tuple[float, float, float] | None = None,
     device: torch.device | str = "cpu",
     exploration: ExplorationType = ExplorationType.DETERMINISTIC,
+    scenarios: TensorDictBase | None = None,
+    transform: Callable[[UAVWorldEnv], Transform] | None = None,
 ) -> FlightResults:
     """Fly one episode in each of ``num_worlds`` fresh worlds; return :class:`FlightResults`.
 
@@ -68,7 +71,18 @@ def fly_policy(
             :data:`EXPLOITING_DISTURBANCE`; ``None`` keeps ``world``'s.
         exploration: the exploration type the policy runs under (``RANDOM`` to fly a policy
             with its exploration module, e.g. to measure what exploration noise costs).
+        scenarios: fixed per-world states ``[N]`` (e.g. ``deploy_from_seeds(seeds, world)``):
+            world ``i`` is the ``i``-th, whatever the policy (paired comparisons); ``seed`` then
+            seeds the disturbances only. ``num_worlds`` defaults to ``N`` and must equal it.
+        transform: ``env -> Transform`` appended to the env before flying (e.g. the
+            adversarial observation attack, which needs the env's device).
     """
+    if scenarios is not None:
+        n_scen = int(scenarios.batch_size[0]) if scenarios.batch_dims else 0
+        if num_worlds is None:
+            num_worlds = n_scen
+        if num_worlds != n_scen:
+            raise ValueError(f"num_worlds={num_worlds!r} but {n_scen} scenarios were given")
     if not isinstance(num_worlds, int) or num_worlds < 1:
         raise ValueError(f"num_worlds={num_worlds!r}: expected an integer >= 1")
     if disturbance is not None:
@@ -78,7 +92,9 @@ def fly_policy(
         world = dataclasses.replace(world, sigma_xdot=float(disturbance[0]),
                                     sigma_ydot=float(disturbance[1]),
                                     sigma_psidot_deg=float(disturbance[2]))
-    env = UAVWorldEnv(world, batch_size=num_worlds, seed=seed, device=device)
+    env = UAVWorldEnv(world, batch_size=num_worlds, seed=seed, device=device, scenarios=scenarios)
+    if transform is not None:
+        env = TransformedEnv(env, transform(env))
     n, dev = num_worlds, env.device
     running = torch.ones(n, dtype=torch.bool, device=dev)
     outcome = torch.zeros(n, dtype=torch.int64, device=dev)
