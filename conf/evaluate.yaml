@@ -30,7 +30,7 @@ threads: 1
 
 world_seed: 100000     # world i of every evaluation is deployed from seed world_seed + i
 noise_seed: 7          # seeds the motion disturbances (and the attack's perturbations)
-world: {}              # UAVWorldConfig overrides for every evaluation (default: the paper world)
+world: null            # UAVWorldConfig overrides for every evaluation, e.g. world={num_threats: 30} (null: the paper world)
 
 table1:
   worlds: 1000                      # the fresh exploiting evaluation

@@ -53,6 +53,7 @@ class EvalConfigError(ValueError):
 
 
 def _check(cfg: DictConfig) -> None:
+    eval_world(cfg)
     for part in cfg.parts:
         if part not in PARTS:
             raise EvalConfigError(f"parts: {part!r} is not one of {PARTS}")
@@ -75,10 +76,18 @@ def _as_list(v) -> list:
     return list(v) if isinstance(v, (list, tuple)) or OmegaConf.is_list(v) else [v]
 
 
+def eval_world(cfg: DictConfig) -> UAVWorldConfig:
+    """The evaluation's world: the paper's defaults with ``cfg.world``'s overrides."""
+    fields = OmegaConf.to_container(cfg.world, resolve=True) if cfg.world is not None else {}
+    try:
+        return UAVWorldConfig.from_overrides(
+            None, **{k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()})
+    except (TypeError, ValueError) as err:
+        raise EvalConfigError(f"world={fields!r}: {err}") from None
+
+
 def _world_fields(cfg: DictConfig, extra: dict | None = None) -> dict:
-    base = dataclasses.asdict(UAVWorldConfig.from_overrides(
-        None, **{k: tuple(v) if OmegaConf.is_list(v) else v
-                 for k, v in (OmegaConf.to_container(cfg.world, resolve=True) or {}).items()}))
+    base = dataclasses.asdict(eval_world(cfg))
     base.update(extra or {})
     base["check_actions"] = False
     return {k: list(v) if isinstance(v, tuple) else v for k, v in base.items()}
@@ -97,9 +106,7 @@ def _units(cfg: DictConfig) -> list[Unit]:
     if "table2" in cfg.parts:
         t = cfg.table2
         wf = _world_fields(cfg)
-        world = UAVWorldConfig.from_overrides(None, **{k: tuple(v) if isinstance(v, list) else v
-                                                        for k, v in wf.items()})
-        sc = fixed_scenario(world, start=list(t.start), target=list(t.target),
+        sc = fixed_scenario(eval_world(cfg), start=list(t.start), target=list(t.target),
                             num_threats=t.num_threats, moving_fraction=t.moving_fraction,
                             layout_seed=t.layout_seed)
         units.append(Unit("scenario", "fixed", wf, worlds=1, disturbance=tuple(t.disturbance),

@@ -20,7 +20,6 @@ from typing import Any
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from uav_torchrl.envs import UAVWorldConfig
 from uav_torchrl.evaluate import paper
 from uav_torchrl.evaluate.agents import HEURISTIC, EvalAgent
 from uav_torchrl.evaluate.stats import friedman_p, iqm_interval, min_friedman_p, nemenyi
@@ -278,9 +277,9 @@ def _trajectory_figure(cfg, out_dir: Path, names, scen) -> str:
     cols = [f"{t:g}" for t in cfg.table2.snapshots_s] + ["end"]
     fig = Figure(figsize=(3.2 * len(cols) + 0.8, 3.9 * len(rows)), layout="constrained")
     axes = np.atleast_2d(fig.subplots(len(rows), len(cols)))
-    world = UAVWorldConfig.from_overrides(None, **{
-        k: tuple(v) if isinstance(v, list) else v
-        for k, v in (OmegaConf.to_container(cfg.world, resolve=True) or {}).items()})
+    from uav_torchrl.evaluate.app import eval_world
+
+    world = eval_world(cfg)
     (x0, x1), (y0, y1) = world.x_range, world.y_range
     norm = Normalize(0.0, world.v_max)
     lc = None

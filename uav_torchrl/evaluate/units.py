@@ -118,13 +118,14 @@ def run_unit(unit: Unit, agent: EvalAgent, cache_dir: Path, *, force: bool = Fal
         res = fly_policy(policy, world, seed=unit.noise_seed, scenarios=worlds,
                          disturbance=unit.disturbance, transform=transform)
         hit = res.outcome == int(Outcome.HIT)
+        # means over the worlds hit (None when none was: JSON has no NaN)
         result = {**res.rates(), "worlds": unit.worlds,
-                  "mean_flight_time_hit_s": float(res.flight_time[hit].mean()) if hit.any() else math.nan,
-                  "mean_path_length_hit_m": float(res.path_length[hit].mean()) if hit.any() else math.nan}
+                  "mean_flight_time_hit_s": float(res.flight_time[hit].mean()) if hit.any() else None,
+                  "mean_path_length_hit_m": float(res.path_length[hit].mean()) if hit.any() else None}
     Path(cache_dir).mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(f".tmp{os.getpid()}")
     tmp.write_text(json.dumps({"spec": unit.spec(), "agent": [agent.name, agent.seed],
-                               "result": result}, default=float))
+                               "result": result}, allow_nan=False))
     os.replace(tmp, path)  # atomic: concurrent grid jobs never see half a file
     return result
 

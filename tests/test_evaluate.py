@@ -1,0 +1,319 @@
+"""`python -m uav_torchrl.evaluate`: paired worlds, the policy set, the controller on the
+observation, the statistics, the cache, results.json's schema and the attacked evaluation."""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from uav_torchrl.envs import UAVWorldConfig, UAVWorldEnv, deploy_from_seeds
+from uav_torchrl.pipeline import register_configs, train
+from uav_torchrl.pipeline.evaluation import fly_policy
+
+pytest.importorskip("rliable", reason="the eval extra is missing: pip install -e '.[eval]'")
+
+from uav_torchrl.evaluate import app, evaluate, stats, units  # noqa: E402
+from uav_torchrl.evaluate.agents import (EvalAgent, discover_agents, heuristic_agent,  # noqa: E402
+                                         observation_heuristic, pattern_regex)
+
+CONF = Path(__file__).resolve().parent.parent / "conf"
+register_configs()
+SMALL = UAVWorldConfig(num_threats=4, max_steps=40, check_actions=False)
+
+#: A tiny evaluation: 4-threat worlds of 40 steps, 3 worlds per point, one value per sweep.
+TINY = [
+    "world={num_threats: 4, max_steps: 40}", "table1.worlds=3", "sweeps.worlds=3",
+    "attacked.worlds=3", "table2.num_threats=4", "sweeps.density.values=[0.1,0.2]",
+    "sweeps.moving.values=[0.0]", "sweeps.noise.values=[0.0]", "attacked.sigmas=[0.5]",
+    "stats.bootstrap_reps=50",
+]
+
+
+def _eval_cfg(root: Path, *overrides: str):
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        return compose(config_name="evaluate", overrides=[f"root={root}", *TINY, *overrides])
+
+
+@pytest.fixture(scope="module")
+def policy_root(tmp_path_factory) -> Path:
+    """Two tiny training runs laid out as a shared directory: runs/<exp>/seed0 (metrics,
+    checkpoint) and policies/<exp>/seed0.pt."""
+    root = tmp_path_factory.mktemp("shared")
+    fast = ["env.world.num_threats=4", "env.world.max_steps=40", "trainer.learning_episodes=3",
+            "trainer.exploiting_episodes=2", "trainer.progress=false", "algo.batch_size=16",
+            "algo.learning_starts=16"]
+    for name in ("ddpg", "dqn"):
+        run = root / "runs" / name / "seed0"
+        with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+            cfg = compose(config_name="config",
+                          overrides=[f"+experiment={name}", *fast, f"output_dir={run}"])
+        train(cfg)
+        (root / "policies" / name).mkdir(parents=True)
+        shutil.copy(run / "policy.pt", root / "policies" / name / "seed0.pt")
+    return root
+
+
+# -- paired worlds and the controller --------------------------------------------------------
+def test_every_policy_starts_from_the_same_paired_worlds():
+    worlds = deploy_from_seeds(range(50, 54), SMALL)
+    first: dict[float, dict] = {}
+
+    def recorder(a_phi: float):
+        def policy(td):
+            first.setdefault(a_phi, {k: td[k].clone() for k in ("position", "target", "ranges")})
+            td.set("action", torch.tensor([0.3, a_phi]).expand(td.batch_size[0], 2).clone())
+            return td
+        return policy
+
+    fly_policy(recorder(-1.0), SMALL, seed=1, scenarios=worlds)
+    fly_policy(recorder(1.0), SMALL, seed=2, scenarios=worlds)
+    for a_phi in (-1.0, 1.0):
+        assert torch.equal(first[a_phi]["position"], worlds["position"])
+        assert torch.equal(first[a_phi]["target"], worlds["target"])
+    assert torch.equal(first[-1.0]["ranges"], first[1.0]["ranges"])
+
+
+def test_fly_policy_refuses_a_world_count_that_is_not_the_scenarios():
+    worlds = deploy_from_seeds(range(3), SMALL)
+    with pytest.raises(ValueError, match="num_worlds=5"):
+        fly_policy(lambda td: td, SMALL, num_worlds=5, seed=0, scenarios=worlds)
+
+
+def test_controller_on_the_observation_acts_as_the_controller_on_the_raw_state():
+    from uav_torchrl.demo import heuristic_policy
+
+    env = UAVWorldEnv(SMALL, batch_size=16, seed=3)
+    td = env.reset()
+    for _ in range(5):
+        td = env.step(td.set("action", env.action_spec.rand()))["next"]
+    raw = heuristic_policy(env)(td.clone())["action"]
+    obs = observation_heuristic(SMALL)(td.clone())["action"]
+    torch.testing.assert_close(obs, raw, atol=1e-5, rtol=0)
+    # the attack calls the actor on [B, n] candidates
+    stacked = td.select("observation").unsqueeze(1).expand(16, 3).clone()
+    out = observation_heuristic(SMALL)(stacked)["action"]
+    assert out.shape == (16, 3, 2)
+    torch.testing.assert_close(out[:, 2], raw, atol=1e-5, rtol=0)
+
+
+# -- the policy set ----------------------------------------------------------------------------
+def test_discovery_takes_every_seed_and_warns_about_a_missing_experiment(tmp_path, caplog):
+    src = next((Path(__file__).parent.parent / "outputs/reference/learning/policies").glob("*.pt"))
+    for seed in (2, 0):
+        (tmp_path / "policies" / "ddpg").mkdir(parents=True, exist_ok=True)
+        shutil.copy(src, tmp_path / "policies" / "ddpg" / f"seed{seed}.pt")
+    (tmp_path / "runs" / "ddpg" / "seed2").mkdir(parents=True)
+    with caplog.at_level(logging.WARNING):
+        agents = discover_agents({"ddpg": "ddpg", "sac": "sac"},
+                                 f"{tmp_path}/policies/{{experiment}}/seed{{seed}}.pt",
+                                 f"{tmp_path}/runs/{{experiment}}/seed{{seed}}")
+    assert [(a.name, a.seed) for a in agents] == [("ddpg", 0), ("ddpg", 2)]
+    assert agents[0].run_dir is None and agents[1].run_dir == tmp_path / "runs" / "ddpg" / "seed2"
+    assert "experiment sac: no policy file matches" in caplog.text
+
+
+def test_a_policy_pattern_needs_a_seed_placeholder():
+    with pytest.raises(ValueError, match="policies='p/{experiment}.pt'"):
+        pattern_regex("p/{experiment}.pt", "ddpg")
+
+
+# -- statistics --------------------------------------------------------------------------------
+@pytest.mark.parametrize("points, paper_p", [(10, 0.0016), (11, 9.1112e-04), (7, 0.0082)])
+def test_friedman_of_a_pair_ahead_at_every_point_gives_the_papers_table3(points, paper_p):
+    a = [0.9 - 0.05 * i for i in range(points)]
+    rates = {"robust_ddpg": a, "ddpg": [x - 0.1 for x in a], "dqn": [x - 0.2 for x in a]}
+    # the paper prints 0.0016 and 0.0082 to two significant figures
+    assert stats.friedman_p(rates, ("robust_ddpg", "ddpg")) == pytest.approx(paper_p, rel=0.03)
+    three = stats.friedman_p(rates, ("robust_ddpg", "ddpg", "dqn"))
+    assert three == pytest.approx(torch.exp(torch.tensor(-float(points))).item(), rel=1e-6)
+    assert stats.min_friedman_p(points, 2) == pytest.approx(paper_p, rel=0.03)
+
+
+def test_friedman_of_tied_agents_is_undefined_and_a_missing_agent_is_named():
+    assert stats.friedman_p({"a": [0.5, 0.6], "b": [0.5, 0.6]}, ("a", "b")) != \
+        stats.friedman_p({"a": [0.5, 0.6], "b": [0.5, 0.6]}, ("a", "b"))  # nan
+    with pytest.raises(KeyError, match="dqn"):
+        stats.friedman_p({"a": [0.5]}, ("a", "dqn"))
+
+
+def test_nemenyi_is_symmetric_and_separates_a_consistent_order():
+    a = [0.9 - 0.05 * i for i in range(10)]
+    p = stats.nemenyi({"x": a, "y": [v - 0.1 for v in a], "z": [v - 0.2 for v in a]}, ("x", "y", "z"))
+    assert p["x"]["z"] == pytest.approx(p["z"]["x"]) and p["x"]["x"] == pytest.approx(1.0)
+    assert p["x"]["z"] < 0.05 < p["x"]["y"]
+
+
+def test_iqm_interval_over_seeds():
+    iqm, lo, hi = stats.iqm_interval(torch.tensor([[0.1], [0.2], [0.3], [0.4]]).numpy(),
+                                     reps=200, confidence=0.95)
+    assert iqm == pytest.approx(0.25)
+    assert lo <= iqm <= hi and hi - lo > 0
+    assert stats.iqm_interval(torch.tensor([[0.7]]).numpy(), reps=50, confidence=0.95) == \
+        pytest.approx((0.7, 0.7, 0.7))
+
+
+# -- Table 1 from the training runs ------------------------------------------------------------
+def test_table1_reads_the_last_learning_window_and_every_exploiting_episode(tmp_path):
+    rows = ["episode,stage,outcome,ret,length,path_length,flight_time,epsilon,world"]
+    outcomes = ["crash"] * 6 + ["hit"] * 4 + ["lost", "hit", "crash"]
+    for i, o in enumerate(outcomes):
+        rows.append(f"{i + 1},{'learning' if i < 10 else 'exploiting'},{o},0,1,1,0.1,0,0")
+    (tmp_path / "metrics.csv").write_text("\n".join(rows) + "\n")
+    m = app.read_training_metrics(tmp_path, window=5)
+    assert m["learning"] == {"hit": pytest.approx(0.8), "crash": pytest.approx(0.2), "lost": 0.0,
+                             "episodes": 5}
+    assert m["exploiting"]["lost"] == pytest.approx(1 / 3) and m["exploiting"]["episodes"] == 3
+    assert m["learning_episodes"] == 10
+
+
+# -- the cache ---------------------------------------------------------------------------------
+def _unit(**kw) -> units.Unit:
+    fields = {k: list(v) if isinstance(v, tuple) else v
+              for k, v in __import__("dataclasses").asdict(SMALL).items()}
+    return units.Unit("sweep", "x", fields, worlds=2, world_seed=5, noise_seed=1,
+                      disturbance=(0.0, 0.0, 0.0), **kw)
+
+
+def test_a_finished_unit_is_read_back_and_forced_or_changed_ones_fly_again(tmp_path, monkeypatch):
+    agent = heuristic_agent()
+    first = units.run_unit(_unit(), agent, tmp_path)
+    assert len(list(tmp_path.glob("*.json"))) == 1
+
+    def no_flight(*a, **k):
+        raise AssertionError("flew a cached unit")
+
+    monkeypatch.setattr(units, "fly_policy", no_flight)
+    assert units.run_unit(_unit(), agent, tmp_path) == first
+    with pytest.raises(AssertionError, match="flew a cached unit"):
+        units.run_unit(_unit(), agent, tmp_path, force=True)
+    with pytest.raises(AssertionError, match="flew a cached unit"):
+        units.run_unit(dataclasses_replace(_unit(), worlds=3), agent, tmp_path)
+
+
+def dataclasses_replace(obj, **kw):
+    import dataclasses
+
+    return dataclasses.replace(obj, **kw)
+
+
+def test_the_cache_key_follows_the_policy_file(tmp_path):
+    src = next((Path(__file__).parent.parent / "outputs/reference/learning/policies").glob("*.pt"))
+    a, b = tmp_path / "a.pt", tmp_path / "b.pt"
+    shutil.copy(src, a)
+    b.write_bytes(src.read_bytes() + b"\0")
+    u = _unit()
+    assert units.unit_key(u, EvalAgent("x", 0, a), None) != units.unit_key(u, EvalAgent("x", 0, b), None)
+    assert units.unit_key(u, EvalAgent("x", 0, a), None) == units.unit_key(u, EvalAgent("x", 0, a), None)
+
+
+# -- the whole evaluation (tiny worlds; seconds each, marked slow) ----------------------------
+def test_bad_config_values_are_named(tmp_path):
+    with pytest.raises(app.EvalConfigError, match="sweeps.worlds=0"):
+        evaluate(_eval_cfg(tmp_path, "sweeps.worlds=0"))
+    with pytest.raises(app.EvalConfigError, match="'tabel1'"):
+        evaluate(_eval_cfg(tmp_path, "parts=[tabel1]"))
+    with pytest.raises(app.EvalConfigError, match="num_threats"):
+        evaluate(_eval_cfg(tmp_path, "world={num_threats: -1}"))
+
+
+@pytest.mark.slow
+def test_results_have_the_issue_schema_and_a_rerun_is_a_no_op(policy_root, tmp_path, monkeypatch):
+    cfg = _eval_cfg(policy_root, f"out_dir={tmp_path}", "parts=[table1,table2,sweeps]")
+    res = evaluate(cfg)
+    r = json.loads((tmp_path / "results.json").read_text())
+    assert set(r) == {"table1", "table2", "sweeps", "friedman", "attacked", "seeds", "commit"}
+    assert set(r["table1"]) == {"ddpg", "dqn", "heuristic"}
+    for algo in r["table1"].values():
+        assert set(algo) == {"learning", "exploiting"}
+        for stage in algo.values():
+            assert set(stage) == {"hit", "crash", "lost"}
+            assert sum(stage.values()) == pytest.approx(1.0) and all(0 <= v <= 1 for v in stage.values())
+    assert set(r["table2"]["ddpg"]) == {"flight_time_s", "path_length_m", "outcome"}
+    assert set(r["sweeps"]) == {"density", "moving", "noise"}
+    assert r["sweeps"]["density"]["values"] == [0.1, 0.2]
+    assert set(r["sweeps"]["density"]["hit"]) == {"ddpg", "dqn", "heuristic"}
+    assert len(r["sweeps"]["density"]["hit"]["dqn"]) == 2
+    assert r["seeds"] == {"ddpg": [0], "dqn": [0], "heuristic": [0]}
+    assert r["commit"]
+    report = (tmp_path / "REPORT.md").read_text()
+    assert "## Table 1" in report and "## Table 2" in report and "Figure 10" in report
+    assert "python -m uav_torchrl.evaluate" in report and r["commit"] in report
+    for png in ("fig7_learning_curves.png", "fig8_trajectories.png", "fig10_density.png",
+                "fig11_moving.png", "fig12_noise.png", "table1_rates.png"):
+        assert (tmp_path / png).stat().st_size > 1000, png
+    assert not res.skipped
+
+    monkeypatch.setattr(units, "fly_policy", lambda *a, **k: (_ for _ in ()).throw(
+        AssertionError("flew again")))
+    assert evaluate(cfg).skipped
+    with pytest.raises(AssertionError, match="flew again"):
+        evaluate(_eval_cfg(policy_root, f"out_dir={tmp_path}", "parts=[table1,table2,sweeps]",
+                           "force=true"))
+
+
+@pytest.mark.slow
+def test_a_missing_experiment_leaves_its_rows_out(policy_root, tmp_path):
+    cfg = _eval_cfg(policy_root, f"out_dir={tmp_path}", "parts=[sweeps]", "~experiments.dqn")
+    r = evaluate(cfg).results
+    assert set(r["sweeps"]["density"]["hit"]) == {"ddpg", "heuristic"}
+    assert r["friedman"]["density"] == {}
+
+
+@pytest.mark.slow
+def test_the_attack_uses_the_agents_own_critic_from_its_checkpoint(policy_root, tmp_path, monkeypatch):
+    from uav_torchrl.transforms import AdversarialObservation
+
+    seen = {}
+    real = units.fly_policy
+
+    def spy(policy, world, **kw):
+        env = UAVWorldEnv(world, batch_size=1, seed=0)
+        t = kw["transform"](env)
+        seen.setdefault(world.discrete_actions, []).append(t)
+        return real(policy, world, **kw)
+
+    monkeypatch.setattr(units, "fly_policy", spy)
+    cfg = _eval_cfg(policy_root, f"out_dir={tmp_path}", "parts=[attacked]",
+                    "attacked.heuristic_critic=ddpg")
+    r = evaluate(cfg).results
+    assert set(r["attacked"]) == {"ddpg", "dqn", "heuristic"}
+    assert all(0 <= v["0.5"] <= 1 for v in r["attacked"].values())
+    for t in seen[False] + seen[True]:
+        assert isinstance(t, AdversarialObservation)
+        assert t.sigma == 0.5 and t.attack_from == 0 and t.num_candidates == 5
+    # the ddpg agent's critic reads a continuous action, the dqn agent's its discrete one
+    assert len(seen[True]) == 1 and len(seen[False]) == 2
+
+
+@pytest.mark.slow
+def test_no_checkpoint_means_no_attacked_row(policy_root, tmp_path, caplog):
+    cfg = _eval_cfg(policy_root, f"out_dir={tmp_path}", "parts=[attacked]",
+                    f'runs="{tmp_path}/nowhere/{{experiment}}/seed{{seed}}"')
+    with caplog.at_level(logging.WARNING):
+        r = evaluate(cfg).results
+    assert r["attacked"] == {}
+    assert "no critic checkpoint" in caplog.text
+    assert "No agent could be attacked" in (tmp_path / "REPORT.md").read_text()
+
+
+@pytest.mark.slow
+def test_the_command_line_app_writes_the_report(policy_root, tmp_path):
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-m", "uav_torchrl.evaluate", f"root={policy_root}",
+           f"out_dir={tmp_path}", *TINY, "parts=[sweeps]", "sweeps.points=[noise]", "heuristic=false"]
+    out = subprocess.run(cmd, capture_output=True, text=True, cwd=Path(__file__).parent.parent,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert (tmp_path / "REPORT.md").is_file()
+    assert "sweeps.points=[noise]" in (tmp_path / "REPORT.md").read_text()
+    bad = subprocess.run([*cmd, "sweeps.worlds=0"], capture_output=True, text=True,
+                         cwd=Path(__file__).parent.parent, timeout=300)
+    assert bad.returncode == 2 and "sweeps.worlds=0" in bad.stderr
