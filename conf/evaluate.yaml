@@ -22,7 +22,7 @@ heuristic: true        # the hand-written controller (uav_torchrl.demo) as the r
 only: null             # a name or a list: evaluate these agents only (grid jobs)
 
 out_dir: ${root}
-cache_dir: ${out_dir}/eval_cache   # one JSON per (unit, agent); shared by grid jobs
+cache_dir: ${root}/eval_cache      # one JSON per (unit, agent); shared by grid jobs (git-ignored)
 report: true           # false: fly and cache only (a grid job); a later run gathers
 force: false           # true: fly every unit again, even a cached one
 parts: [table1, table2, sweeps, attacked]
@@ -72,11 +72,12 @@ stats:
   confidence: 0.95
   bootstrap_reps: 2000
 
+# Hydra's own logs (and submitit's job logs) stay out of out_dir.
 hydra:
   run:
-    dir: ${out_dir}/.hydra_runs/${now:%Y-%m-%d_%H-%M-%S}
+    dir: outputs/evaluate/${now:%Y-%m-%d_%H-%M-%S}
   sweep:
-    dir: ${out_dir}/.hydra_multirun/${now:%Y-%m-%d_%H-%M-%S}
+    dir: outputs/evaluate_multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}_${hydra.job.override_dirname}
   job:
     chdir: false

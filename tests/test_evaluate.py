@@ -150,7 +150,8 @@ def test_nemenyi_is_symmetric_and_separates_a_consistent_order():
 
 
 def test_iqm_interval_over_seeds():
-    iqm, lo, hi = stats.iqm_interval(torch.tensor([[0.1], [0.2], [0.3], [0.4]]).numpy(),
+    # the interquartile mean of 4 seeds is the mean of the middle two (the mean would be 0.375)
+    iqm, lo, hi = stats.iqm_interval(torch.tensor([[0.0], [0.2], [0.3], [1.0]]).numpy(),
                                      reps=200, confidence=0.95)
     assert iqm == pytest.approx(0.25)
     assert lo <= iqm <= hi and hi - lo > 0

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -32,7 +34,16 @@ JOB = ["heuristic=true", "report=false", "parts=[sweeps]",
 def _multirun(tmp_path: Path, launcher: list[str]) -> subprocess.CompletedProcess:
     cmd = [sys.executable, "-m", "uav_torchrl.evaluate", "-m", *launcher, *JOB,
            f"root={tmp_path}", "sweeps.noise.values=[0.0],[30.0]"]
-    return subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=600)
+    # its own process group: a timeout ends the launcher's workers too, not only the app
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            cwd=ROOT, start_new_session=True)
+    try:
+        out, err = proc.communicate(timeout=600)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
+        raise
+    return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
 
 
 def _cached_points(tmp_path: Path) -> set[str]:

@@ -11,7 +11,7 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from uav_torchrl.evaluate.app import EvalConfigError, evaluate
+from uav_torchrl.evaluate.app import EvalConfigError, MissingExtraError, evaluate
 from uav_torchrl.pipeline.checkpoint import FileError
 
 CONFIG_DIR = str(Path(__file__).resolve().parent.parent.parent / "conf")
@@ -24,7 +24,7 @@ def main(cfg: DictConfig) -> dict | None:
     overrides = [o for o in HydraConfig.get().overrides.task if not o.startswith("hydra")]
     try:
         result = evaluate(cfg, overrides)
-    except (EvalConfigError, FileError, FileNotFoundError) as err:
+    except (EvalConfigError, MissingExtraError, FileError, FileNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2 if isinstance(err, EvalConfigError) else 1)
     if result.results is not None and not result.skipped:

@@ -52,6 +52,20 @@ class EvalConfigError(ValueError):
     """A bad evaluation config value (the message names the key and the value)."""
 
 
+class MissingExtraError(ImportError):
+    """The statistics libraries of the ``eval`` extra are not installed."""
+
+
+def _check_extra() -> None:
+    import importlib.util
+
+    missing = [m for m in ("rliable", "scikit_posthocs", "pingouin", "pandas")
+               if importlib.util.find_spec(m) is None]
+    if missing:
+        raise MissingExtraError(f"the evaluation's statistics need {missing}: "
+                                "pip install -e '.[eval]'")
+
+
 def _check(cfg: DictConfig) -> None:
     eval_world(cfg)
     for part in cfg.parts:
@@ -191,6 +205,8 @@ def evaluate(cfg: DictConfig, overrides: list[str] = ()) -> EvaluationResult:
     regenerates it.
     """
     _check(cfg)
+    if cfg.report:
+        _check_extra()
     torch.set_num_threads(int(cfg.threads))
     out_dir = Path(cfg.out_dir)
     experiments = {str(k): str(v) for k, v in cfg.experiments.items()}
