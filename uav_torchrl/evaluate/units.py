@@ -101,6 +101,11 @@ def run_unit(unit: Unit, agent: EvalAgent, cache_dir: Path, *, force: bool = Fal
     if path.is_file() and not force:
         return json.loads(path.read_text())["result"]
     world = agent.world(_world(unit.world))
+    if unit.attack is not None and critic_agent is not None and agent.policy_path is None:
+        # The controller attacked through a learner's critic observes what that learner does
+        # (it decodes only eq. (3)'s part, so any encoding serves it).
+        world = dataclasses.replace(world, observation_encoding=critic_agent.world(
+            _world(unit.world)).observation_encoding)
     policy = agent.policy(world)
     if unit.kind == "scenario":
         result = _fly_scenario(unit, world, policy)
