@@ -128,6 +128,8 @@ def train_sb3_sac(out: Path, *, steps: int, seed: int, world: dict[str, Any],
         "reflight": _reflight(SB3Policy(model), config, reflight_worlds, reflight_seed),
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    # beside it, as our runs have it, so the ablation tables read both alike
+    (out / "reflight.json").write_text(json.dumps(summary["reflight"], indent=2))
     return summary
 
 
