@@ -31,6 +31,9 @@ threads: 1
 world_seed: 100000     # world i of every evaluation is deployed from seed world_seed + i
 noise_seed: 7          # seeds the motion disturbances (and the attack's perturbations)
 world: null            # UAVWorldConfig overrides for every evaluation, e.g. world={num_threats: 30} (null: the paper world)
+# The step runs eager: every unit is a new world config, and the compiled step would recompile
+# for each (about 6 s a flight against well under 1 s eager). true: compile anyway.
+compile_step: false
 
 table1:
   worlds: 1000                      # the fresh exploiting evaluation

@@ -318,3 +318,12 @@ def test_the_command_line_app_writes_the_report(policy_root, tmp_path):
     bad = subprocess.run([*cmd, "sweeps.worlds=0"], capture_output=True, text=True,
                          cwd=Path(__file__).parent.parent, timeout=300)
     assert bad.returncode == 2 and "sweeps.worlds=0" in bad.stderr
+
+
+def test_evaluation_worlds_step_eagerly_unless_asked(tmp_path):
+    """Every unit is a new world config, which the compiled step would recompile for."""
+    eager = app._units(_eval_cfg(tmp_path))
+    assert eager and all(u.world["compile_step"] is False for u in eager)
+    assert all(u.world["num_threats"] == 4 for u in eager if u.kind == "fresh")  # merged
+    compiled = app._units(_eval_cfg(tmp_path, "compile_step=true"))
+    assert all(u.world["compile_step"] is True for u in compiled)

@@ -104,6 +104,7 @@ def _world_fields(cfg: DictConfig, extra: dict | None = None) -> dict:
     base = dataclasses.asdict(eval_world(cfg))
     base.update(extra or {})
     base["check_actions"] = False
+    base["compile_step"] = bool(cfg.compile_step)
     return {k: list(v) if isinstance(v, tuple) else v for k, v in base.items()}
 
 
