@@ -45,7 +45,8 @@ class RowResult:
     reflight: dict[int, dict] = field(default_factory=dict)
 
 
-def _read_outcomes(metrics: Path) -> list[str]:
+def read_outcomes(metrics: Path) -> list[str]:
+    """Outcomes of the learning episodes of a ``metrics.csv``, in order."""
     with metrics.open() as fh:
         return [r["outcome"] for r in csv.DictReader(fh) if r["stage"] == "learning"]
 
@@ -56,7 +57,7 @@ def load_row(row: dict, runs_root: Path) -> RowResult:
     for seed in res.seeds:
         run = runs_root / f"{res.name}_s{seed}"
         if (run / "metrics.csv").exists():
-            res.outcomes[seed] = _read_outcomes(run / "metrics.csv")
+            res.outcomes[seed] = read_outcomes(run / "metrics.csv")
         if (run / "reflight.json").exists():
             res.reflight[seed] = json.loads((run / "reflight.json").read_text())
     return res

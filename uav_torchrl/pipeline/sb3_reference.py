@@ -32,7 +32,7 @@ import torch
 from tensordict import TensorDictBase
 
 from uav_torchrl.envs import UAVWorldConfig
-from uav_torchrl.pipeline.ablation import episodes_to_reach
+from uav_torchrl.pipeline.ablation import episodes_to_reach, read_outcomes
 from uav_torchrl.pipeline.evaluation import EXPLOITING_DISTURBANCE, fly_policy
 
 COLUMNS = ("episode", "stage", "outcome", "ret", "length", "path_length", "flight_time",
@@ -115,7 +115,7 @@ def train_sb3_sac(out: Path, *, steps: int, seed: int, world: dict[str, Any],
     model = sb3.SAC("MlpPolicy", env, seed=seed, verbose=0)
     model.learn(total_timesteps=steps, callback=_episode_logger(out / "metrics.csv", steps, progress))
     config = env.unwrapped.config
-    outcomes = _outcomes(out / "metrics.csv")
+    outcomes = read_outcomes(out / "metrics.csv")
     summary = {
         "library": f"stable-baselines3 {sb3.__version__}", "algorithm": "SAC", "seed": seed,
         "steps": steps, "episodes": len(outcomes), "world": world,
@@ -139,11 +139,6 @@ def _plain(v):
     return repr(v)
 
 
-def _outcomes(metrics: Path) -> list[str]:
-    with metrics.open() as fh:
-        return [r["outcome"] for r in csv.DictReader(fh) if r["stage"] == "learning"]
-
-
 def _reflight(policy, world: UAVWorldConfig, worlds: int, seed: int) -> dict:
     res = {"worlds": worlds, "seed": seed}
     for name, dist in (("clean", None), ("disturbed", EXPLOITING_DISTURBANCE)):
@@ -156,13 +151,9 @@ def compare(sb3_dir: Path, ours_dir: Path) -> str:
     """Markdown table: episodes to each rolling hit rate, and re-flown rates, side by side."""
     rows = []
     for label, d in (("stable-baselines3 SAC (its defaults)", sb3_dir), ("ours: sac", ours_dir)):
-        outcomes = _outcomes(d / "metrics.csv")
+        outcomes = read_outcomes(d / "metrics.csv")
         reach = [episodes_to_reach(outcomes, t, WINDOW) for t in THRESHOLDS]
-        fl = {}
-        for f in ("summary.json", "reflight.json"):
-            if (d / f).exists():
-                fl = json.loads((d / f).read_text()).get("reflight", fl) if f == "summary.json" \
-                    else json.loads((d / f).read_text())
+        fl = json.loads((d / "reflight.json").read_text()) if (d / "reflight.json").exists() else {}
         clean, dist = (fl.get(k, {}).get("hit", math.nan) for k in ("clean", "disturbed"))
         rows.append(f"| {label} | {len(outcomes)} | " + " | ".join(
             "never" if r is None else str(r) for r in reach)
