@@ -43,6 +43,21 @@ def test_table_reports_final_rates_per_seed_and_reflight(tmp_path):
     line_a, line_b = md.splitlines()[2:4]
     # a: last 4 learning episodes: seed 0 all hits, seed 1 all crashes -> mean 50
     assert "| 50.0 (100, 0) |" in line_a
-    assert "| 70.0 (90, 50) | 60.0 (80, 40) |" in line_a
+    # exploiting stage: one crash per run; then the re-flown rates
+    assert "| 0.0 (0, 0) | 70.0 (90, 50) | 60.0 (80, 40) |" in line_a
     assert "| 0.0 (0) | 10 | 1 |" in line_b  # only seed 0 exists
     assert (tmp_path / "out" / "curves_gamma.png").stat().st_size > 0
+
+
+def test_row_dir_pattern_reads_runs_kept_elsewhere(tmp_path):
+    """A row's ``dir`` (with ``{name}`` and ``{seed}``) replaces ``<runs_root>/<name>_s<seed>``;
+    the exploiting column is the hit rate over the runs' exploiting episodes."""
+    _write_run(tmp_path / "elsewhere" / "seed3", ["hit"] * 4)
+    with (tmp_path / "elsewhere" / "seed3" / "metrics.csv").open("a") as fh:
+        fh.write("1000,exploiting,hit,0,1,0,0.1,0,0\n" * 3)  # 3 hits of 4 exploiting episodes
+    study = tmp_path / "study.yaml"
+    study.write_text(yaml.safe_dump({"runs_root": str(tmp_path / "runs"), "rows": [
+        {"name": "p", "factor": "baseline", "setting": "P", "seeds": [3],
+         "dir": str(tmp_path / "elsewhere" / "seed{seed}")}]}))
+    line = main([str(study), "--out", str(tmp_path / "out"), "--window", "4"]).splitlines()[2]
+    assert "| 100.0 (100) | 4 | 1 | 75.0 (75) |" in line

@@ -10,11 +10,15 @@ seeds::
         setting: paper values
         command: python -m uav_torchrl.train +experiment=ddpg ...
         seeds: [0, 1]
+      - name: robust_ddpg_protocol
+        dir: outputs/reference/runs/robust_ddpg/seed{seed}   # another layout ({name}, {seed})
+        seeds: [0, 1, 2]
 
 ``python -m uav_torchrl.pipeline.ablation STUDY.yaml --out DIR`` reads each run's
 ``metrics.csv`` (and ``reflight.json`` when :mod:`uav_torchrl.pipeline.evaluation` has
 re-flown the policy), writes ``DIR/ablation.md`` (one line per row: hit rate over the last
-``--window`` learning episodes as mean and per-seed values, episodes, seeds, re-flown rates)
+``--window`` learning episodes as mean and per-seed values, episodes, seeds, the exploiting
+stage's hit rate where the runs have one, re-flown rates)
 and ``DIR/curves_<factor>.png`` (rolling hit rate per seed, one panel per factor).
 """
 
@@ -42,22 +46,28 @@ class RowResult:
     command: str
     seeds: list[int]
     outcomes: dict[int, list[str]] = field(default_factory=dict)  #: per seed, learning stage
+    exploiting: dict[int, list[str]] = field(default_factory=dict)  #: per seed, if any
     reflight: dict[int, dict] = field(default_factory=dict)
 
 
-def read_outcomes(metrics: Path) -> list[str]:
-    """Outcomes of the learning episodes of a ``metrics.csv``, in order."""
+def read_outcomes(metrics: Path, stage: str = "learning") -> list[str]:
+    """Outcomes of the ``stage`` episodes (``learning`` / ``exploiting``) of a
+    ``metrics.csv``, in order."""
     with metrics.open() as fh:
-        return [r["outcome"] for r in csv.DictReader(fh) if r["stage"] == "learning"]
+        return [r["outcome"] for r in csv.DictReader(fh) if r["stage"] == stage]
 
 
 def load_row(row: dict, runs_root: Path) -> RowResult:
     res = RowResult(row["name"], str(row.get("factor", "")), str(row.get("setting", "")),
                     str(row.get("command", "")), [int(s) for s in row.get("seeds", [0])])
+    pattern = str(row.get("dir", str(runs_root / "{name}_s{seed}")))
     for seed in res.seeds:
-        run = runs_root / f"{res.name}_s{seed}"
+        run = Path(pattern.format(name=res.name, seed=seed))
         if (run / "metrics.csv").exists():
             res.outcomes[seed] = read_outcomes(run / "metrics.csv")
+            exploiting = read_outcomes(run / "metrics.csv", "exploiting")
+            if exploiting:
+                res.exploiting[seed] = exploiting
         if (run / "reflight.json").exists():
             res.reflight[seed] = json.loads((run / "reflight.json").read_text())
     return res
@@ -80,18 +90,20 @@ def _fmt(values: list[float]) -> str:
 
 def table(rows: list[RowResult], window: int) -> str:
     lines = ["| factor | setting | hit, last %d learning ep. (%%) mean (per seed) | episodes | seeds "
-             "| re-flown clean hit (%%) | re-flown disturbed hit (%%) | first ep. at 70 %% rolling hit |"
-             % window,
-             "|---|---|---|---:|---:|---|---|---|"]
+             "| exploiting stage, disturbed hit (%%) | re-flown clean hit (%%) "
+             "| re-flown disturbed hit (%%) | first ep. at 70 %% rolling hit |" % window,
+             "|---|---|---|---:|---:|---|---|---|---|"]
     for r in rows:
         last = [float(np.mean([o == "hit" for o in out[-window:]])) for out in r.outcomes.values() if out]
         eps = sorted({len(out) for out in r.outcomes.values()})
+        exploit = [float(np.mean([o == "hit" for o in out])) for out in r.exploiting.values()]
         clean = [r.reflight[s]["clean"]["hit"] for s in r.seeds if s in r.reflight]
         dist = [r.reflight[s]["disturbed"]["hit"] for s in r.seeds if s in r.reflight]
         reach = [episodes_to_reach(out, 0.7, min(window, 100)) for out in r.outcomes.values()]
         reach_txt = ", ".join("never" if e is None else str(e) for e in reach) or "–"
         lines.append(f"| {r.factor} | {r.setting} | {_fmt(last)} | {'/'.join(map(str, eps)) or '–'} "
-                     f"| {len(r.outcomes)} | {_fmt(clean)} | {_fmt(dist)} | {reach_txt} |")
+                     f"| {len(r.outcomes)} | {_fmt(exploit)} | {_fmt(clean)} | {_fmt(dist)} "
+                     f"| {reach_txt} |")
     return "\n".join(lines) + "\n"
 
 
