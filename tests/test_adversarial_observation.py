@@ -453,3 +453,24 @@ def test_repr_names_the_attack_settings():
     assert repr(make_attack(sigma=0.3, num_candidates=4, attack_from=2, attack_until=9)) == (
         "AdversarialObservation(in_keys=['observation'], clean_keys=['observation_clean'], "
         "sigma=0.3, num_candidates=4, attack_from=2, attack_until=9, enabled=True)")
+
+
+@pytest.mark.parametrize("algo", ["ddpg", "td3"])
+def test_tensor_path_equals_tensordict_path_bit_for_bit(algo, monkeypatch):
+    """The pipeline's networks: candidates evaluated on plain tensors (DDPG's single target
+    critic) give the TensorDict path's attacked states and values exactly; twin critics
+    (TD3) keep the TensorDict path."""
+    from tests.test_update import agent_for
+
+    agent, _ = agent_for(algo)
+    attack = AdversarialObservation(agent.actor, agent.target_critic, sigma=0.5, num_candidates=5)
+    g = torch.Generator().manual_seed(3)
+    td = TensorDict({"observation": torch.randn(7, 38, generator=g)}, [7])
+    noise = torch.randn(5, 7, 38, generator=g)
+    assert (attack._tensor_nets() is not None) is (algo == "ddpg")
+    fast = attack.attack(td, noise)
+    monkeypatch.setattr(attack, "_tensor_nets", lambda: None)
+    slow = attack.attack(td, noise)
+    assert torch.equal(fast[0]["observation"], slow[0]["observation"])
+    assert torch.equal(fast[1], slow[1]) and torch.equal(fast[2], slow[2])
+    assert (fast[2] < fast[1]).any()  # some world was attacked

@@ -78,15 +78,17 @@ class _Variant:
         self.name, self._step_n, self.loss = name, step_n, loss
         self.rng = torch.random.get_rng_state()
         self.times: list[float] = []
+        self.cpu_times: list[float] = []
 
     def round(self, n: int, timed: bool = True) -> float:
         torch.random.set_rng_state(self.rng)  # TD3's smoothing noise: same draws in every variant
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         self._step_n(n)
-        elapsed = time.perf_counter() - start
+        elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu
         self.rng = torch.random.get_rng_state()
         if timed:
             self.times.append(1e3 * elapsed / n)
+            self.cpu_times.append(1e3 * cpu / n)
         return elapsed
 
 
@@ -160,7 +162,9 @@ def _ours(algo: str, data: TensorDict, args, device, compile: bool, fused: bool 
                              target_update_interval=args.target_update_interval,
                              policy_delay=cfg.algo.policy_delay if algo == "td3" else 1,
                              compile=compile)
-    return _Variant("ours_compiled" if compile else "ours", update.run, agent.loss)
+    variant = _Variant("ours_compiled" if compile else "ours", update.run, agent.loss)
+    variant.compiled = update.compiled
+    return variant
 
 
 def _stacked(data: TensorDict, args, device) -> _Variant:
@@ -193,7 +197,9 @@ def run(args: argparse.Namespace) -> tuple[str, dict]:
     variants = [_stock(args.algo, data, args, device), _ours(args.algo, data, args, device, False)]
     compile_s = None
     if not args.no_compile:
-        variants.append(_ours(args.algo, data, args, device, True))
+        compiled = _ours(args.algo, data, args, device, True)
+        if compiled.compiled:  # no compiler (or UAV_TORCHRL_COMPILE=0): no compiled variant
+            variants.append(compiled)
     core = _stock_core(args.algo, data, args, device)
     extra = [core]
     if args.seeds and args.algo == "ddpg":
@@ -208,6 +214,7 @@ def run(args: argparse.Namespace) -> tuple[str, dict]:
         for v in [*variants, *extra]:
             v.round(args.updates)
     ms = {v.name: statistics.median(v.times) for v in [*variants, *extra]}
+    cpu_ms = {v.name: statistics.median(v.cpu_times) for v in [*variants, *extra]}
     diff = max(_max_diff(v.loss, variants[0].loss) for v in variants[1:])
     same_adam = _ours(args.algo, data, args, device, False, fused=False)  # untimed check
     same_adam.round(20 + args.rounds * args.updates, timed=False)
@@ -219,6 +226,8 @@ def run(args: argparse.Namespace) -> tuple[str, dict]:
         "ours_compiled_ms": ms.get("ours_compiled"),
         "speedup_compiled": ms["stock"] / ms["ours_compiled"] if "ours_compiled" in ms else None,
         "compile_s": compile_s,
+        # this process's CPU time per update (less disturbed by other load than wall-clock)
+        "cpu_ms": cpu_ms,
         "stock_core_ms": ms["stock_core"],
         "max_abs_param_diff": diff,
         "max_abs_param_diff_same_adam": diff_same_adam,
@@ -232,10 +241,11 @@ def run(args: argparse.Namespace) -> tuple[str, dict]:
                             "cost_ratio": ms[stacked] / ms["ours"]}
     lines = [f"learner update, {args.algo}, batch {args.batch_size}, paper networks, "
              f"{args.threads} thread(s), K={args.target_update_interval}, device {device}",
-             f"{'variant':<16}{'ms/update':>10}{'stock/x':>9}"]
+             f"{'variant':<16}{'ms/update':>10}{'stock/x':>9}{'cpu ms':>9}{'stock/x':>9}"]
     for name in ("stock", "stock_core", "ours", "ours_compiled"):
         if name in ms:
-            lines.append(f"{name:<16}{ms[name]:>10.3f}{ms['stock'] / ms[name]:>9.2f}")
+            lines.append(f"{name:<16}{ms[name]:>10.3f}{ms['stock'] / ms[name]:>9.2f}"
+                         f"{cpu_ms[name]:>9.3f}{cpu_ms['stock'] / cpu_ms[name]:>9.2f}")
     if stacked in ms:
         lines.append(f"{stacked:<16}{ms[stacked]:>10.3f}   ({ms[stacked] / ms['ours']:.2f}x the cost "
                      f"of one seed, for {args.seeds} seeds)")

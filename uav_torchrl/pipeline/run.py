@@ -40,7 +40,7 @@ from uav_torchrl.pipeline.guard import describe as describe_nonfinite
 from uav_torchrl.pipeline.schema import LoggerBackend, TrainConfig
 from uav_torchrl.pipeline.validation import ConfigError, validate
 from uav_torchrl.trainers import DelayedLearning, TransitionReplay, Update
-from uav_torchrl.transforms import AdversarialObservation
+from uav_torchrl.transforms import AdversarialObservation, NextInput
 
 __all__ = ["train", "RunResult", "resolve_config", "RUN_FORMAT"]
 
@@ -116,6 +116,7 @@ class _Pipeline:
     buffer_rng: torch.Generator
     learner: DelayedLearning
     collector: Collector
+    carry: NextInput
 
 
 def _build(cfg: DictConfig) -> _Pipeline:
@@ -134,6 +135,8 @@ def _build(cfg: DictConfig) -> _Pipeline:
                                         attack_until=cfg.trainer.learning_episodes, seed=cfg.seed + 2,
                                         device=device)
         env.append_transform(attack)
+    carry = NextInput()  # last: sees every key (checkpoints)
+    env.append_transform(carry)
     buffer_rng = torch.Generator(device=device).manual_seed(cfg.seed + 3)
     buffer = TransitionReplay(cfg.algo.buffer_size, keys=BUFFER_KEYS, device=device,
                               generator=buffer_rng, batch_size=cfg.algo.batch_size)
@@ -141,7 +144,7 @@ def _build(cfg: DictConfig) -> _Pipeline:
         agent.loss, agent.optimizers, source=buffer, batch_size=cfg.algo.batch_size,
         tau=cfg.algo.tau, target_update_interval=cfg.algo.target_update_interval,
         policy_delay=cfg.algo.policy_delay if cfg.algo.name.value == "td3" else 1,
-        actor_logit_penalty=cfg.algo.actor_logit_penalty,
+        actor_logit_penalty=cfg.algo.actor_logit_penalty, compile=cfg.algo.compile_update,
     )
     learner = DelayedLearning(
         update, mode="episode" if cfg.tricks.delayed_learning else "step",
@@ -159,7 +162,7 @@ def _build(cfg: DictConfig) -> _Pipeline:
         postproc=None if attack is None else attack.restore_clean,
         post_collect_hook=None if explore is None else (lambda batch: explore.step(batch.numel())),
     )
-    return _Pipeline(env, base, agent, attack, buffer, buffer_rng, learner, collector)
+    return _Pipeline(env, base, agent, attack, buffer, buffer_rng, learner, collector, carry)
 
 
 # -- checkpoints -------------------------------------------------------------------------------
@@ -176,9 +179,9 @@ def _checkpoint_state(p: _Pipeline, episodes: EpisodeLog, stage: str, extra: dic
         "buffer": p.buffer.state_dict(),
         "buffer_rng": p.buffer_rng.get_state(),
         "env": p.base.state_dict(),  # generators, deployment pool, disturbances
-        # The collector's carrier holds the observation the policy acts on next, the worlds
-        # ("state") and the OU noise: the only way to continue mid-stream exactly.
-        "carrier": p.collector._carrier.clone(),
+        # What the collector steps next: the observation the policy acts on, the worlds
+        # ("state"), step counts, returns, the attack's episode numbers and the OU noise.
+        "next_input": p.carry.next_input(),
         "collector": p.collector.state_dict(),
         "torch_rng": torch.get_rng_state(),
         **extra,
@@ -189,6 +192,10 @@ def _restore(p: _Pipeline, state: dict, episodes: EpisodeLog) -> str:
     p.agent.loss.load_state_dict(state["loss"])
     for k, o in p.agent.optimizers.items():
         o.load_state_dict(state["optimizers"][k])
+    p.collector.load_state_dict(state["collector"], strict=False)
+    # the collector's public reset puts the saved next input in place (an all-false "_reset"
+    # keeps every entry); the transforms' and the env's own state are restored after it
+    p.collector.reset(tensordict=NextInput.as_reset_input(state["next_input"]))
     if p.agent.exploration is not None:
         p.agent.exploration.load_state_dict(state["exploration"])
     if p.attack is not None:
@@ -197,8 +204,6 @@ def _restore(p: _Pipeline, state: dict, episodes: EpisodeLog) -> str:
     p.buffer.load_state_dict(state["buffer"])
     p.buffer_rng.set_state(state["buffer_rng"])
     p.base.load_state_dict(state["env"])
-    p.collector.load_state_dict(state["collector"], strict=False)
-    p.collector._carrier = state["carrier"].clone()
     torch.set_rng_state(state["torch_rng"])
     episodes.load_state_dict(state["episodes"])
     return state["stage"]

@@ -31,7 +31,7 @@ that reads the loss keep working. :func:`make_objective` picks:
 """
 from __future__ import annotations
 
-import copy
+import logging
 import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
@@ -39,12 +39,12 @@ from typing import Any
 import torch
 import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule, TensorDictSequential
 from tensordict.utils import NestedKey
 from torchrl.modules import TanhModule
 from torchrl.objectives import DDPGLoss, TD3Loss
 from torchrl.objectives.utils import TargetNetUpdater
 
+from uav_torchrl.modules.tensor_net import _TensorNet, _tensor_steps, _Unsupported  # noqa: F401
 from uav_torchrl.trainers.replay import TransitionReplay
 
 __all__ = [
@@ -57,75 +57,11 @@ __all__ = [
 ]
 
 Batch = Mapping[NestedKey, torch.Tensor]
+log = logging.getLogger(__name__)
 
 
 # --------------------------------------------------------------- networks on tensors
-class _Unsupported(TypeError):
-    """The fast objective cannot evaluate this network on plain tensors."""
-
-
-def _tensor_steps(module: torch.nn.Module) -> list[tuple[Callable, list, list]]:
-    """``(fn, in_keys, out_keys)`` steps that evaluate ``module`` on a ``{key: tensor}`` dict."""
-    if type(module) is TensorDictSequential:
-        steps = []
-        for child in module.module:
-            steps.extend(_tensor_steps(child))
-        return steps
-    if isinstance(module, TanhModule):
-        def squash(x, low, high, clamp=module.clamp, affine=bool(module.non_trivial)):
-            x = x.tanh()
-            if clamp:
-                eps = torch.finfo(x.dtype).resolution
-                x = x.clamp(-1 + eps, 1 - eps)
-            return low + (high - low) * (x + 1) / 2 if affine else x
-
-        steps = []
-        for in_key, out_key in zip(module.in_keys, module.out_keys):
-            name = out_key if isinstance(out_key, str) else "_".join(out_key)
-            low, high = getattr(module, f"{name}_low"), getattr(module, f"{name}_high")
-            steps.append((lambda x, lo=low, hi=high, f=squash: f(x, lo, hi), [in_key], [out_key]))
-        return steps
-    # TensorDictModule and its plain subclasses (Actor, ValueOperator, SafeModule without
-    # projection) only route keys to an nn.Module; anything with its own forward is refused.
-    plain = type(module).forward is TensorDictModule.forward and not getattr(module, "safe", False)
-    if isinstance(module, TensorDictModule) and plain and not isinstance(module.module, TensorDictModule):
-        return [(module.module, list(module.in_keys), list(module.out_keys))]
-    raise _Unsupported(f"cannot evaluate {type(module).__name__} on plain tensors")
-
-
-class _TensorNet:
-    """A TorchRL module evaluated on tensors, with its parameters aliased to ``params``.
-
-    The module is deep-copied once and ``params`` (a TensorDict of the loss: online,
-    ``.detach()``-ed or target parameters, or one slice of stacked twin critics) are put in
-    the copy. They share storage with the loss's tensors, so in-place optimiser steps, soft
-    updates and ``load_state_dict`` are seen at once. (Moving or re-creating the loss's
-    parameters, e.g. ``loss.to(device)`` after building the update, breaks that link.)
-    """
-
-    def __init__(self, module: torch.nn.Module, params: TensorDictBase | None,
-                 out_key: NestedKey) -> None:
-        self.steps = _tensor_steps(module)  # refuses unsupported modules before any copy
-        if params is not None:
-            module = copy.deepcopy(module)
-            params.to_module(module)
-            self.steps = _tensor_steps(module)
-        self.module = module
-        self.out_key = out_key
-
-    def all_outputs(self, **inputs: torch.Tensor) -> dict[NestedKey, torch.Tensor]:
-        """Every entry the module writes (e.g. the actor's pre-tanh ``action_logits``)."""
-        env: dict[NestedKey, torch.Tensor] = dict(inputs)
-        for fn, in_keys, out_keys in self.steps:
-            out = fn(*(env[k] for k in in_keys))
-            if len(out_keys) == 1:
-                env[out_keys[0]] = out
-            else:
-                env.update(zip(out_keys, out))
-        return env
-
-    def __call__(self, **inputs: torch.Tensor) -> torch.Tensor:
-        return self.all_outputs(**inputs)[self.out_key]
+# (uav_torchrl.modules.tensor_net: shared with the adversarial attack)
 
 
 def _arg(key: NestedKey) -> str:
@@ -160,6 +96,35 @@ class _FastObjective:
     wants_tensordict = False
     #: ``lambda`` of the actor's pre-activation penalty (see :func:`make_objective`).
     logit_penalty = 0.0
+    #: whether :meth:`compile` put the loss under ``torch.compile``
+    compiled = False
+
+    @property
+    def _core(self) -> Callable:
+        return self.__dict__.get("_compiled_loss") or self._loss
+
+    def compile(self) -> None:
+        """Evaluate the loss (forward and backward graphs) through ``torch.compile``.
+
+        Inductor reorders float32 arithmetic, so losses and gradients agree with the eager
+        ones to rounding, not bit for bit (``tests/test_update_compile.py`` holds the
+        parameters after 30 updates within 1e-5 absolute). If compiling fails on the first
+        call, a warning is logged and the loss runs eagerly from then on.
+        """
+        compiled = torch.compile(self._loss, fullgraph=True, dynamic=False)
+
+        def guarded(*args):
+            try:
+                return compiled(*args)
+            except Exception as err:  # noqa: BLE001 - any compiler failure: warn, go eager
+                log.warning("Update: torch.compile of the %s failed (%s: %s); running eagerly",
+                            type(self).__name__, type(err).__name__, str(err).splitlines()[0][:200])
+                self.__dict__.pop("_compiled_loss", None)
+                self.compiled = False
+                return self._loss(*args)
+
+        self.__dict__["_compiled_loss"] = guarded
+        self.compiled = True
 
     def _set_logit_penalty(self, actor: torch.nn.Module, coef: float) -> None:
         if not coef:
@@ -237,6 +202,9 @@ class DDPGObjective(_FastObjective):
         self.target_critic = _TensorNet(loss.value_network, loss.target_value_network_params, v)
 
     def __call__(self, batch: Batch, policy: bool = True) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        return self._core(batch, policy)
+
+    def _loss(self, batch: Batch, policy: bool = True) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         o, a, o2 = batch[self.obs_key], batch[self.action_key], batch[self.next_obs_key]
         ko, ka = self._obs, self._act
         with torch.no_grad():
@@ -276,9 +244,15 @@ class TD3Objective(_FastObjective):
         self.min_action, self.max_action = loss.min_action, loss.max_action
 
     def __call__(self, batch: Batch, policy: bool = True) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        # drawn outside the (possibly compiled) loss: Inductor's own RNG would change the stream
+        noise = torch.randn_like(batch[self.action_key])
+        return self._core(batch, noise, policy)
+
+    def _loss(self, batch: Batch, noise: torch.Tensor, policy: bool = True
+              ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         o, a, o2 = batch[self.obs_key], batch[self.action_key], batch[self.next_obs_key]
         ko, ka = self._obs, self._act
-        noise = (torch.randn_like(a) * self.policy_noise).clamp(-self.noise_clip, self.noise_clip)
+        noise = (noise * self.policy_noise).clamp(-self.noise_clip, self.noise_clip)
         with torch.no_grad():
             a2 = (self.target_actor(**{ko: o2}) + noise).clamp(self.min_action, self.max_action)
             q2 = torch.stack([c(**{ko: o2, ka: a2}) for c in self.target_critics]).squeeze(-1)
@@ -394,6 +368,12 @@ def _own_targets(loss: torch.nn.Module) -> None:
         loss._has_update_associated[k] = True
 
 
+def _compiler_works(device) -> bool:
+    from uav_torchrl.envs import compiler_available
+
+    return compiler_available(device if device is not None else "cpu")
+
+
 # ------------------------------------------------------------------------ optimisers
 def _step_hooks(opt: torch.optim.Optimizer) -> bool:
     from torch.optim import optimizer as _optimizer
@@ -495,7 +475,11 @@ class Update:
         policy_optimizers: names of the optimizers stepped on policy updates only.
         clip_grad_norm: max global gradient norm (``None``: off).
         device: where mini-batches from a TorchRL buffer are moved.
-        compile: ``torch.compile`` the objective (forward and backward graphs).
+        compile: evaluate the objective through ``torch.compile`` (its forward and backward
+            graphs; the optimiser steps and the soft update are single fused / foreach kernels
+            already). Only the tensor-level DDPG / TD3 objectives compile (they have a
+            ``compile()`` method); any other objective runs eagerly. :attr:`compiled` tells
+            which ran. Where no compiler works, or ``UAV_TORCHRL_COMPILE=0``, it stays eager.
     """
 
     def __init__(
@@ -527,14 +511,17 @@ class Update:
         if clip_grad_norm is not None and not clip_grad_norm > 0:
             raise ValueError(f"clip_grad_norm must be > 0 or None, got {clip_grad_norm}")
         self.objective = objective
-        self._objective_fn = torch.compile(objective) if compile else objective
         self.optimizers = _as_named(optimizers)
+        self.params = [p for o in self.optimizers.values() for g in o.param_groups for p in g["params"]]
+        if compile and hasattr(objective, "compile") and _compiler_works(
+                self.params[0].device if self.params else device):
+            objective.compile()
+        self._objective_fn = objective
         policy_names = set(policy_optimizers) & set(self.optimizers) if policy_delay > 1 else set()
         steppers = {k: _FusedAdamStep(o) if _FusedAdamStep.supports(o) else o
                     for k, o in self.optimizers.items()}
         self._every = [s for k, s in steppers.items() if k not in policy_names]
         self._all = list(steppers.values())
-        self.params = [p for o in self.optimizers.values() for g in o.param_groups for p in g["params"]]
         self.source = source
         self.batch_size = batch_size
         self.device = device
@@ -556,6 +543,11 @@ class Update:
         self.clip_grad_norm = clip_grad_norm
         self.updates_done = 0
         self.target_updates = 0
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the objective runs through ``torch.compile`` (see ``compile``)."""
+        return bool(getattr(self.objective, "compiled", False))
 
     @classmethod
     def for_loss(cls, loss: torch.nn.Module, optimizers, *, fast: bool = True,

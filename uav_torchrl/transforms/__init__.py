@@ -1,4 +1,5 @@
-"""TorchRL transforms: the paper's adversarial attack trick (Algorithm 2)."""
+"""TorchRL transforms: the paper's adversarial attack trick (Algorithm 2), and ``NextInput``
+(the tensordict a collector steps next, for checkpoints)."""
 from uav_torchrl.transforms.adversarial import (
     AdversarialObservation,
     TargetCritic,
@@ -6,9 +7,11 @@ from uav_torchrl.transforms.adversarial import (
     restore_clean_observation,
     target_critic_from_loss,
 )
+from uav_torchrl.transforms.carry import NextInput
 
 __all__ = [
     "AdversarialObservation",
+    "NextInput",
     "TargetCritic",
     "default_clean_key",
     "restore_clean_observation",

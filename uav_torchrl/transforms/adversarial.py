@@ -453,12 +453,63 @@ class AdversarialObservation(Transform):
         keys = getattr(module, "in_keys", None)
         return list(base.keys(True, True)) if keys is None else list(keys)
 
+    def _tensor_nets(self) -> tuple[Callable, Callable] | None:
+        """``(mu, Q')`` on plain tensors where the actor and critic allow it (else ``None``).
+
+        The same modules on the same tensors as the TensorDict path, so the same values bit
+        for bit, without building two TensorDicts per pass. Covers a single observation key,
+        a deterministic actor of ``TensorDictModule`` / ``TanhModule`` steps and a critic of
+        the same kind or a :class:`TargetCritic` of one critic (DDPG); twin target critics
+        (TD3, SAC) and DQN's critic take the TensorDict path.
+        """
+        critic = self.critic
+        params = None
+        if isinstance(critic, TargetCritic):
+            loss = critic.__dict__["_loss"]
+            params = getattr(loss, critic.params_name)
+            if params.batch_dims != 0:
+                return None
+            first = next(iter(params.values(True, True)))
+        else:
+            first = None
+        key = (self.actor, critic, first)  # rebuilt if a module or the parameters change
+        cached = self.__dict__.get("_nets")
+        if cached is not None and all(a is b for a, b in zip(cached[0], key)):
+            return cached[1]
+        nets = None
+        if len(self.in_keys) == 1:
+            from uav_torchrl.modules.tensor_net import _TensorNet, _Unsupported
+
+            obs_key, act_key = self.in_keys[0], unravel_key(self.action_key)
+            module = critic if params is None else getattr(critic.__dict__["_loss"],
+                                                           critic.network_name)
+            try:
+                ok = (list(map(unravel_key, getattr(self.actor, "in_keys", []))) == [obs_key]
+                      and list(map(unravel_key, getattr(module, "in_keys", []))) == [obs_key, act_key]
+                      and isinstance(obs_key, str) and isinstance(act_key, str))
+                if ok:
+                    mu = _TensorNet(self.actor, None, act_key)
+                    q = _TensorNet(module, params, self.value_key)
+                    nets = (lambda o: mu(**{obs_key: o}),
+                            lambda o, a: q(**{obs_key: o, act_key: a}))
+            except _Unsupported:
+                nets = None
+        self.__dict__["_nets"] = (key, nets)
+        return nets
+
     def _evaluate(
         self, base: TensorDictBase, cands: dict[NestedKey, torch.Tensor], n: int
     ) -> torch.Tensor:
         """``Q'(s, mu(cand))`` for ``n`` candidates per world: ``[*B, n]``."""
         nb = base.batch_dims
         shape = (*base.batch_size, n)
+        nets = self._tensor_nets()
+        if nets is not None:
+            mu, q_target = nets
+            (key, cand), = cands.items()
+            s = base.get(key)
+            q = q_target(s.unsqueeze(nb).expand(*shape, *s.shape[nb:]), mu(cand))
+            return q.reshape(*shape, -1).amin(-1)
 
         def expanded(keys: list[NestedKey], skip: set) -> TensorDictBase:
             td = TensorDict({}, batch_size=shape, device=base.device)

@@ -1,0 +1,55 @@
+"""``NextInput`` rebuilds, through public hooks, the tensordict a TorchRL collector steps next."""
+from __future__ import annotations
+
+import pytest
+import torch
+
+from uav_torchrl.bench.train import experiment_config
+from uav_torchrl.pipeline.run import _build
+from uav_torchrl.transforms import NextInput
+
+
+@pytest.mark.parametrize("batch_size, max_steps, steps", [(1, 12, 40), (6, 40, 120)])
+def test_next_input_is_the_collectors_next_input(batch_size, max_steps, steps):
+    """After every batch (resets of all worlds, of some, of none), with the attack and OU noise
+    on: the same entries and values as the collector's own carrier (checked against its
+    private ``_carrier`` here only)."""
+    cfg = experiment_config("robust_ddpg", "attack.attack_point=1", f"env.batch_size={batch_size}",
+                            "algo.exploration_noise=ou", f"env.world.max_steps={max_steps}",
+                            "env.world.compile_step=false")
+    p = _build(cfg)
+    batches = iter(p.collector)
+    seen = set()
+    for _ in range(steps):
+        done = next(batches)["next", "done"][:, -1]
+        seen.add("all" if done.all() else "some" if done.any() else "none")
+        carrier = p.collector._carrier.exclude("collector")
+        rebuilt = p.carry.next_input()
+        assert set(rebuilt.keys(True, True)) == set(carrier.keys(True, True))
+        for key in carrier.keys(True, True):
+            assert torch.equal(rebuilt[key], carrier[key]), key
+    p.collector.shutdown()
+    assert seen >= ({"all", "none"} if batch_size == 1 else {"some", "none"})
+
+
+def test_next_input_before_a_step_raises():
+    with pytest.raises(RuntimeError, match="has not stepped yet"):
+        NextInput().next_input()
+
+
+def test_reset_input_keeps_every_entry():
+    """The collector's public reset with ``as_reset_input`` puts a saved next input in place."""
+    cfg = experiment_config("robust_ddpg", "attack.attack_point=1", "env.batch_size=3",
+                            "env.world.compile_step=false")
+    p = _build(cfg)
+    batches = iter(p.collector)
+    for _ in range(5):
+        next(batches)
+    saved = p.carry.next_input()
+    for _ in range(3):  # move on, then go back
+        next(batches)
+    p.collector.reset(tensordict=NextInput.as_reset_input(saved))
+    carrier = p.collector._carrier.exclude("collector")
+    for key in saved.keys(True, True):
+        assert torch.equal(carrier[key], saved[key]), key
+    p.collector.shutdown()
