@@ -37,19 +37,31 @@ def test_next_input_before_a_step_raises():
         NextInput().next_input()
 
 
-def test_reset_input_keeps_every_entry():
-    """The collector's public reset with ``as_reset_input`` puts a saved next input in place."""
-    cfg = experiment_config("robust_ddpg", "attack.attack_point=1", "env.batch_size=3",
-                            "env.world.compile_step=false")
+@pytest.mark.parametrize("collector", ["same", "fresh"])
+def test_reset_input_keeps_every_entry(collector):
+    """The collector's public reset with ``as_reset_input`` puts a saved next input in place,
+    in the collector that saved it (moved on since) and in a freshly built one (a resume).
+    The saved input is mid-attack: its attacked and clean observations differ, and the fresh
+    collector's carrier must not mix them up."""
+    # episodes 1-3 (the first reset, when a collector is built) are clean: as in a resume
+    # before the attack stage, the fresh collector's carrier starts from unattacked worlds
+    cfg = experiment_config("robust_ddpg", "attack.attack_point=4", "env.batch_size=3",
+                            "env.world.max_steps=10", "env.world.compile_step=false")
     p = _build(cfg)
     batches = iter(p.collector)
-    for _ in range(5):
+    for _ in range(15):
         next(batches)
     saved = p.carry.next_input()
-    for _ in range(3):  # move on, then go back
-        next(batches)
-    p.collector.reset(tensordict=NextInput.as_reset_input(saved))
-    carrier = p.collector._carrier.exclude("collector")
+    assert not torch.equal(saved["observation"], saved["observation_clean"])
+    if collector == "same":
+        for _ in range(3):  # move on, then go back
+            next(batches)
+        target = p
+    else:
+        target = _build(cfg)
+    target.collector.reset(tensordict=NextInput.as_reset_input(saved))
+    carrier = target.collector._carrier.exclude("collector")
     for key in saved.keys(True, True):
         assert torch.equal(carrier[key], saved[key]), key
     p.collector.shutdown()
+    target.collector.shutdown()

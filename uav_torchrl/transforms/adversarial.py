@@ -597,7 +597,10 @@ class AdversarialObservation(Transform):
 
     def _attack_rows(self, next_tensordict: TensorDictBase, mask: torch.Tensor | None) -> None:
         for key, ckey in zip(self.in_keys, self.clean_keys):
-            next_tensordict.set(ckey, next_tensordict.get(key))
+            # a copy, not the same tensor under two keys: an in-place update of the output
+            # (a collector's reset(tensordict=...) writes into its carrier) would otherwise
+            # write the clean values over the attacked ones
+            next_tensordict.set(ckey, next_tensordict.get(key).clone())
         if mask is None:
             return
         perturbed, _, _ = self.attack(next_tensordict)
