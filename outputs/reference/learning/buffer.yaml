@@ -1,0 +1,32 @@
+# Replay size D over the paper's protocol (5000 learning + 2000 exploiting episodes), final
+# defaults otherwise (outputs/reference/LEARNING.md, "Replay size"). Run from the repository root:
+#   python -m uav_torchrl.pipeline.ablation outputs/reference/learning/buffer.yaml --out outputs/reference/learning/buffer --window 500
+runs_root: outputs/reference/learning/runs
+rows:
+- name: robust_ddpg
+  factor: baseline
+  setting: 'Robust-DDPG, D = 10 k (the paper)'
+  command: python -m uav_torchrl.train +experiment=robust_ddpg seed=SEED
+  dir: outputs/reference/runs/robust_ddpg/seed{seed}
+  seeds: [0, 1, 2]
+- name: rddpg_D1M_protocol
+  factor: buffer
+  setting: 'Robust-DDPG, D = 1 M'
+  command: python -m uav_torchrl.train +experiment=robust_ddpg algo.buffer_size=1000000 seed=SEED
+  seeds: [0, 1, 2]
+- name: ddpg
+  factor: baseline
+  setting: 'DDPG, D = 10 k (the paper)'
+  command: python -m uav_torchrl.train +experiment=ddpg seed=SEED
+  dir: outputs/reference/runs/ddpg/seed{seed}
+  seeds: [0]
+- name: ddpg_D1M_protocol
+  factor: buffer
+  setting: 'DDPG, D = 1 M'
+  command: python -m uav_torchrl.train +experiment=ddpg algo.buffer_size=1000000 seed=SEED
+  seeds: [0]
+- name: rddpg_D1M_dist_protocol
+  factor: disturbed_training
+  setting: 'Robust-DDPG, D = 1 M, learning stage with the motion disturbances on (sigma 10 / 10 / 5 deg)'
+  command: python -m uav_torchrl.train +experiment=robust_ddpg algo.buffer_size=1000000 env.world.sigma_xdot=10 env.world.sigma_ydot=10 env.world.sigma_psidot_deg=5 seed=SEED
+  seeds: [0]
