@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
+from tensordict import TensorDict
 
 from uav_torchrl.envs import UAVWorldConfig, UAVWorldEnv, deploy_from_seeds
 from uav_torchrl.pipeline import register_configs, train
@@ -43,7 +44,7 @@ def _eval_cfg(root: Path, *overrides: str):
 @pytest.fixture(scope="module")
 def policy_root(tmp_path_factory) -> Path:
     """Two tiny training runs laid out as a shared directory: runs/<exp>/seed0 (metrics,
-    checkpoint) and policies/<exp>/seed0.pt."""
+    critic.pt, checkpoint) and policies/<exp>/seed0.pt (without its critic)."""
     root = tmp_path_factory.mktemp("shared")
     fast = ["env.world.num_threats=4", "env.world.max_steps=40", "trainer.learning_episodes=3",
             "trainer.exploiting_episodes=2", "trainer.progress=false", "algo.batch_size=16",
@@ -213,6 +214,75 @@ def test_the_cache_key_follows_the_policy_file(tmp_path):
     assert units.unit_key(u, EvalAgent("x", 0, a), None) == units.unit_key(u, EvalAgent("x", 0, a), None)
 
 
+def _run_without_training(run: Path, policy: Path) -> None:
+    """A run directory as training leaves it (config.yaml, checkpoint, policy.pt, critic.pt),
+    with untrained networks whose target critic differs from the online one."""
+    from omegaconf import OmegaConf
+
+    from uav_torchrl.pipeline import export, resolve_config
+    from uav_torchrl.pipeline.agent import build_agent
+    from uav_torchrl.pipeline.checkpoint import save_checkpoint
+    from uav_torchrl.pipeline.run import RUN_FORMAT, world_config
+
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = resolve_config(compose(config_name="config", overrides=["+experiment=ddpg"]))
+    world = world_config(cfg)
+    agent = build_agent(cfg, world.observation_size,
+                        UAVWorldEnv(world, batch_size=1, seed=0).action_spec_unbatched, seed=0)
+    for w in agent.loss.target_value_network_params.data.values(True, True):
+        w.add_(0.3 * torch.randn_like(w))
+    run.mkdir()
+    OmegaConf.save(cfg, run / "config.yaml")
+    save_checkpoint(run / "checkpoints", {"format": RUN_FORMAT, "loss": agent.loss.state_dict()})
+    kw = dict(algorithm=cfg.algo.name, network=cfg.network, world=cfg.env.world)
+    export.export_critic(run / "critic.pt", agent.loss, **kw)
+    policy.parent.mkdir()
+    export.export_policy(policy, agent.actor, **kw)
+
+
+@pytest.mark.filterwarnings("ignore:No target network updater")
+def test_the_critic_file_comes_before_the_checkpoint_and_keys_the_cache(tmp_path):
+    from uav_torchrl.pipeline.export import TargetQ
+    from uav_torchrl.transforms.adversarial import TargetCritic
+
+    run, policy = tmp_path / "run", tmp_path / "policies/seed0.pt"
+    _run_without_training(run, policy)
+    agent = EvalAgent("ddpg", 0, policy, run)
+    world = agent.world(SMALL)
+    attacked = dataclasses_replace(_unit(), kind="attacked",
+                                   attack={"sigma": 0.5, "num_candidates": 5})
+    ckpt = run / "checkpoints/last.pt"
+    # the run's critic.pt before its checkpoint: the same Q' without reading the checkpoint
+    assert agent.critic_path == run / "critic.pt"
+    td = TensorDict({"observation": torch.randn(32, world.observation_size),
+                     "action": torch.rand(32, 2) * 2 - 1}, [32])
+    from_file = agent.critic(world)
+    assert isinstance(from_file, TargetQ)
+    with torch.no_grad():
+        q_file = from_file(td.clone())["state_action_value"]
+    key_run_file = units.unit_key(attacked, agent, agent)
+    (run / "critic.pt").rename(tmp_path / "critic.pt")
+    assert agent.critic_path == ckpt
+    from_ckpt = agent.critic(world)
+    assert isinstance(from_ckpt, TargetCritic)
+    with torch.no_grad():
+        assert torch.equal(from_ckpt(td.clone())["state_action_value"], q_file)
+    assert units.unit_key(attacked, agent, agent) != key_run_file
+    # the critic beside the policy comes first, and the checkpoint is then not read
+    companion = tmp_path / "policies/seed0.critic.pt"
+    (tmp_path / "critic.pt").rename(companion)
+    ckpt.write_bytes(b"damaged")
+    assert agent.critic_path == companion
+    assert isinstance(agent.critic(world), TargetQ)
+    assert units.unit_key(attacked, agent, agent) == key_run_file  # same file, same key
+    companion.write_bytes(companion.read_bytes() + b"\0")
+    assert units.unit_key(attacked, agent, agent) != key_run_file
+    # no critic anywhere
+    companion.unlink()
+    ckpt.unlink()
+    assert agent.critic_path is None and agent.critic(world) is None
+
+
 # -- the whole evaluation (tiny worlds; seconds each, marked slow) ----------------------------
 def test_bad_config_values_are_named(tmp_path):
     with pytest.raises(app.EvalConfigError, match="sweeps.worlds=0"):
@@ -299,7 +369,7 @@ def test_no_checkpoint_means_no_attacked_row(policy_root, tmp_path, caplog):
     with caplog.at_level(logging.WARNING):
         r = evaluate(cfg).results
     assert r["attacked"] == {}
-    assert "no critic checkpoint" in caplog.text
+    assert "no critic (critic.pt or checkpoints/last.pt)" in caplog.text
     assert "No agent could be attacked" in (tmp_path / "REPORT.md").read_text()
 
 

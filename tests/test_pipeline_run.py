@@ -13,7 +13,8 @@ from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from uav_torchrl.pipeline import load_policy, register_configs, train
+from uav_torchrl.pipeline import load_critic, load_policy, register_configs, train
+from uav_torchrl.pipeline.export import main as export_main
 
 CONF = Path(__file__).resolve().parent.parent / "conf"
 EXPERIMENTS = sorted(p.stem for p in (CONF / "experiment").glob("*.yaml"))
@@ -44,7 +45,7 @@ def test_short_run_writes_every_artifact(tmp_path, name):
     result = train(_cfg(tmp_path / "run", name=name))
     run = result.run_dir
     for artifact in ("config.yaml", "run.json", "metrics.csv", "summary.json", "learning_curves.png",
-                     "policy.pt", "checkpoints/last.pt"):
+                     "policy.pt", "critic.pt", "checkpoints/last.pt"):
         assert (run / artifact).is_file(), artifact
     assert any((run / "logs").rglob("*")), "the TorchRL logger wrote nothing"
     rows = _rows(run)
@@ -58,6 +59,27 @@ def test_short_run_writes_every_artifact(tmp_path, name):
     assert sum(summary["learning"][k] for k in ("hit", "crash", "lost")) == pytest.approx(1.0)
     actor, world = load_policy(run / "policy.pt")
     assert world.discrete_actions == (name == "dqn")
+    _, info = load_critic(run / "critic.pt")
+    assert info.action["discrete"] == (name == "dqn")
+    assert info.observation_dim == world.observation_size
+
+    # A run from before critic.pt: the command writes the same critic from the checkpoint, and
+    # nothing else in the run directory changes.
+    written = (run / "critic.pt").rename(tmp_path / "written_by_training.pt")
+    before = _files(run)
+    export_main(["critic", str(run)])
+    assert _files(run) == before | {"critic.pt": _files(run)["critic.pt"]}
+    assert _content_digest(run / "critic.pt") == _content_digest(written)
+
+
+def _files(root: Path) -> dict[str, tuple]:
+    return {str(p.relative_to(root)): (p.stat().st_mtime_ns, p.read_bytes())
+            for p in root.rglob("*") if p.is_file()}
+
+
+def _content_digest(path: Path) -> str:
+    """The digest of a safe file's payload (the weights and metadata, not the zip's bytes)."""
+    return torch.load(path, weights_only=True)["sha256"]
 
 
 def test_exploiting_stage_flies_deterministic_with_disturbances(tmp_path, monkeypatch):

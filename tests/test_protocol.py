@@ -35,11 +35,22 @@ def _run(root, name, seed, outcomes, *, completed=True, exploit_hit=0.5):
 
 def test_collect_lays_runs_out_by_experiment_and_seed(tmp_path):
     runs = [_run(tmp_path / "r", "ddpg", s, ["hit"] * 10) for s in (0, 2)]
+    (runs[0] / "critic.pt").write_bytes(b"critic0")
     collect(runs, tmp_path / "ref")
+    policies = tmp_path / "ref/policies/ddpg"
     for s in (0, 2):
-        assert (tmp_path / "ref/policies/ddpg" / f"seed{s}.pt").read_bytes() == f"ddpg{s}".encode()
+        assert (policies / f"seed{s}.pt").read_bytes() == f"ddpg{s}".encode()
         got = sorted(p.name for p in (tmp_path / "ref/runs/ddpg" / f"seed{s}").iterdir())
-        assert got == ["config.yaml", "metrics.csv", "reflight.json", "summary.json"]
+        want = ["config.yaml", "metrics.csv", "reflight.json", "summary.json"] + ["critic.pt"] * (s == 0)
+        assert got == sorted(want)
+    assert (policies / "seed0.critic.pt").read_bytes() == b"critic0"
+    assert (tmp_path / "ref/runs/ddpg/seed0/critic.pt").read_bytes() == b"critic0"
+    assert sorted(p.name for p in policies.iterdir()) == ["seed0.critic.pt", "seed0.pt", "seed2.pt"]
+    # a run collected again without a critic leaves no stale one beside its new policy
+    (runs[0] / "critic.pt").unlink()
+    collect(runs[:1], tmp_path / "ref")
+    assert not (policies / "seed0.critic.pt").exists()
+    assert not (tmp_path / "ref/runs/ddpg/seed0/critic.pt").exists()
 
 
 def test_collect_refuses_an_unfinished_run_unless_partial(tmp_path):

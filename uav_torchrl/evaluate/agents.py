@@ -58,7 +58,7 @@ class EvalAgent:
     """One row of the evaluation: ``name`` (experiment or ``heuristic``) and ``seed``.
 
     ``policy_path`` is ``None`` for the controller; ``run_dir`` is the training run (metrics,
-    checkpoint) when it exists.
+    critic, checkpoint) when it exists.
     """
 
     name: str
@@ -78,6 +78,21 @@ class EvalAgent:
             return None
         path = self.run_dir / "checkpoints" / "last.pt"
         return path if path.is_file() else None
+
+    @property
+    def critic_path(self) -> Path | None:
+        """The file the attack's critic comes from, the first that exists of: the critic file
+        beside the policy (``seed<k>.critic.pt`` beside ``seed<k>.pt``, ``critic.pt`` beside a
+        run's ``policy.pt``), the run's ``critic.pt``, the run's ``checkpoints/last.pt``."""
+        from uav_torchrl.pipeline.export import CRITIC_FILE, critic_companion
+
+        candidates = []
+        if self.policy_path is not None:
+            candidates.append(critic_companion(self.policy_path))
+        if self.run_dir is not None:
+            candidates.append(self.run_dir / CRITIC_FILE)
+        found = next((p for p in candidates if p.is_file()), None)
+        return found or self.checkpoint
 
     def _load(self):
         if self._loaded is None:
@@ -100,26 +115,27 @@ class EvalAgent:
         return self._load()[0]
 
     def critic(self, world: UAVWorldConfig) -> Callable[[TensorDictBase], TensorDictBase] | None:
-        """The run's target critic Q'(s, a) rebuilt from its checkpoint, or ``None``.
+        """The agent's target critic Q'(s, a) from :attr:`critic_path`, or ``None`` without one.
 
-        Exported policy files hold the actor only; the critic comes from
-        ``<run_dir>/checkpoints/last.pt`` (the agent is rebuilt from ``<run_dir>/config.yaml``).
+        ``world``: the agent's world (its observation encoding and action spec). A critic file
+        is read with :func:`~uav_torchrl.pipeline.export.load_critic`; from a checkpoint the
+        agent is rebuilt from ``<run_dir>/config.yaml`` and the checkpoint's loss.
         """
-        ckpt = self.checkpoint
-        if ckpt is None:
+        path = self.critic_path
+        if path is None:
             return None
-        from omegaconf import OmegaConf
+        from uav_torchrl.pipeline import export
 
-        from uav_torchrl.pipeline.agent import build_agent
-        from uav_torchrl.pipeline.checkpoint import load_file
-        from uav_torchrl.pipeline.run import resolve_config
-
-        cfg = resolve_config(OmegaConf.load(self.run_dir / "config.yaml"))
-        env = UAVWorldEnv(world, batch_size=1, seed=0)
-        agent = build_agent(cfg, world.observation_size, env.action_spec_unbatched, seed=cfg.seed,
-                            device=torch.device("cpu"))
-        agent.loss.load_state_dict(load_file(ckpt, kind="checkpoint")["loss"])
-        return agent.target_critic
+        if path == self.checkpoint:
+            return export.agent_from_checkpoint(self.run_dir, world)[0].target_critic
+        critic, info = export.load_critic(path)
+        if (info.observation_dim != world.observation_size
+                or info.action["discrete"] != world.discrete_actions):
+            raise ValueError(f"{path}: a critic of {info.observation_dim} observations and "
+                             f"{'discrete' if info.action['discrete'] else 'continuous'} actions, "
+                             f"but {self.name} seed {self.seed} observes {world.observation_size} "
+                             f"and acts {'discretely' if world.discrete_actions else 'continuously'}")
+        return critic
 
 
 def heuristic_agent() -> EvalAgent:

@@ -7,7 +7,7 @@ runs' metrics for Table 1, then writes ``results.json``, ``details.json``, the f
 ``REPORT.md`` into ``out_dir`` (:mod:`uav_torchrl.evaluate.report`).
 
 A finished evaluation is a no-op: its key (the resolved config and every policy and
-checkpoint digest) is stored in ``out_dir/evaluation.json``; a re-run with the same key
+critic file digest) is stored in ``out_dir/evaluation.json``; a re-run with the same key
 returns at once unless ``force=true``.
 """
 
@@ -154,18 +154,18 @@ def _units(cfg: DictConfig) -> list[Unit]:
 def _critic_agent(agent: EvalAgent, agents: list[EvalAgent], cfg: DictConfig) -> EvalAgent | None:
     """Whose critic attacks ``agent``: its own run's; the controller, which has none, is
     attacked with the critic of ``attacked.heuristic_critic`` (its lowest seed with a
-    checkpoint)."""
+    critic file or checkpoint)."""
     if agent.name != HEURISTIC:
         return agent
-    donors = [a for a in agents if a.name == cfg.attacked.heuristic_critic and a.checkpoint]
+    donors = [a for a in agents if a.name == cfg.attacked.heuristic_critic and a.critic_path]
     return min(donors, key=lambda a: a.seed) if donors else None
 
 
 def _evaluation_key(cfg: DictConfig, agents: list[EvalAgent]) -> str:
     files = []
     for a in agents:
-        files.append([a.name, a.seed, a.digest,
-                      file_digest(a.checkpoint) if a.checkpoint else None,
+        critic = a.critic_path
+        files.append([a.name, a.seed, a.digest, file_digest(critic) if critic else None,
                       file_digest(a.run_dir / "metrics.csv")
                       if a.run_dir and (a.run_dir / "metrics.csv").is_file() else None])
     conf = OmegaConf.to_container(cfg, resolve=True)
@@ -238,7 +238,8 @@ def evaluate(cfg: DictConfig, overrides: list[str] = ()) -> EvaluationResult:
             res = run_unit(unit, agent, Path(cfg.cache_dir), force=bool(cfg.force),
                            critic_agent=critic_agent)
             if res is None:
-                log.warning("%s seed %d: no critic checkpoint (%s); its attacked rows are absent",
+                log.warning("%s seed %d: no critic (critic.pt or checkpoints/last.pt) in %s; "
+                            "its attacked rows are absent",
                             agent.name, agent.seed,
                             (critic_agent.run_dir if critic_agent else None) or "no run directory")
             else:

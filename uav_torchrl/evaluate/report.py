@@ -450,18 +450,20 @@ def _markdown(cfg, results, details, figures, overrides) -> str:
     # attacked
     if "attacked" in cfg.parts and not results["attacked"]:
         add("## Attacked evaluation (not in the paper)\n")
-        add("No agent could be attacked: the attack needs each agent's critic, which exported "
-            "policy files do not hold; it is read from `<run>/checkpoints/last.pt`, and no run "
-            "directory of this policy set has one.\n")
+        add("No agent could be attacked: the attack needs each agent's target critic, which "
+            "exported policy files do not hold; it is read from the critic file beside the policy "
+            "(`seed<k>.critic.pt`), else the run's `critic.pt`, else its "
+            "`checkpoints/last.pt`, and this policy set has none of them.\n")
     if results["attacked"]:
         a = cfg.attacked
         add("## Attacked evaluation (not in the paper)\n")
         add(f"Each agent flown on {a.worlds} paired worlds under the adversarial observation "
             f"attack of Algorithm 2 (N_a = {a.num_candidates}, from the first step of every "
-            "episode), with its own target critic Q' from its training run's "
+            "episode), with its own target critic Q' from the critic file beside its policy "
+            "(`seed<k>.critic.pt`), else its run's `critic.pt`, else its run's "
             "`checkpoints/last.pt` (exported policy files hold the actor only). The controller "
             f"has no critic: it is attacked with the critic of `{a.heuristic_critic}` (its "
-            "lowest seed), a transfer attack. Agents without a checkpoint have no row.\n")
+            "lowest seed), a transfer attack. Agents without a critic have no row.\n")
         sig = sorted({s for r in results["attacked"].values() for s in r}, key=float)
         add("| agent | " + " | ".join(f"sigma_s = {s}" for s in sig) + " |")
         add("| --- " * (len(sig) + 1) + "|")

@@ -3,9 +3,10 @@
 A unit is ``(kind, point, agent)``: ``fresh`` (Experiment I's fresh exploiting evaluation),
 ``sweep`` (one point of Experiment III), ``attacked`` (one sigma_s of the attacked evaluation)
 or ``scenario`` (Experiment II's fixed world). Its result is a small JSON file in the cache
-directory whose name is the SHA-256 of the unit's settings and of the agent's policy file (and
-critic checkpoint) digests: a finished unit is read back instead of flown again, so grid jobs
-(one per agent, or per part) fill a shared cache and a last plain run only gathers it.
+directory whose name is the SHA-256 of the unit's settings and of the digests of the agent's
+policy file and, for an attacked unit, of the critic file used (``critic.pt`` or the checkpoint,
+:attr:`EvalAgent.critic_path`): a finished unit is read back instead of flown again, so grid
+jobs (one per agent, or per part) fill a shared cache and a last plain run only gathers it.
 """
 
 from __future__ import annotations
@@ -63,9 +64,9 @@ class Unit:
 def unit_key(unit: Unit, agent: EvalAgent, critic_agent: EvalAgent | None) -> str:
     """Cache key: the unit's settings and the digests of the files the result depends on."""
     payload = {"unit": unit.spec(), "agent": [agent.name, agent.seed, agent.digest]}
-    if unit.attack is not None and critic_agent is not None and critic_agent.checkpoint:
-        payload["critic"] = [critic_agent.name, critic_agent.seed,
-                             file_digest(critic_agent.checkpoint)]
+    critic = critic_agent.critic_path if unit.attack is not None and critic_agent else None
+    if critic is not None:
+        payload["critic"] = [critic_agent.name, critic_agent.seed, file_digest(critic)]
     blob = json.dumps(payload, sort_keys=True, default=str).encode()
     return hashlib.sha256(blob).hexdigest()
 

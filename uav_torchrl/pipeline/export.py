@@ -1,32 +1,55 @@
-"""Export and load trained policies independently of the training run's state.
+"""Export and load what a trained run leaves behind for evaluation: its policy and its critic.
 
 ``policy.pt`` holds the algorithm name, the network and env settings needed to rebuild the
 actor, and the actor's weights; :func:`load_policy` returns a ready TensorDict module
-(``observation -> action``) for evaluation. The file is a safe, digest-checked file of
-:mod:`uav_torchrl.pipeline.checkpoint`: loading it runs no code named by the file (a file
-carrying pickled objects is refused with :class:`~uav_torchrl.pipeline.checkpoint.UnsafeFileError`)
-and a damaged one raises :class:`~uav_torchrl.pipeline.checkpoint.CorruptFileError`, both naming it.
+(``observation -> action``) for evaluation. ``critic.pt`` (beside it) holds the agent's *target*
+critic Q'(s, a), which the adversarial observation attack needs, with the same metadata;
+:func:`load_critic` rebuilds it (:class:`TargetQ`). A checkpoint holds the critic too, but with
+the replay buffer it is hundreds of MB; ``critic.pt`` is tens of kB.
+
+Both are safe, digest-checked files of :mod:`uav_torchrl.pipeline.checkpoint`: loading one runs
+no code named by the file (a file carrying pickled objects is refused with
+:class:`~uav_torchrl.pipeline.checkpoint.UnsafeFileError`) and a damaged one, or one of another
+kind, raises :class:`~uav_torchrl.pipeline.checkpoint.CorruptFileError`, both naming it.
+
+``python -m uav_torchrl.pipeline.export critic RUN_DIR...`` writes ``critic.pt`` for runs that
+finished before training wrote one, from their ``checkpoints/last.pt`` (nothing else in the run
+directory is written).
 """
 
 from __future__ import annotations
 
+import argparse
 import os
+import warnings
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
 from omegaconf import OmegaConf
-from tensordict.nn import TensorDictModuleBase
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase, TensorDictParams
+from torchrl.data import TensorSpec
 
 from uav_torchrl.envs import UAVWorldConfig, UAVWorldEnv
-from uav_torchrl.pipeline.checkpoint import CorruptFileError, _first_line, load_raw, save_file, unwrap
-from uav_torchrl.pipeline.models import deterministic_actor, q_network, stochastic_actor
+from uav_torchrl.pipeline.checkpoint import (CorruptFileError, FileError, _first_line, load_raw,
+                                             save_file, unwrap)
+from uav_torchrl.pipeline.models import (ACTION_KEY, OBS_KEY, deterministic_actor, q_critic, q_network,
+                                         stochastic_actor)
 from uav_torchrl.pipeline.schema import Algorithm, NetworkConf
 
-__all__ = ["export_policy", "load_policy", "POLICY_FORMAT"]
+__all__ = ["export_policy", "load_policy", "POLICY_FORMAT", "export_critic", "load_critic",
+           "CRITIC_FORMAT", "CriticInfo", "TargetQ", "critic_companion",
+           "critic_from_checkpoint", "agent_from_checkpoint"]
 
 POLICY_FORMAT = "uav_torchrl.policy/1"
 POLICY_KIND = "policy"
+CRITIC_FORMAT = "uav_torchrl.critic/1"
+CRITIC_KIND = "critic"
+#: Name of the critic file in a run directory (beside ``policy.pt``).
+CRITIC_FILE = "critic.pt"
+VALUE_KEY = "state_action_value"
 
 
 def _plain(cfg: Any) -> dict:
@@ -34,6 +57,25 @@ def _plain(cfg: Any) -> dict:
     if not OmegaConf.is_config(cfg):
         cfg = OmegaConf.structured(cfg)
     return OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
+
+
+def _interface(payload: dict, device) -> tuple[UAVWorldConfig, NetworkConf, Algorithm, TensorSpec]:
+    """World, network, algorithm and *unbatched* action spec recorded in a policy / critic file."""
+    world = UAVWorldConfig.from_overrides(None, **{k: (tuple(v) if isinstance(v, list) else v)
+                                                  for k, v in payload["world"].items()})
+    network = NetworkConf(**payload["network"])
+    spec = UAVWorldEnv(world, batch_size=1, seed=0).action_spec_unbatched.to(device)
+    return world, network, Algorithm(payload["algorithm"]), spec
+
+
+def _payload(path: Path, kind: str, fmt: str, device) -> dict:
+    raw = load_raw(path, map_location=device)
+    if kind == POLICY_KIND and isinstance(raw, dict) and raw.get("format") == POLICY_FORMAT:
+        return raw  # written before policies had a digest; it loaded as weights only
+    payload = unwrap(raw, path, kind=kind, map_location=device)
+    if not isinstance(payload, dict) or payload.get("format") != fmt:
+        raise CorruptFileError(f"{path}: not a uav_torchrl {kind} file (format {fmt})")
+    return payload
 
 
 def export_policy(path: Path, actor: TensorDictModuleBase, *, algorithm: str,
@@ -49,25 +91,210 @@ def load_policy(path: str | os.PathLike, device: str | torch.device = "cpu") -> 
     """Rebuild an exported policy. Returns ``(actor, world_config)``; the actor is greedy
     under ``ExplorationType.DETERMINISTIC`` (SAC: the tanh-Gaussian mode)."""
     path = Path(path)
-    raw = load_raw(path, map_location=device)
-    if isinstance(raw, dict) and raw.get("format") == POLICY_FORMAT:
-        payload = raw  # written before policies had a digest; it loaded as weights only
-    else:
-        payload = unwrap(raw, path, kind=POLICY_KIND, map_location=device)
-    if not isinstance(payload, dict) or payload.get("format") != POLICY_FORMAT:
-        raise CorruptFileError(f"{path}: not a uav_torchrl policy file (format {POLICY_FORMAT})")
+    payload = _payload(path, POLICY_KIND, POLICY_FORMAT, device)
     try:
-        world = UAVWorldConfig.from_overrides(None, **{k: (tuple(v) if isinstance(v, list) else v)
-                                                      for k, v in payload["world"].items()})
-        network = NetworkConf(**payload["network"])
-        spec = UAVWorldEnv(world, batch_size=1, seed=0).action_spec_unbatched.to(device)
-        obs_dim = world.observation_size
-        algo = Algorithm(payload["algorithm"])
+        world, network, algo, spec = _interface(payload, device)
         builder = {Algorithm.dqn: q_network, Algorithm.sac: stochastic_actor}.get(algo, deterministic_actor)
-        actor = builder(obs_dim, spec, network, device)
+        actor = builder(world.observation_size, spec, network, device)
         actor.load_state_dict(payload["state_dict"])
     except (KeyError, TypeError, ValueError, RuntimeError) as err:
         raise CorruptFileError(f"{path}: does not describe a policy this version can rebuild "
                                f"({type(err).__name__}: {_first_line(str(err))})") from None
     actor.eval()
     return actor, world
+
+
+# -- the target critic -------------------------------------------------------------------------
+class TargetQ(TensorDictModuleBase):
+    """Q'(s, a) of a critic file: reads ``observation`` ``[*B, obs_dim]`` and ``action``
+    (``[*B, act_dim]``, or the categorical index ``[*B]`` for DQN), writes
+    ``state_action_value`` ``[*B, 1]``.
+
+    ``network`` is the algorithm's critic as built for training (:func:`q_critic`, or DQN's
+    :func:`q_network` whose value of the chosen action is taken); ``params`` its target weights
+    (``TensorDict.from_module(network)``'s keys), with a leading member dim ``E`` for critic
+    ensembles (TD3 / SAC), whose element-wise minimum is returned, all members in one
+    ``torch.vmap`` call, as
+    :class:`~uav_torchrl.transforms.adversarial.TargetCritic` does on the training loss.
+    """
+
+    def __init__(self, network: torch.nn.Module, params: TensorDictBase, *, discrete: bool) -> None:
+        super().__init__()
+        ref = TensorDict.from_module(network)
+        lead = tuple(params.batch_size)
+        want = {k: (*lead, *v.shape) for k, v in ref.items(True, True)}
+        got = {k: tuple(v.shape) for k, v in params.items(True, True)}
+        if len(lead) > 1 or got != want:
+            raise ValueError(f"the weights do not fit the network: got {sorted(got.items())}, "
+                             f"the network needs {sorted(want.items())}")
+        ref.data.update_(params[0] if lead else params)  # the members' template holds member 0
+        self.network = network
+        self.discrete = discrete
+        self.members = lead[0] if lead else 1
+        self.params = TensorDictParams(params.detach().clone(), no_convert=True) if lead else None
+        self.in_keys = [OBS_KEY, ACTION_KEY]
+        self.out_keys = [VALUE_KEY]
+        self._call = None
+
+    def _ensemble(self):
+        if self._call is None:
+            network = self.network
+
+            def member(td: TensorDictBase, params: TensorDictBase) -> TensorDictBase:
+                with params.to_module(network, preserve_module_state=False):
+                    return network(td)
+
+            self._call = torch.vmap(member, (None, 0), randomness="different")
+        return self._call
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self.discrete:
+            values = self.network(tensordict.select(OBS_KEY).copy())["action_value"]
+            action = tensordict[ACTION_KEY].long().unsqueeze(-1)
+            return tensordict.set(VALUE_KEY, values.gather(-1, action))
+        if self.params is None:
+            return self.network(tensordict)
+        out = self._ensemble()(tensordict.select(*self.in_keys, strict=False), self.params)
+        return tensordict.set(VALUE_KEY, out.get(VALUE_KEY).amin(0))
+
+
+@dataclass(frozen=True)
+class CriticInfo:
+    """What a critic file records besides the weights.
+
+    ``world``: the training world (it fixes the observation encoding and the action spec);
+    ``observation_dim`` and ``action`` (``{"discrete": bool, "size": n actions or act_dim}``)
+    as the critic reads them; ``members``: critics in the ensemble (1, or 2 for TD3 / SAC).
+    """
+
+    algorithm: Algorithm
+    world: UAVWorldConfig
+    network: NetworkConf
+    observation_dim: int
+    action: dict
+    members: int
+
+
+def _action_info(spec: TensorSpec) -> dict:
+    discrete = not spec.dtype.is_floating_point
+    return {"discrete": discrete, "size": int(spec.space.n) if discrete else int(spec.shape[-1])}
+
+
+def _target_q(payload: dict, device) -> tuple[TargetQ, CriticInfo]:
+    world, network, algo, spec = _interface(payload, device)
+    action = _action_info(spec)
+    if payload["observation_dim"] != world.observation_size or payload["action"] != action:
+        raise ValueError(f"it records observation_dim={payload['observation_dim']}, "
+                         f"action={payload['action']}, its world gives "
+                         f"{world.observation_size} and {action}")
+    build = q_network if action["discrete"] else q_critic
+    critic = TargetQ(build(world.observation_size, spec, network, device), payload["params"],
+                     discrete=action["discrete"])
+    critic.eval()
+    return critic, CriticInfo(algo, world, network, world.observation_size, action, critic.members)
+
+
+def _target_params(loss: torch.nn.Module) -> TensorDictBase:
+    """The target critic weights of a TorchRL loss (how ``TargetCritic`` finds them)."""
+    from uav_torchrl.transforms.adversarial import TargetCritic
+
+    with warnings.catch_warnings():  # read once: no target updater is needed for that
+        warnings.filterwarnings("ignore", "No target network updater", UserWarning)
+        return getattr(loss, TargetCritic(loss).params_name).data.clone()
+
+
+def export_critic(path: str | os.PathLike, loss: torch.nn.Module, *, algorithm: str,
+                  network: Any, world: Any) -> Path:
+    """Write the target critic of ``loss`` (DDPG: ``target_value_network_params``; TD3 / SAC:
+    the twin ``target_qvalue_network_params``; DQN: the target Q-network) and how to rebuild it
+    to ``path`` (atomic). ``network`` and ``world`` are the run's ``cfg.network`` and
+    ``cfg.env.world``. Raises ``ValueError`` when the weights do not fit what they describe."""
+    params = _target_params(loss)
+    payload = {"format": CRITIC_FORMAT, "algorithm": str(getattr(algorithm, "value", algorithm)),
+               "network": _plain(network), "world": _plain(world), "params": params.cpu()}
+    world, _, _, spec = _interface(payload, "cpu")
+    payload["observation_dim"] = world.observation_size
+    payload["action"] = _action_info(spec)
+    _target_q(payload, "cpu")  # what cannot be rebuilt is not written
+    return save_file(path, payload, kind=CRITIC_KIND)
+
+
+def load_critic(path: str | os.PathLike, device: str | torch.device = "cpu") -> tuple[TargetQ, CriticInfo]:
+    """Rebuild an exported target critic. Returns ``(critic, info)``: ``critic`` is a
+    :class:`TargetQ` (``(observation, action) -> state_action_value``), ``info`` what the
+    file records (:class:`CriticInfo`)."""
+    path = Path(path)
+    payload = _payload(path, CRITIC_KIND, CRITIC_FORMAT, device)
+    try:
+        return _target_q(payload, device)
+    except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as err:
+        raise CorruptFileError(f"{path}: does not describe a critic this version can rebuild "
+                               f"({type(err).__name__}: {_first_line(str(err))})") from None
+
+
+def critic_companion(policy_path: str | os.PathLike) -> Path:
+    """The critic file beside a policy file: ``<dir>/critic.pt`` for a run's ``policy.pt``,
+    ``<dir>/<name>.critic.pt`` for a collected ``<dir>/<name>.pt`` (e.g. ``seed0.critic.pt``)."""
+    policy_path = Path(policy_path)
+    if policy_path.name == "policy.pt":
+        return policy_path.with_name(CRITIC_FILE)
+    return policy_path.with_name(f"{policy_path.stem}.{CRITIC_FILE}")
+
+
+# -- from a run's checkpoint ---------------------------------------------------------------------
+def agent_from_checkpoint(run_dir: str | os.PathLike, world: UAVWorldConfig | None = None):
+    """The agent of a run directory with the weights of its ``checkpoints/last.pt``, on the CPU.
+
+    ``world``: the world whose specs the networks are built for (default: the run's). Returns
+    ``(agent, cfg)``. Reads the run's ``config.yaml`` (checked against ``run.json``'s digest)
+    and the checkpoint; writes nothing.
+    """
+    from uav_torchrl.pipeline.agent import build_agent
+    from uav_torchrl.pipeline.checkpoint import load_file, read_json, read_run_config
+    from uav_torchrl.pipeline.run import RUN_FORMAT, resolve_config, world_config
+
+    run_dir = Path(run_dir)
+    marker = run_dir / "run.json"
+    digest = read_json(marker).get("config_sha256") if marker.is_file() else None
+    cfg = resolve_config(read_run_config(run_dir / "config.yaml", digest))
+    world = world or world_config(cfg)
+    env = UAVWorldEnv(world, batch_size=1, seed=0)
+    agent = build_agent(cfg, world.observation_size, env.action_spec_unbatched, seed=cfg.seed,
+                        device=torch.device("cpu"))
+    ckpt = run_dir / "checkpoints" / "last.pt"
+    state = load_file(ckpt, kind="checkpoint", map_location="cpu")
+    if not isinstance(state, dict) or state.get("format") != RUN_FORMAT:
+        raise CorruptFileError(f"{ckpt}: not a uav_torchrl checkpoint of format {RUN_FORMAT}")
+    agent.loss.load_state_dict(state["loss"])
+    return agent, cfg
+
+
+def critic_from_checkpoint(run_dir: str | os.PathLike, path: str | os.PathLike | None = None) -> Path:
+    """Write the target critic of a run's ``checkpoints/last.pt`` to ``path`` (default
+    ``<run_dir>/critic.pt``), as training writes it at the end of a run."""
+    run_dir = Path(run_dir)
+    agent, cfg = agent_from_checkpoint(run_dir)
+    return export_critic(path or run_dir / CRITIC_FILE, agent.loss, algorithm=cfg.algo.name,
+                         network=cfg.network, world=cfg.env.world)
+
+
+def main(argv: list[str] | None = None) -> list[Path]:
+    ap = argparse.ArgumentParser(prog="python -m uav_torchrl.pipeline.export",
+                                 description="Export what a run leaves for evaluation.")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    c = sub.add_parser("critic", help="write RUN_DIR/critic.pt from RUN_DIR/checkpoints/last.pt")
+    c.add_argument("runs", nargs="+", type=Path, metavar="RUN_DIR")
+    args = ap.parse_args(argv)
+    written = []
+    for run in args.runs:
+        try:
+            path = critic_from_checkpoint(run)
+        except (FileError, FileNotFoundError) as err:
+            raise SystemExit(f"error: {err}") from None
+        print(f"{path}: {path.stat().st_size / 1024:.0f} kB")
+        written.append(path)
+    return written
+
+
+if __name__ == "__main__":
+    main()

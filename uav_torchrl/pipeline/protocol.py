@@ -4,7 +4,10 @@
 each run's small artifacts to ``DEST/runs/<experiment>/seed<k>/`` (``metrics.csv``,
 ``config.yaml``, ``summary.json``, ``reflight.json``, ``learning_curves.png``) and its exported
 policy to ``DEST/policies/<experiment>/seed<k>.pt`` (experiment and seed read from the run's
-``config.yaml``). A run that has not finished both stages is refused unless ``--partial``.
+``config.yaml``); its target critic ``critic.pt``, when it has one, goes to both:
+``DEST/runs/<experiment>/seed<k>/critic.pt`` and ``DEST/policies/<experiment>/seed<k>.critic.pt``
+(a stale one from an earlier collection is removed). A run that has not finished both stages is
+refused unless ``--partial``.
 
 ``python -m uav_torchrl.pipeline.protocol report --dest outputs/reference`` writes
 ``DEST/learning/protocol.md`` (the rates of Table 1 per experiment and seed, their mean and
@@ -25,6 +28,7 @@ import numpy as np
 import yaml
 
 from uav_torchrl.pipeline.ablation import episodes_to_reach
+from uav_torchrl.pipeline.export import CRITIC_FILE, critic_companion
 from uav_torchrl.pipeline.figures import rolling_rate
 
 ARTIFACTS = ("metrics.csv", "config.yaml", "summary.json", "reflight.json", "learning_curves.png")
@@ -47,7 +51,7 @@ def _run_identity(run: Path) -> tuple[str, int]:
 
 
 def collect(runs: list[Path], dest: Path, *, partial: bool = False) -> list[Path]:
-    """Copy each run's artifacts and policy under ``dest``; return the seed directories."""
+    """Copy each run's artifacts, policy and critic under ``dest``; return the seed directories."""
     written = []
     for run in runs:
         summary_path = run / "summary.json"
@@ -64,8 +68,14 @@ def collect(runs: list[Path], dest: Path, *, partial: bool = False) -> list[Path
         for f in ARTIFACTS:
             if (run / f).exists():
                 shutil.copy2(run / f, out / f)
-        (dest / "policies" / name).mkdir(parents=True, exist_ok=True)
-        shutil.copy2(run / "policy.pt", dest / "policies" / name / f"seed{seed}.pt")
+        policy = dest / "policies" / name / f"seed{seed}.pt"
+        policy.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(run / "policy.pt", policy)
+        for copy in (critic_companion(policy), out / CRITIC_FILE):
+            if (run / CRITIC_FILE).exists():
+                shutil.copy2(run / CRITIC_FILE, copy)
+            else:  # an earlier collection's critic would pair with this policy
+                copy.unlink(missing_ok=True)
         written.append(out)
     return written
 

@@ -4,7 +4,7 @@ Env (``UAVWorldEnv`` + ``StepCounter``, ``RewardSum``, ``InitTracker`` [+ ``Adve
 -> ``Collector`` ->
 ``TransitionReplay`` -> :class:`~uav_torchrl.trainers.DelayedLearning` (``mode="episode"`` with the
 delayed-learning trick, ``mode="step"`` for per-step updates) -> per-episode bookkeeping,
-checkpoints, figures and the exported policy. The protocol is the paper's Experiment I:
+checkpoints, figures, the exported policy and target critic. The protocol is the paper's Experiment I:
 ``trainer.learning_episodes`` with learning and exploration, then
 ``trainer.exploiting_episodes`` flown by the deterministic policy under motion disturbances.
 """
@@ -33,7 +33,7 @@ from uav_torchrl.pipeline.checkpoint import (CorruptFileError, atomic_write_text
                                              read_run_config, reconcile_metrics_csv,
                                              save_checkpoint, text_digest)
 from uav_torchrl.pipeline.episodes import CSV_FIELDS, EpisodeLog
-from uav_torchrl.pipeline.export import export_policy
+from uav_torchrl.pipeline.export import CRITIC_FILE, export_critic, export_policy
 from uav_torchrl.pipeline.figures import plot_learning_curves
 from uav_torchrl.pipeline.guard import FiniteGuard, NonFiniteError, StopSignals
 from uav_torchrl.pipeline.guard import describe as describe_nonfinite
@@ -259,6 +259,9 @@ def _write_outputs(run_dir: Path, cfg: DictConfig, p: _Pipeline, episodes: Episo
     )
     export_policy(run_dir / "policy.pt", p.agent.actor, algorithm=cfg.algo.name,
                   network=cfg.network, world=cfg.env.world)
+    # the attacked evaluation's Q' without the checkpoint (which holds the replay buffer)
+    export_critic(run_dir / CRITIC_FILE, p.agent.loss, algorithm=cfg.algo.name,
+                  network=cfg.network, world=cfg.env.world)
     summary = {
         "experiment": cfg.experiment_name,
         "completed": completed,
@@ -464,7 +467,7 @@ def train(cfg: DictConfig | TrainConfig | dict, *, stop_after_episodes: int | No
 
 
 def _finish(p: _Pipeline, run: _Run) -> RunResult:
-    """Stage 9: metrics.csv, figures, exported policy and summary.json."""
+    """Stage 9: metrics.csv, figures, exported policy and critic, summary.json."""
     episodes = run.episodes
     del episodes.records[run.total:]
     interrupted = None if run.stop.received is None else run.stop.received.name
