@@ -44,7 +44,8 @@ def _eval_cfg(root: Path, *overrides: str):
 @pytest.fixture(scope="module")
 def policy_root(tmp_path_factory) -> Path:
     """Two tiny training runs laid out as a shared directory: runs/<exp>/seed0 (metrics,
-    critic.pt, checkpoint) and policies/<exp>/seed0.pt (without its critic)."""
+    checkpoint; critic.pt for ddpg, none for dqn, as a run from before critic.pt) and
+    policies/<exp>/seed0.pt (without a critic beside it)."""
     root = tmp_path_factory.mktemp("shared")
     fast = ["env.world.num_threats=4", "env.world.max_steps=40", "trainer.learning_episodes=3",
             "trainer.exploiting_episodes=2", "trainer.progress=false", "algo.batch_size=16",
@@ -55,6 +56,8 @@ def policy_root(tmp_path_factory) -> Path:
             cfg = compose(config_name="config",
                           overrides=[f"+experiment={name}", *fast, f"output_dir={run}"])
         train(cfg)
+        if name == "dqn":
+            (run / "critic.pt").unlink()
         (root / "policies" / name).mkdir(parents=True)
         shutil.copy(run / "policy.pt", root / "policies" / name / "seed0.pt")
     return root
@@ -337,7 +340,7 @@ def test_a_missing_experiment_leaves_its_rows_out(policy_root, tmp_path):
 
 
 @pytest.mark.slow
-def test_the_attack_uses_the_agents_own_critic_from_its_checkpoint(policy_root, tmp_path, monkeypatch):
+def test_the_attack_uses_the_agents_own_critic_file_or_checkpoint(policy_root, tmp_path, monkeypatch):
     from uav_torchrl.transforms import AdversarialObservation
 
     seen = {}
@@ -360,6 +363,11 @@ def test_the_attack_uses_the_agents_own_critic_from_its_checkpoint(policy_root, 
         assert t.sigma == 0.5 and t.attack_from == 0 and t.num_candidates == 5
     # the ddpg agent's critic reads a continuous action, the dqn agent's its discrete one
     assert len(seen[True]) == 1 and len(seen[False]) == 2
+    # ddpg (and the controller) through its run's critic.pt, dqn through its checkpoint
+    from uav_torchrl.pipeline.export import TargetQ
+
+    assert all(isinstance(t.critic, TargetQ) for t in seen[False])
+    assert not isinstance(seen[True][0].critic, TargetQ)
 
 
 @pytest.mark.slow

@@ -124,7 +124,7 @@ class TargetQ(TensorDictModuleBase):
         lead = tuple(params.batch_size)
         want = {k: (*lead, *v.shape) for k, v in ref.items(True, True)}
         got = {k: tuple(v.shape) for k, v in params.items(True, True)}
-        if len(lead) > 1 or got != want:
+        if len(lead) > 1 or got != want or (discrete and lead):
             raise ValueError(f"the weights do not fit the network: got {sorted(got.items())}, "
                              f"the network needs {sorted(want.items())}")
         ref.data.update_(params[0] if lead else params)  # the members' template holds member 0
