@@ -14,7 +14,7 @@ from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from uav_torchrl.pipeline import load_critic, load_policy, register_configs, train
-from uav_torchrl.pipeline.export import main as export_main
+from uav_torchrl.pipeline.critic import main as critic_main
 
 CONF = Path(__file__).resolve().parent.parent / "conf"
 EXPERIMENTS = sorted(p.stem for p in (CONF / "experiment").glob("*.yaml"))
@@ -67,7 +67,7 @@ def test_short_run_writes_every_artifact(tmp_path, name):
     # nothing else in the run directory changes.
     written = (run / "critic.pt").rename(tmp_path / "written_by_training.pt")
     before = _files(run)
-    export_main(["critic", str(run)])
+    critic_main([str(run)])
     assert _files(run) == before | {"critic.pt": _files(run)["critic.pt"]}
     assert _content_digest(run / "critic.pt") == _content_digest(written)
 

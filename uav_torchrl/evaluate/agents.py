@@ -124,11 +124,13 @@ class EvalAgent:
         path = self.critic_path
         if path is None:
             return None
-        from uav_torchrl.pipeline import export
-
         if path == self.checkpoint:
-            return export.agent_from_checkpoint(self.run_dir, world)[0].target_critic
-        critic, info = export.load_critic(path)
+            from uav_torchrl.pipeline.critic import agent_from_checkpoint
+
+            return agent_from_checkpoint(self.run_dir, world)[0].target_critic
+        from uav_torchrl.pipeline.export import load_critic
+
+        critic, info = load_critic(path)
         if (info.observation_dim != world.observation_size
                 or info.action["discrete"] != world.discrete_actions):
             raise ValueError(f"{path}: a critic of {info.observation_dim} observations and "

@@ -12,14 +12,13 @@ no code named by the file (a file carrying pickled objects is refused with
 :class:`~uav_torchrl.pipeline.checkpoint.UnsafeFileError`) and a damaged one, or one of another
 kind, raises :class:`~uav_torchrl.pipeline.checkpoint.CorruptFileError`, both naming it.
 
-``python -m uav_torchrl.pipeline.export critic RUN_DIR...`` writes ``critic.pt`` for runs that
-finished before training wrote one, from their ``checkpoints/last.pt`` (nothing else in the run
-directory is written).
+For runs that finished before training wrote ``critic.pt``, ``python -m
+uav_torchrl.pipeline.critic RUN_DIR...`` (:mod:`uav_torchrl.pipeline.critic`) writes it from
+their ``checkpoints/last.pt``.
 """
 
 from __future__ import annotations
 
-import argparse
 import os
 import warnings
 from dataclasses import dataclass
@@ -33,15 +32,13 @@ from tensordict.nn import TensorDictModuleBase, TensorDictParams
 from torchrl.data import TensorSpec
 
 from uav_torchrl.envs import UAVWorldConfig, UAVWorldEnv
-from uav_torchrl.pipeline.checkpoint import (CorruptFileError, FileError, _first_line, load_raw,
-                                             save_file, unwrap)
+from uav_torchrl.pipeline.checkpoint import CorruptFileError, _first_line, load_raw, save_file, unwrap
 from uav_torchrl.pipeline.models import (ACTION_KEY, OBS_KEY, deterministic_actor, q_critic, q_network,
                                          stochastic_actor)
 from uav_torchrl.pipeline.schema import Algorithm, NetworkConf
 
 __all__ = ["export_policy", "load_policy", "POLICY_FORMAT", "export_critic", "load_critic",
-           "CRITIC_FORMAT", "CriticInfo", "TargetQ", "critic_companion",
-           "critic_from_checkpoint", "agent_from_checkpoint"]
+           "CRITIC_FORMAT", "CRITIC_FILE", "CriticInfo", "TargetQ", "critic_companion"]
 
 POLICY_FORMAT = "uav_torchrl.policy/1"
 POLICY_KIND = "policy"
@@ -239,62 +236,3 @@ def critic_companion(policy_path: str | os.PathLike) -> Path:
     if policy_path.name == "policy.pt":
         return policy_path.with_name(CRITIC_FILE)
     return policy_path.with_name(f"{policy_path.stem}.{CRITIC_FILE}")
-
-
-# -- from a run's checkpoint ---------------------------------------------------------------------
-def agent_from_checkpoint(run_dir: str | os.PathLike, world: UAVWorldConfig | None = None):
-    """The agent of a run directory with the weights of its ``checkpoints/last.pt``, on the CPU.
-
-    ``world``: the world whose specs the networks are built for (default: the run's). Returns
-    ``(agent, cfg)``. Reads the run's ``config.yaml`` (checked against ``run.json``'s digest)
-    and the checkpoint; writes nothing.
-    """
-    from uav_torchrl.pipeline.agent import build_agent
-    from uav_torchrl.pipeline.checkpoint import load_file, read_json, read_run_config
-    from uav_torchrl.pipeline.run import RUN_FORMAT, resolve_config, world_config
-
-    run_dir = Path(run_dir)
-    marker = run_dir / "run.json"
-    digest = read_json(marker).get("config_sha256") if marker.is_file() else None
-    cfg = resolve_config(read_run_config(run_dir / "config.yaml", digest))
-    world = world or world_config(cfg)
-    env = UAVWorldEnv(world, batch_size=1, seed=0)
-    agent = build_agent(cfg, world.observation_size, env.action_spec_unbatched, seed=cfg.seed,
-                        device=torch.device("cpu"))
-    ckpt = run_dir / "checkpoints" / "last.pt"
-    state = load_file(ckpt, kind="checkpoint", map_location="cpu")
-    if not isinstance(state, dict) or state.get("format") != RUN_FORMAT:
-        raise CorruptFileError(f"{ckpt}: not a uav_torchrl checkpoint of format {RUN_FORMAT}")
-    agent.loss.load_state_dict(state["loss"])
-    return agent, cfg
-
-
-def critic_from_checkpoint(run_dir: str | os.PathLike, path: str | os.PathLike | None = None) -> Path:
-    """Write the target critic of a run's ``checkpoints/last.pt`` to ``path`` (default
-    ``<run_dir>/critic.pt``), as training writes it at the end of a run."""
-    run_dir = Path(run_dir)
-    agent, cfg = agent_from_checkpoint(run_dir)
-    return export_critic(path or run_dir / CRITIC_FILE, agent.loss, algorithm=cfg.algo.name,
-                         network=cfg.network, world=cfg.env.world)
-
-
-def main(argv: list[str] | None = None) -> list[Path]:
-    ap = argparse.ArgumentParser(prog="python -m uav_torchrl.pipeline.export",
-                                 description="Export what a run leaves for evaluation.")
-    sub = ap.add_subparsers(dest="cmd", required=True)
-    c = sub.add_parser("critic", help="write RUN_DIR/critic.pt from RUN_DIR/checkpoints/last.pt")
-    c.add_argument("runs", nargs="+", type=Path, metavar="RUN_DIR")
-    args = ap.parse_args(argv)
-    written = []
-    for run in args.runs:
-        try:
-            path = critic_from_checkpoint(run)
-        except (FileError, FileNotFoundError) as err:
-            raise SystemExit(f"error: {err}") from None
-        print(f"{path}: {path.stat().st_size / 1024:.0f} kB")
-        written.append(path)
-    return written
-
-
-if __name__ == "__main__":
-    main()
