@@ -8,6 +8,7 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from uav_torchrl.envs import UAVWorldEnv
 from uav_torchrl.pipeline import export_critic, export_policy, load_critic, register_configs, resolve_config
@@ -15,7 +16,7 @@ from uav_torchrl.pipeline.agent import build_agent
 from uav_torchrl.pipeline.checkpoint import FILE_VERSION, CorruptFileError, UnsafeFileError
 from uav_torchrl.pipeline.export import critic_companion
 from uav_torchrl.pipeline.run import world_config
-from uav_torchrl.transforms.adversarial import TargetCritic
+from uav_torchrl.transforms.adversarial import AdversarialObservation, TargetCritic
 
 CONF = Path(__file__).resolve().parent.parent / "conf"
 register_configs()
@@ -54,6 +55,25 @@ def test_round_trip_gives_the_training_target_critic(tmp_path, name, members):
         got = critic(td.clone())["state_action_value"]
     assert got.shape == (64, 1)
     assert torch.equal(got, want)
+
+
+@pytest.mark.parametrize("name, tensor_path", [("ddpg", True), ("td3", False), ("dqn", False)])
+def test_the_attack_through_the_file_is_the_attack_through_the_training_loss(tmp_path, name, tensor_path):
+    cfg, agent, spec = _agent(name)
+    critic, _ = load_critic(_export(tmp_path, cfg, agent))
+    obs = torch.randn(16, world_config(cfg).observation_size, generator=torch.Generator().manual_seed(3))
+    noise = torch.randn(5, *obs.shape, generator=torch.Generator().manual_seed(4))
+    results = []
+    for q in (agent.target_critic, critic):
+        attack = AdversarialObservation(agent.actor, q, sigma=0.5, num_candidates=5, attack_from=0)
+        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+            results.append(attack.attack(TensorDict({"observation": obs}, [16]), noise))
+        # DDPG's critic is evaluated on plain tensors (the attack's fast path), as the run's is
+        assert (attack._tensor_nets() is not None) == tensor_path
+    (got, q0, q1), (want, w0, w1) = results[1], results[0]
+    assert torch.equal(got["observation"], want["observation"])
+    assert torch.equal(q0, w0) and torch.equal(q1, w1)
+    assert not torch.equal(got["observation"], obs)  # the attack did move some observations
 
 
 def test_a_critic_file_carrying_a_pickle_is_refused_naming_it(tmp_path):

@@ -245,7 +245,6 @@ def _run_without_training(run: Path, policy: Path) -> None:
 
 @pytest.mark.filterwarnings("ignore:No target network updater")
 def test_the_critic_file_comes_before_the_checkpoint_and_keys_the_cache(tmp_path):
-    from uav_torchrl.pipeline.export import TargetQ
     from uav_torchrl.transforms.adversarial import TargetCritic
 
     run, policy = tmp_path / "run", tmp_path / "policies/seed0.pt"
@@ -260,7 +259,7 @@ def test_the_critic_file_comes_before_the_checkpoint_and_keys_the_cache(tmp_path
     td = TensorDict({"observation": torch.randn(32, world.observation_size),
                      "action": torch.rand(32, 2) * 2 - 1}, [32])
     from_file = agent.critic(world)
-    assert isinstance(from_file, TargetQ)
+    assert not isinstance(from_file, TargetCritic)
     with torch.no_grad():
         q_file = from_file(td.clone())["state_action_value"]
     key_run_file = units.unit_key(attacked, agent, agent)
@@ -276,7 +275,7 @@ def test_the_critic_file_comes_before_the_checkpoint_and_keys_the_cache(tmp_path
     (tmp_path / "critic.pt").rename(companion)
     ckpt.write_bytes(b"damaged")
     assert agent.critic_path == companion
-    assert isinstance(agent.critic(world), TargetQ)
+    assert not isinstance(agent.critic(world), TargetCritic)
     assert units.unit_key(attacked, agent, agent) == key_run_file  # same file, same key
     companion.write_bytes(companion.read_bytes() + b"\0")
     assert units.unit_key(attacked, agent, agent) != key_run_file
@@ -365,8 +364,9 @@ def test_the_attack_uses_the_agents_own_critic_file_or_checkpoint(policy_root, t
     assert len(seen[True]) == 1 and len(seen[False]) == 2
     # ddpg (and the controller) through its run's critic.pt, dqn through its checkpoint
     from uav_torchrl.pipeline.export import TargetQ
+    from uav_torchrl.transforms.adversarial import TargetCritic
 
-    assert all(isinstance(t.critic, TargetQ) for t in seen[False])
+    assert not any(isinstance(t.critic, TargetCritic) for t in seen[False])
     assert not isinstance(seen[True][0].critic, TargetQ)
 
 

@@ -4,8 +4,9 @@
 actor, and the actor's weights; :func:`load_policy` returns a ready TensorDict module
 (``observation -> action``) for evaluation. ``critic.pt`` (beside it) holds the agent's *target*
 critic Q'(s, a), which the adversarial observation attack needs, with the same metadata;
-:func:`load_critic` rebuilds it (:class:`TargetQ`). A checkpoint holds the critic too, but with
-the replay buffer it is hundreds of MB; ``critic.pt`` is tens of kB.
+:func:`load_critic` rebuilds it (a TensorDict module ``(observation, action) ->
+state_action_value``). A checkpoint holds the critic too, but with the replay buffer it is
+hundreds of MB; ``critic.pt`` is 60-120 kB.
 
 Both are safe, digest-checked files of :mod:`uav_torchrl.pipeline.checkpoint`: loading one runs
 no code named by the file (a file carrying pickled objects is refused with
@@ -113,6 +114,7 @@ class TargetQ(TensorDictModuleBase):
     ensembles (TD3 / SAC), whose element-wise minimum is returned, all members in one
     ``torch.vmap`` call, as
     :class:`~uav_torchrl.transforms.adversarial.TargetCritic` does on the training loss.
+    (:func:`load_critic` returns a single continuous critic, DDPG's, as its network alone.)
     """
 
     def __init__(self, network: torch.nn.Module, params: TensorDictBase, *, discrete: bool) -> None:
@@ -177,7 +179,7 @@ def _action_info(spec: TensorSpec) -> dict:
     return {"discrete": discrete, "size": int(spec.space.n) if discrete else int(spec.shape[-1])}
 
 
-def _target_q(payload: dict, device) -> tuple[TargetQ, CriticInfo]:
+def _target_q(payload: dict, device) -> tuple[TensorDictModuleBase, CriticInfo]:
     world, network, algo, spec = _interface(payload, device)
     action = _action_info(spec)
     if payload["observation_dim"] != world.observation_size or payload["action"] != action:
@@ -187,8 +189,12 @@ def _target_q(payload: dict, device) -> tuple[TargetQ, CriticInfo]:
     build = q_network if action["discrete"] else q_critic
     critic = TargetQ(build(world.observation_size, spec, network, device), payload["params"],
                      discrete=action["discrete"])
-    critic.eval()
-    return critic, CriticInfo(algo, world, network, world.observation_size, action, critic.members)
+    info = CriticInfo(algo, world, network, world.observation_size, action, critic.members)
+    if critic.members == 1 and not action["discrete"]:
+        # DDPG: the critic network itself, holding the target weights; the attack evaluates
+        # plain TensorDict modules like it on tensors (its fast path), as it does the run's
+        critic = critic.network
+    return critic.eval(), info
 
 
 def _target_params(loss: torch.nn.Module) -> TensorDictBase:
@@ -216,10 +222,13 @@ def export_critic(path: str | os.PathLike, loss: torch.nn.Module, *, algorithm: 
     return save_file(path, payload, kind=CRITIC_KIND)
 
 
-def load_critic(path: str | os.PathLike, device: str | torch.device = "cpu") -> tuple[TargetQ, CriticInfo]:
-    """Rebuild an exported target critic. Returns ``(critic, info)``: ``critic`` is a
-    :class:`TargetQ` (``(observation, action) -> state_action_value``), ``info`` what the
-    file records (:class:`CriticInfo`)."""
+def load_critic(path: str | os.PathLike,
+                device: str | torch.device = "cpu") -> tuple[TensorDictModuleBase, CriticInfo]:
+    """Rebuild an exported target critic. Returns ``(critic, info)``: ``critic`` reads
+    ``observation`` and ``action`` and writes ``state_action_value`` ``[*B, 1]``, Q'(s, a) as
+    the training loss computes it (a :class:`TargetQ` for twin critics and DQN; for DDPG the
+    critic network with the target weights); ``info`` is what the file records
+    (:class:`CriticInfo`)."""
     path = Path(path)
     payload = _payload(path, CRITIC_KIND, CRITIC_FORMAT, device)
     try:
