@@ -276,6 +276,9 @@ def test_the_critic_file_comes_before_the_checkpoint_and_keys_the_cache(tmp_path
     ckpt.write_bytes(b"damaged")
     assert agent.critic_path == companion
     assert not isinstance(agent.critic(world), TargetCritic)
+    other = "paper" if world.observation_encoding == "relative" else "relative"
+    with pytest.raises(ValueError, match=r"seed0\.critic\.pt: a critic of \d+ observations"):
+        agent.critic(dataclasses_replace(world, observation_encoding=other))
     assert units.unit_key(attacked, agent, agent) == key_run_file  # same file, same key
     companion.write_bytes(companion.read_bytes() + b"\0")
     assert units.unit_key(attacked, agent, agent) != key_run_file
