@@ -137,13 +137,9 @@ class TargetQ(TensorDictModuleBase):
 
     def _ensemble(self):
         if self._call is None:
-            network = self.network
+            from uav_torchrl.transforms.adversarial import ensemble_call
 
-            def member(td: TensorDictBase, params: TensorDictBase) -> TensorDictBase:
-                with params.to_module(network, preserve_module_state=False):
-                    return network(td)
-
-            self._call = torch.vmap(member, (None, 0), randomness="different")
+            self._call = ensemble_call(self.network)
         return self._call
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

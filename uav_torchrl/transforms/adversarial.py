@@ -22,6 +22,7 @@ from torchrl.envs.transforms import Transform
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 __all__ = [
+    "ensemble_call",
     "AdversarialObservation",
     "TargetCritic",
     "default_clean_key",
@@ -114,6 +115,18 @@ def restore_clean_observation(
     return out
 
 
+def ensemble_call(network: torch.nn.Module) -> Callable[[TensorDictBase, TensorDictBase], TensorDictBase]:
+    """``f(td, params)``: ``network`` evaluated on ``td`` with each member of ``params`` (weights
+    with a leading member dim ``E``, e.g. twin critics), all members in one ``torch.vmap`` call;
+    the outputs get the leading dim ``E``."""
+
+    def member(td: TensorDictBase, params: TensorDictBase) -> TensorDictBase:
+        with params.to_module(network, preserve_module_state=False):
+            return network(td)
+
+    return torch.vmap(member, (None, 0), randomness="different")
+
+
 class TargetCritic(TensorDictModuleBase):
     """Evaluate a loss module's critic with its *target* parameters ``theta^{Q'}``.
 
@@ -163,13 +176,7 @@ class TargetCritic(TensorDictModuleBase):
 
     def _ensemble(self) -> Callable:
         if self._ensemble_call is None:
-            network = getattr(self.__dict__["_loss"], self.network_name)
-
-            def member(td: TensorDictBase, params: TensorDictBase) -> TensorDictBase:
-                with params.to_module(network, preserve_module_state=False):
-                    return network(td)
-
-            self._ensemble_call = torch.vmap(member, (None, 0), randomness="different")
+            self._ensemble_call = ensemble_call(getattr(self.__dict__["_loss"], self.network_name))
         return self._ensemble_call
 
     def _single(self, network: torch.nn.Module, params: TensorDictBase) -> torch.nn.Module:
@@ -596,11 +603,12 @@ class AdversarialObservation(Transform):
         return best, q_clean, q_best
 
     def _attack_rows(self, next_tensordict: TensorDictBase, mask: torch.Tensor | None) -> None:
+        # Never the same tensor under two keys: an in-place update of the output (a collector's
+        # reset(tensordict=...) writes into its carrier) would write the clean values over the
+        # attacked ones. An attack replaces ``in_keys`` with new tensors; without one, copy.
         for key, ckey in zip(self.in_keys, self.clean_keys):
-            # a copy, not the same tensor under two keys: an in-place update of the output
-            # (a collector's reset(tensordict=...) writes into its carrier) would otherwise
-            # write the clean values over the attacked ones
-            next_tensordict.set(ckey, next_tensordict.get(key).clone())
+            obs = next_tensordict.get(key)
+            next_tensordict.set(ckey, obs.clone() if mask is None else obs)
         if mask is None:
             return
         perturbed, _, _ = self.attack(next_tensordict)
