@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["ray_directions", "cast_rays"]
+__all__ = ["ray_directions", "cast_rays", "cast_rays_xy"]
 
 
 def ray_directions(heading: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
@@ -40,29 +40,71 @@ def cast_rays(
     and ``b^2 >= |w|^2 - r^2``, at ``b - sqrt(b^2 - |w|^2 + r^2)``; from inside or on the
     circle it reads 0.
 
-    The ``[B, M, R]`` pair terms are written elementwise (no ``einsum``) with the rays last, so
-    that ``torch.compile`` fuses them and the reduction over threats into one loop nest.
+    Eager, only the (world, threat) pairs within reach are cast: a circle whose nearest point
+    lies beyond ``max_range`` (``|w| - r > max_range``) cannot shorten any ray, so the pairs
+    with ``|w| < max_range + r + 1 m`` are gathered (a host sync: ``nonzero``) and their ray
+    distances reduced per world with ``scatter_reduce(amin)``; on the default world that is
+    ~2 of 24 threats per world. Under ``torch.compile`` (static shapes, no sync) every pair is
+    cast, one threat at a time into a running minimum over ``[B, R]``, which Inductor fuses
+    into one vectorised loop over worlds and rays (a ``[B, M, R]`` tensor would be
+    materialised between two kernels). Both give the same distances.
     """
-    inf = torch.full((), float("inf"), dtype=origin.dtype, device=origin.device)
+    return cast_rays_xy(origin, directions[..., 0], directions[..., 1], centres, radii,
+                        max_range, bounds)
+
+
+def cast_rays_xy(origin: torch.Tensor, ux: torch.Tensor, uy: torch.Tensor,
+                 centres: torch.Tensor, radii: torch.Tensor, max_range,
+                 bounds: torch.Tensor | None = None) -> torch.Tensor:
+    """:func:`cast_rays` with the ray directions as two ``[B, R]`` tensors (cos, sin)."""
     # ``+ max_range`` rather than ``float(max_range)``: a tensor range stays on the device
     # (no host sync, no torch.compile graph break)
-    dist = torch.zeros(directions.shape[:-1], dtype=origin.dtype, device=origin.device) + max_range
+    dist = torch.zeros(ux.shape, dtype=origin.dtype, device=origin.device) + max_range
     if centres.shape[-2] > 0:
         w = centres - origin.unsqueeze(-2)  # [B, M, 2]
-        c = ((w * w).sum(-1) - radii * radii).unsqueeze(-1)  # [B, M, 1]
-        ux, uy = directions[..., 0].unsqueeze(-2), directions[..., 1].unsqueeze(-2)  # [B, 1, R]
-        b = ux * w[..., 0].unsqueeze(-1) + uy * w[..., 1].unsqueeze(-1)  # [B, M, R]
-        disc = b * b - c
-        t = torch.where((disc >= 0) & (b >= 0), b - torch.sqrt(torch.clamp(disc, min=0.0)), inf)
-        t = torch.where(c <= 0, torch.zeros_like(t), t)
-        dist = torch.minimum(dist, torch.clamp(t.amin(-2), min=0.0))
+        wx, wy = w[..., 0], w[..., 1]  # [B, M]
+        c = wx * wx + wy * wy - radii * radii  # |w|^2 - r^2, [B, M]
+        if torch.compiler.is_compiling():
+            for m in range(centres.shape[-2]):
+                t = _circle_hit(ux, uy, wx[..., m:m + 1], wy[..., m:m + 1], c[..., m:m + 1],
+                                max_range)
+                dist = torch.minimum(dist, t)
+        else:
+            reach = max_range + radii + _REACH_MARGIN  # [B, M]
+            near = (wx * wx + wy * wy < reach * reach).flatten(0, -2)  # [B', M]
+            world, threat = torch.nonzero(near, as_tuple=True)  # K pairs
+            ux_, uy_ = ux.flatten(0, -2)[world], uy.flatten(0, -2)[world]  # [K, R]
+            pick = lambda v: v.flatten(0, -2)[world, threat].unsqueeze(-1)  # noqa: E731, [K, 1]
+            t = _circle_hit(ux_, uy_, pick(wx), pick(wy), pick(c), max_range)  # [K, R]
+            rows = world.unsqueeze(-1).expand_as(t)
+            dist = dist.flatten(0, -2).scatter_reduce(0, rows, t, "amin",
+                                                      include_self=True).view_as(dist)
+        dist = torch.clamp(dist, min=0.0)
     if bounds is not None:
         ox, oy = origin[..., 0:1], origin[..., 1:2]  # [B, 1]
-        ux, uy = directions[..., 0], directions[..., 1]  # [B, R]
+        inf = _inf(origin)
         tx = _exit_time(ox, ux, bounds[0], bounds[1], inf)
         ty = _exit_time(oy, uy, bounds[2], bounds[3], inf)
         dist = torch.minimum(dist, torch.clamp(torch.minimum(tx, ty), min=0.0))
     return dist
+
+
+#: Extra reach (m) of the eager pair culling, so that rounding never drops a pair that hits.
+_REACH_MARGIN = 1.0
+
+
+def _inf(like: torch.Tensor) -> torch.Tensor:
+    return torch.full((), float("inf"), dtype=like.dtype, device=like.device)
+
+
+def _circle_hit(ux: torch.Tensor, uy: torch.Tensor, wx: torch.Tensor, wy: torch.Tensor,
+                c: torch.Tensor, max_range) -> torch.Tensor:
+    """Distance along rays ``(ux, uy)`` ``[N, R]`` to circles at offset ``(wx, wy)`` ``[N, 1]``
+    (m) with ``c = |w|^2 - r^2`` ``[N, 1]``; ``max_range`` on a miss, 0 from inside."""
+    b = ux * wx + uy * wy
+    disc = b * b - c
+    t = torch.where((disc >= 0) & (b >= 0), b - torch.sqrt(torch.clamp(disc, min=0.0)), max_range)
+    return torch.where(c <= 0, torch.zeros_like(t), t)
 
 
 def _exit_time(o: torch.Tensor, u: torch.Tensor, low, high, inf: torch.Tensor) -> torch.Tensor:
