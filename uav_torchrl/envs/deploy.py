@@ -7,7 +7,7 @@ sampling uses a fixed number of candidates per world (no data-dependent loop, no
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import Callable, Sequence
 
 import torch
 from tensordict import TensorDict
@@ -15,7 +15,7 @@ from tensordict import TensorDict
 from uav_torchrl.envs.config import Scenario, UAVWorldConfig
 from uav_torchrl.envs.dynamics import wrap_angle
 
-__all__ = ["deploy_random", "deploy_scenario", "deploy_from_seeds", "stack_scenarios", "STATE_KEYS"]
+__all__ = ["deploy_random", "deployment_draws", "place_worlds", "placement_constants", "deploy_scenario", "deploy_from_seeds", "stack_scenarios", "STATE_KEYS"]
 
 #: Keys of the per-world state TensorDict (all shapes after the batch dim ``[B]``).
 STATE_KEYS = (
@@ -38,10 +38,6 @@ _START_CANDIDATES = 64
 _THREAT_CANDIDATES = 16
 
 
-def _uniform(shape, low, high, generator, device) -> torch.Tensor:
-    return low + (high - low) * torch.rand(shape, generator=generator, device=device)
-
-
 def _first_true(valid: torch.Tensor, fallback_score: torch.Tensor) -> torch.Tensor:
     """Index of the first True along the last dim; where none, the argmax of ``fallback_score``."""
     k = valid.shape[-1]
@@ -52,12 +48,18 @@ def _first_true(valid: torch.Tensor, fallback_score: torch.Tensor) -> torch.Tens
     return torch.argmax(torch.where(valid, big + order, fallback_score), dim=-1)
 
 
-def _state(position, heading, speed, target, centres, velocities, radii) -> TensorDict:
+def _squared_distance(points: torch.Tensor, origin: torch.Tensor) -> torch.Tensor:
+    """``|points - origin|^2`` ``[n, k, c]`` (m^2) for points ``[n, k, c, 2]``, origin ``[n, 2]``."""
+    dx = points[..., 0] - origin[:, 0].view(-1, 1, 1)
+    dy = points[..., 1] - origin[:, 1].view(-1, 1, 1)
+    return dx * dx + dy * dy
+
+
+def _state(position, heading, speed, target, centres, velocities, radii) -> dict:
     n = position.shape[0]
     zeros = torch.zeros(n, dtype=position.dtype, device=position.device)
     velocity = torch.stack((speed * torch.cos(heading), speed * torch.sin(heading)), -1)
-    return TensorDict(
-        {
+    return {
             "position": position,
             "heading": heading,
             "roll": zeros.clone(),
@@ -71,14 +73,12 @@ def _state(position, heading, speed, target, centres, velocities, radii) -> Tens
             "steps": torch.zeros(n, dtype=torch.int64, device=position.device),
             "path_length": zeros.clone(),
             "outcome": torch.zeros(n, dtype=torch.int64, device=position.device),
-        },
-        batch_size=[n],
-        device=position.device,
-    )
+    }
 
 
 def deploy_random(
-    n: int, config: UAVWorldConfig, generator: torch.Generator, device, dtype=torch.float32
+    n: int, config: UAVWorldConfig, generator: torch.Generator, device, dtype=torch.float32,
+    *, place: Callable | None = None,
 ) -> TensorDict:
     """Sample ``n`` fresh worlds.
 
@@ -89,39 +89,74 @@ def deploy_random(
     start and the target free; a threat with no free candidate (probability < 1e-20 for the
     defaults) is given radius 0. Each threat moves with probability ``moving_fraction``, at a
     speed ~ U(threat_speed_range) and a heading ~ U(-pi, pi).
+
+    The random numbers are drawn first (:func:`deployment_draws`), then turned into worlds by
+    the pure :func:`place_worlds`. ``place(draws)``, if given, replaces that step: it must be
+    ``place_worlds`` with this config's :func:`placement_constants` (``UAVWorldEnv`` passes it
+    compiled).
     """
-    g, dev = generator, device
+    draws = deployment_draws(n, config, generator, device)
+    worlds = (place_worlds(draws, **placement_constants(config, device, dtype)) if place is None
+              else place(draws))
+    return TensorDict(worlds, batch_size=[n], device=device)
+
+
+def deployment_draws(n: int, config: UAVWorldConfig, generator: torch.Generator,
+                     device) -> dict[str, torch.Tensor]:
+    """The U(0, 1) draws of ``n`` worlds, in the generator's order (float32)."""
+    g, k = generator, config.threat_count
+    rand = lambda *shape: torch.rand(shape, generator=g, device=device)  # noqa: E731
+    return {"start": rand(n, 2), "target_candidates": rand(n, _START_CANDIDATES, 2),
+            "heading": rand(n), "radii": rand(n, k),
+            "threat_candidates": rand(n, k, _THREAT_CANDIDATES, 2), "moving": rand(n, k),
+            "threat_speed": rand(n, k), "threat_heading": rand(n, k)}
+
+
+def placement_constants(config: UAVWorldConfig, device, dtype=torch.float32) -> dict:
+    """The config values :func:`place_worlds` needs (tensors for the ranges)."""
     (x0, x1), (y0, y1) = config.x_range, config.y_range
     m = config.border_margin
-    lo = torch.tensor([x0 + m, y0 + m], device=dev, dtype=dtype)
-    hi = torch.tensor([x1 - m, y1 - m], device=dev, dtype=dtype)
+    t = lambda *v: torch.tensor(v, device=device, dtype=dtype)  # noqa: E731
+    return dict(start_low=t(x0 + m, y0 + m), start_high=t(x1 - m, y1 - m),
+                world_low=t(x0, y0), world_high=t(x1, y1),
+                min_start_target_distance=float(config.min_start_target_distance),
+                initial_speed=float(config.initial_speed),
+                radius_range=tuple(float(r) for r in config.threat_radius_range),
+                spawn_clearance=float(config.spawn_clearance),
+                moving_fraction=float(config.moving_fraction),
+                speed_range=tuple(float(v) for v in config.threat_speed_range))
 
-    start = _uniform((n, 2), lo, hi, g, dev)
-    cand = _uniform((n, _START_CANDIDATES, 2), lo, hi, g, dev)
+
+def place_worlds(draws: dict[str, torch.Tensor], *, start_low, start_high, world_low,
+                 world_high, min_start_target_distance: float, initial_speed: float,
+                 radius_range: tuple[float, float], spawn_clearance: float,
+                 moving_fraction: float, speed_range: tuple[float, float]) -> dict[str, torch.Tensor]:
+    """World states (:data:`STATE_KEYS`, ``[n, ...]``) from :func:`deployment_draws` (pure:
+    no generator, no host sync, no in-place write on an input)."""
+    scale = lambda u, low, high: low + (high - low) * u  # noqa: E731
+    start = scale(draws["start"], start_low, start_high)
+    n = start.shape[0]
+    cand = scale(draws["target_candidates"], start_low, start_high)
     dist = torch.linalg.vector_norm(cand - start.unsqueeze(1), dim=-1)
-    pick = _first_true(dist >= config.min_start_target_distance, dist)
+    pick = _first_true(dist >= min_start_target_distance, dist)
     target = torch.gather(cand, 1, pick.view(n, 1, 1).expand(n, 1, 2)).squeeze(1)
-    heading = _uniform((n,), -math.pi, math.pi, g, dev)
-    speed = torch.full((n,), config.initial_speed, device=dev, dtype=dtype)
+    heading = scale(draws["heading"], -math.pi, math.pi)
+    speed = torch.full_like(heading, initial_speed)
 
-    k = config.threat_count
-    r_lo, r_hi = config.threat_radius_range
-    radii = _uniform((n, k), r_lo, r_hi, g, dev)
-    wlo = torch.tensor([x0, y0], device=dev, dtype=dtype)
-    whi = torch.tensor([x1, y1], device=dev, dtype=dtype)
-    cand = _uniform((n, k, _THREAT_CANDIDATES, 2), wlo, whi, g, dev)
-    keep_out = (radii + config.spawn_clearance).unsqueeze(-1)  # [n, k, 1]
-    d_start = torch.linalg.vector_norm(cand - start.view(n, 1, 1, 2), dim=-1)
-    d_target = torch.linalg.vector_norm(cand - target.view(n, 1, 1, 2), dim=-1)
-    valid = (d_start > keep_out) & (d_target > keep_out)
-    pick = _first_true(valid, torch.zeros_like(d_start))
+    radii = scale(draws["radii"], *radius_range)
+    k = radii.shape[1]
+    cand = scale(draws["threat_candidates"], world_low, world_high)
+    keep_out = (radii + spawn_clearance).unsqueeze(-1)  # [n, k, 1]
+    valid = (_squared_distance(cand, start) > keep_out * keep_out) & (
+        _squared_distance(cand, target) > keep_out * keep_out)  # [n, k, c]
+    # argmax returns the first maximum: the first free candidate, candidate 0 if none is
+    pick = torch.argmax(valid.to(torch.uint8), dim=-1)
     centres = torch.gather(cand, 2, pick.view(n, k, 1, 1).expand(n, k, 1, 2)).squeeze(2)
     radii = torch.where(valid.any(-1), radii, torch.zeros_like(radii))
 
-    s_lo, s_hi = config.threat_speed_range
-    moving = torch.rand((n, k), generator=g, device=dev) < config.moving_fraction
-    t_speed = _uniform((n, k), s_lo, s_hi, g, dev) * moving
-    t_heading = _uniform((n, k), -math.pi, math.pi, g, dev)
+    moving = draws["moving"] < moving_fraction
+    t_speed = scale(draws["threat_speed"], *speed_range) * moving
+    t_heading = scale(draws["threat_heading"], -math.pi, math.pi)
     velocities = torch.stack((t_speed * torch.cos(t_heading), t_speed * torch.sin(t_heading)), -1)
     return _state(start, heading, speed, target, centres, velocities, radii)
 
@@ -145,7 +180,7 @@ def deploy_scenario(n: int, scenario: Scenario, config: UAVWorldConfig, device,
         heading = wrap_angle(torch.tensor(math.remainder(float(scenario.start_heading),
                                                          2 * math.pi), **kw))
     speed = config.initial_speed if scenario.start_speed is None else scenario.start_speed
-    return _state(
+    return TensorDict(_state(
         start.expand(n, 2).clone(),
         heading.expand(n).clone(),
         torch.full((n,), float(speed), **kw),
@@ -153,7 +188,7 @@ def deploy_scenario(n: int, scenario: Scenario, config: UAVWorldConfig, device,
         centres.expand(n, m, 2).clone(),
         velocities.expand(n, m, 2).clone(),
         radii.expand(n, m).clone(),
-    )
+    ), batch_size=[n], device=device)
 
 
 def deploy_from_seeds(seeds: Sequence[int] | torch.Tensor, config: UAVWorldConfig,

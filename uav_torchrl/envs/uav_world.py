@@ -16,7 +16,8 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from uav_torchrl.envs.config import Scenario, UAVWorldConfig
-from uav_torchrl.envs.deploy import STATE_KEYS, deploy_random, stack_scenarios
+from uav_torchrl.envs.deploy import (STATE_KEYS, deploy_random, place_worlds, placement_constants,
+                                     stack_scenarios)
 from uav_torchrl.envs.transition import (Outputs, outputs, reset_worlds, step_and_reset_worlds,
                                          step_worlds)
 from uav_torchrl.envs.world_step import Outcome, sense
@@ -128,6 +129,9 @@ class UAVWorldEnv(EnvBase):
         self._step_reset_fn = _MaybeCompiled(step_and_reset_worlds, dict(physics, by_world=by_world),
                                              compile_ok, "step with auto-reset")
         self._outputs = functools.partial(outputs, dt=c.dt, opt=opt)
+        # the pool's deployments (off the step path, but ~12 us per world eagerly)
+        self._place_fn = _MaybeCompiled(place_worlds, placement_constants(c, self.device),
+                                        compile_ok, "deployment")
         self.deploy_rng = torch.Generator(device=self.device)
         self.noise_rng = torch.Generator(device=self.device)
         if seed is None:
@@ -270,7 +274,7 @@ class UAVWorldEnv(EnvBase):
         self._calls_until_check = _POOL_CHUNKS - 2
 
     def _draw_chunk(self, n: int) -> dict[str, torch.Tensor]:
-        state = deploy_random(n, self.config, self.deploy_rng, self.device)
+        state = deploy_random(n, self.config, self.deploy_rng, self.device, place=self._place_fn)
         chunk = dict(state.items())
         chunk["ranges"] = sense(state, self.params, self.config.sense_border)
         return chunk
