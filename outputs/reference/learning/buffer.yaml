@@ -30,3 +30,14 @@ rows:
   setting: 'Robust-DDPG, D = 1 M, learning stage with the motion disturbances on (sigma 10 / 10 / 5 deg)'
   command: python -m uav_torchrl.train +experiment=robust_ddpg algo.buffer_size=1000000 env.world.sigma_xdot=10 env.world.sigma_ydot=10 env.world.sigma_psidot_deg=5 seed=SEED
   seeds: [0]
+- name: td3
+  factor: baseline
+  setting: 'TD3, D = 10 k (the paper)'
+  command: python -m uav_torchrl.train +experiment=td3 seed=SEED
+  dir: outputs/reference/runs/td3/seed{seed}
+  seeds: [0]
+- name: td3_D1M_protocol
+  factor: buffer
+  setting: 'TD3, D = 1 M'
+  command: python -m uav_torchrl.train +experiment=td3 algo.buffer_size=1000000 seed=SEED
+  seeds: [0]
