@@ -33,6 +33,16 @@ __all__ = [
 TDCallable = Callable[[TensorDictBase], TensorDictBase]
 
 
+def _clean_keys_for(in_keys: list, clean_keys) -> list:
+    """``clean_keys`` as a key list (default: :func:`default_clean_key` of each in key)."""
+    clean_keys = ([default_clean_key(k) for k in in_keys] if clean_keys is None
+                  else _as_key_list(clean_keys))
+    if len(clean_keys) != len(in_keys):
+        raise ValueError(
+            f"clean_keys must match in_keys one to one, got {clean_keys} for {in_keys}")
+    return clean_keys
+
+
 def default_clean_key(key: NestedKey) -> NestedKey:
     """``"observation" -> "observation_clean"``; ``("a", "b") -> ("a", "b_clean")``."""
     if isinstance(key, str):
@@ -78,15 +88,7 @@ def restore_clean_observation(
         A shallow copy of ``tensordict`` (the input is not modified).
     """
     in_keys = _as_key_list(in_keys)
-    clean_keys = (
-        [default_clean_key(k) for k in in_keys]
-        if clean_keys is None
-        else _as_key_list(clean_keys)
-    )
-    if len(clean_keys) != len(in_keys):
-        raise ValueError(
-            f"clean_keys must match in_keys one to one, got {clean_keys} for {in_keys}"
-        )
+    clean_keys = _clean_keys_for(in_keys, clean_keys)
     if perturbed_keys is not None:
         perturbed_keys = _as_key_list(perturbed_keys)
         if len(perturbed_keys) != len(in_keys):
@@ -356,15 +358,7 @@ class AdversarialObservation(Transform):
         in_keys = _as_key_list(in_keys)
         if not in_keys:
             raise ValueError(f"in_keys must name at least one observation key, got {in_keys}")
-        clean_keys = (
-            [default_clean_key(k) for k in in_keys]
-            if clean_keys is None
-            else _as_key_list(clean_keys)
-        )
-        if len(clean_keys) != len(in_keys):
-            raise ValueError(
-                f"clean_keys must match in_keys one to one, got {clean_keys} for {in_keys}"
-            )
+        clean_keys = _clean_keys_for(in_keys, clean_keys)
         super().__init__(in_keys=in_keys, out_keys=clean_keys)
         self.__dict__["_actor"] = actor
         self.__dict__["_critic"] = critic
