@@ -27,18 +27,13 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from uav_torchrl.evaluate.paper import TABLE1
 from uav_torchrl.pipeline.ablation import episodes_to_reach
 from uav_torchrl.pipeline.export import CRITIC_FILE, critic_companion
 from uav_torchrl.pipeline.figures import rolling_rate
 
 ARTIFACTS = ("metrics.csv", "config.yaml", "summary.json", "reflight.json", "learning_curves.png")
 OUTCOMES = ("hit", "crash", "lost")
-#: Table 1 of the paper: (learning, exploiting) x (hit, crash, lost), in percent.
-PAPER_TABLE1 = {
-    "dqn": ((82.4, 15.1, 2.5), (70.2, 22.1, 7.7)),
-    "ddpg": ((88.7, 9.8, 1.5), (78.9, 17.9, 3.2)),
-    "robust_ddpg": ((92.6, 6.8, 0.6), (91.0, 7.4, 1.6)),
-}
 ORDER = ("dqn", "ddpg", "robust_ddpg", "td3", "robust_td3", "sac")
 
 
@@ -143,11 +138,12 @@ def table(results: dict[str, list[SeedResult]]) -> str:
               "| experiment | seeds | learning hit | paper | exploiting hit | paper | re-flown clean | re-flown disturbed |",
               "|---|---:|---|---:|---|---:|---|---|"]
     for name, seeds in results.items():
-        paper = PAPER_TABLE1.get(name)
+        paper = ({stage: f"{100 * rates['hit']:.1f}" for stage, rates in TABLE1[name].items()}
+                 if name in TABLE1 else {"learning": "–", "exploiting": "–"})
         lines.append(
             f"| {name} | {len(seeds)} | {_mean_sd([r.learning.get('hit') for r in seeds])} | "
-            f"{paper[0][0] if paper else '–'} | {_mean_sd([r.exploiting.get('hit') for r in seeds])} | "
-            f"{paper[1][0] if paper else '–'} | "
+            f"{paper['learning']} | {_mean_sd([r.exploiting.get('hit') for r in seeds])} | "
+            f"{paper['exploiting']} | "
             f"{_mean_sd([r.reflight.get('clean', {}).get('hit') for r in seeds])} | "
             f"{_mean_sd([r.reflight.get('disturbed', {}).get('hit') for r in seeds])} |")
     return "\n".join(lines)
