@@ -42,7 +42,7 @@ def base():
     ("algo.gamma=-0.1", "algo.gamma=-0.1: expected a discount in [0, 1]"),
     ("algo.tau=1.5", "algo.tau=1.5: expected a soft-update factor in (0, 1]"),
     ("algo.buffer_size=0", "algo.buffer_size=0: expected an integer >= 1"),
-    ("algo.learning_starts=20000", "algo.learning_starts=20000: expected <= algo.buffer_size=10000"),
+    ("algo.learning_starts=2000000", "algo.learning_starts=2000000: expected <= algo.buffer_size=1000000"),
     ("algo.loss_function=l3", "algo.loss_function='l3': expected one of l1, l2, smooth_l1"),
     ("algo.policy_noise=-0.2", "algo.policy_noise=-0.2: expected a finite number >= 0"),
     ("algo.policy_delay=0", "algo.policy_delay=0: expected an integer >= 1"),

@@ -47,7 +47,7 @@ def test_experiment_composes_and_instantiates(name):
 
 @pytest.mark.parametrize("settings", ["ours", "paper"])
 def test_paper_defaults(settings):
-    """The paper's Section 4.1 values, except the three documented deviations (README
+    """The paper's Section 4.1 values, except the documented deviations (README
     "Modelling choices"), which ``+settings=paper`` restores."""
     extra = (["+settings=paper", "algo.exploration_noise=ou", "algo.actor_logit_penalty=0"]
              if settings == "paper" else [])
@@ -60,7 +60,7 @@ def test_paper_defaults(settings):
     assert cfg.algo.actor_logit_penalty == pytest.approx(0.0 if paper else 0.01)
     assert cfg.algo.gamma == pytest.approx(0.9)
     assert (cfg.algo.actor_lr, cfg.algo.critic_lr) == (pytest.approx(1e-4), pytest.approx(1e-4))
-    assert (cfg.algo.batch_size, cfg.algo.buffer_size) == (256, 10_000)
+    assert (cfg.algo.batch_size, cfg.algo.buffer_size) == (256, 10_000 if paper else 1_000_000)
     assert cfg.algo.tau == pytest.approx(0.01)
     assert (cfg.attack.attack_point, cfg.attack.num_candidates) == (4000, 5)
     assert cfg.attack.sigma == pytest.approx(0.5 if paper else 0.05)

@@ -7,6 +7,7 @@
 # choices" and outputs/reference/LEARNING.md give the runs.
 algo:
   target_update_interval: 200      # ours: 1 (the paper's tau = 0.01 after every gradient update)
+  buffer_size: 10000               # ours: 1000000 (the paper's D = 10 k holds ~150 of our episodes)
 env:
   world:
     observation_encoding: paper   # ours: relative (eq. (3) + the target's bearing and distance)

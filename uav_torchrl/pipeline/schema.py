@@ -78,11 +78,13 @@ class NetworkConf:
 class AlgoConf:
     """The off-policy learner: loss, optimiser and replay settings (paper Section 4.1).
 
-    Paper values except two, chosen from runs (README "Modelling choices"): the targets are
+    Paper values except three, chosen from runs (README "Modelling choices"): the targets are
     soft-updated after every update (``target_update_interval=1``; paper K = 200, with which
-    DDPG had not learnt after 275 episodes), and DDPG / TD3 explore with white Gaussian noise
+    DDPG had not learnt after 275 episodes), DDPG / TD3 explore with white Gaussian noise
     (``exploration_noise=gaussian``; the paper's OU, ``ou``, caps even a 93 %-hit controller at
-    28 % hit while it explores).
+    28 % hit while it explores), and the replay holds 1 M transitions (``buffer_size``; the
+    paper's D = 10 k holds the last ~150 of our episodes, and every algorithm run with both
+    sizes over the protocol did better with 1 M).
     """
 
     name: Algorithm = Algorithm.ddpg
@@ -91,7 +93,7 @@ class AlgoConf:
     critic_lr: float = 1e-4
     adam_eps: float = 1e-8
     batch_size: int = 256
-    buffer_size: int = 10_000
+    buffer_size: int = 1_000_000
     learning_starts: int = 256
     tau: float = 0.01
     target_update_interval: int = 1

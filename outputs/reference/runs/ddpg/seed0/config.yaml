@@ -64,7 +64,7 @@ algo:
   critic_lr: 0.0001
   adam_eps: 1.0e-08
   batch_size: 256
-  buffer_size: 10000
+  buffer_size: 1000000
   learning_starts: 256
   tau: 0.01
   target_update_interval: 1
@@ -72,6 +72,7 @@ algo:
   exploration_noise: gaussian
   actor_logit_penalty: 0.01
   epsilon_greedy: false
+  compile_update: false
   policy_noise: 0.2
   noise_clip: 0.5
   policy_delay: 2
@@ -119,4 +120,4 @@ seed: 0
 device: cpu
 threads: 1
 resume: null
-output_dir: /work/runs/proto/ddpg_s0
+output_dir: /work/runs/proto/ddpg_buf1m_s0

@@ -64,7 +64,7 @@ algo:
   critic_lr: 0.0001
   adam_eps: 1.0e-08
   batch_size: 256
-  buffer_size: 10000
+  buffer_size: 1000000
   learning_starts: 256
   tau: 0.01
   target_update_interval: 1
@@ -119,4 +119,4 @@ seed: 0
 device: cpu
 threads: 1
 resume: null
-output_dir: /work/runs/proto/robust_ddpg_sig005_s0
+output_dir: /work/runs/proto/robust_ddpg_buf1m_s0
