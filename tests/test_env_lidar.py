@@ -241,3 +241,66 @@ def test_env_without_threats_or_border_reads_full_range():
     env = UAVWorldEnv(batch_size=3, seed=0, num_threats=0, sense_border=False)
     out = env.reset()
     assert torch.equal(out["ranges"], torch.full((3, 30), 40.0))
+
+
+# -- the two casting paths: culled (eager) and every pair (under torch.compile) -------------------
+def _random_worlds(n_worlds=64, n_threats=6, n_rays=9, seed=0, dtype=F64):
+    """Worlds crowded around the sensor's reach: many circles just inside / outside it."""
+    g = torch.Generator().manual_seed(seed)
+    origin = (torch.rand(n_worlds, 2, generator=g, dtype=dtype) - 0.5) * 20
+    heading = (torch.rand(n_worlds, generator=g, dtype=dtype) - 0.5) * 2 * math.pi
+    offsets = torch.linspace(-math.pi / 4, math.pi / 4, n_rays, dtype=dtype)
+    dirs = ray_directions(heading, offsets)
+    radii = 2 + 18 * torch.rand(n_worlds, n_threats, generator=g, dtype=dtype)
+    # the circle's nearest point from 2 m behind the origin to 8 m beyond the 40 m range
+    dist = radii - 2 + 50 * torch.rand(n_worlds, n_threats, generator=g, dtype=dtype)
+    angle = (torch.rand(n_worlds, n_threats, generator=g, dtype=dtype) - 0.5) * 2 * math.pi
+    centres = origin.unsqueeze(1) + dist.unsqueeze(-1) * torch.stack((angle.cos(), angle.sin()), -1)
+    return origin, dirs, centres, radii
+
+
+def _reference_ranges(origin, dirs, centres, radii, rng):
+    return torch.tensor([[min([rng] + [ref_ray_circle(*origin[b].tolist(), *dirs[b, k].tolist(),
+                                                      *centres[b, m].tolist(), radii[b, m].item(), rng)
+                                       for m in range(centres.shape[1])])
+                          for k in range(dirs.shape[1])] for b in range(origin.shape[0])],
+                        dtype=origin.dtype)
+
+
+@pytest.mark.parametrize("compiling", [False, True], ids=["culled", "every_pair"])
+def test_both_casting_paths_match_the_scalar_reference(compiling, monkeypatch):
+    """The eager path casts only the pairs within reach; the path ``torch.compile`` traces casts
+    every pair one threat at a time (run here without compiling, by answering
+    ``is_compiling()`` with True). Both equal the scalar reference, on worlds whose circles
+    sit around the reach boundary (``|w| - r`` near 40 m) and some around the origin."""
+    monkeypatch.setattr(torch.compiler, "is_compiling", lambda: compiling)
+    origin, dirs, centres, radii = _random_worlds()
+    got = cast_rays(origin, dirs, centres, radii, 40.0)
+    expected = _reference_ranges(origin, dirs, centres, radii, 40.0)
+    torch.testing.assert_close(got, expected, rtol=0, atol=1e-9)
+    assert (got == 0).any() and ((got > 0) & (got < 40)).sum() > 50 and (got == 40).any()
+
+
+def test_culling_keeps_circles_whose_centre_is_beyond_the_range():
+    """A circle of radius 15 m centred 50 m ahead is hit at 35 m, inside the 40 m range: the
+    culling must test the circle's nearest point, not its centre."""
+    assert _cast1((0, 0), (1, 0), [(50, 0, 15)], 40.0) == pytest.approx(35.0)
+    assert _cast1((0, 0), (1, 0), [(55.5, 0, 15)], 40.0) == 40.0
+
+
+def test_ray_directions_broadcast_over_any_batch_shape():
+    heading = torch.tensor([[0.0, 0.5], [1.0, -2.0]], dtype=F64)
+    offsets = torch.tensor([-0.3, 0.0, 0.3], dtype=F64)
+    dirs = ray_directions(heading, offsets)
+    assert dirs.shape == (2, 2, 3, 2)
+    expected = torch.stack(((heading.unsqueeze(-1) + offsets).cos(),
+                            (heading.unsqueeze(-1) + offsets).sin()), -1)
+    torch.testing.assert_close(dirs, expected)
+
+
+def test_cast_rays_over_a_two_dimensional_batch_equals_the_flat_batch():
+    origin, dirs, centres, radii = _random_worlds(n_worlds=12)
+    flat = cast_rays(origin, dirs, centres, radii, 40.0)
+    shaped = cast_rays(origin.view(3, 4, 2), dirs.view(3, 4, *dirs.shape[1:]),
+                       centres.view(3, 4, *centres.shape[1:]), radii.view(3, 4, -1), 40.0)
+    torch.testing.assert_close(shaped.reshape(12, -1), flat, rtol=0, atol=0)
