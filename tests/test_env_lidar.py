@@ -68,6 +68,7 @@ def _cast1(o, u, circles, max_range, bounds=None, dtype=F64) -> float:
         ((0, 0), (1, 0), (10, 2.5, 2), 40, 40.0),  # miss
         ((0, 0), (1, 0), (-10, 0, 2), 40, 40.0),  # behind
         ((0, 0), (1, 0), (0.5, 0.5, 2), 40, 0.0),  # origin inside
+        ((0, 0), (-1, 0), (2, 0, 2), 40, 0.0),  # origin on the circle, facing away: 0 too
         ((0, 0), (1, 0), (50, 0, 2), 40, 40.0),  # beyond range
         ((0, 0), (1, 0), (41, 0, 2), 40, 39.0),  # just within range
         ((3, 4), (0, -1), (3, -10, 4), 40, 10.0),  # vertical ray
@@ -174,6 +175,9 @@ S = math.sqrt(0.5)
         ((0, 180), (0, 1), 40, 20.0),  # exact zero x-component
         ((-120, 0), (-1, 0), 40, 30.0),  # exact zero y-component
         ((150, 0), (1, 0), 40, 0.0),  # on the border, facing out
+        ((150, 0), (-1, 0), 40, 40.0),  # on the border (inside the world), facing in
+        ((-150, 0), (1, 0), 40, 40.0),
+        ((0, -200), (0, 1), 40, 40.0),
         ((160, 0), (-1, 0), 40, 0.0),  # outside, facing in
         ((160, 0), (0, 1), 40, 0.0),  # outside, parallel to the border
         ((0, -210), (0, 1), 40, 0.0),

@@ -60,26 +60,26 @@ def cast_rays_xy(origin: torch.Tensor, ux: torch.Tensor, uy: torch.Tensor,
     # ``+ max_range`` rather than ``float(max_range)``: a tensor range stays on the device
     # (no host sync, no torch.compile graph break)
     dist = torch.zeros(ux.shape, dtype=origin.dtype, device=origin.device) + max_range
-    if centres.shape[-2] > 0:
-        w = centres - origin.unsqueeze(-2)  # [B, M, 2]
-        wx, wy = w[..., 0], w[..., 1]  # [B, M]
-        c = wx * wx + wy * wy - radii * radii  # |w|^2 - r^2, [B, M]
-        if torch.compiler.is_compiling():
-            for m in range(centres.shape[-2]):
-                t = _circle_hit(ux, uy, wx[..., m:m + 1], wy[..., m:m + 1], c[..., m:m + 1],
-                                max_range)
-                dist = torch.minimum(dist, t)
-        else:
-            reach = max_range + radii + _REACH_MARGIN  # [B, M]
-            near = (wx * wx + wy * wy < reach * reach).flatten(0, -2)  # [B', M]
-            world, threat = torch.nonzero(near, as_tuple=True)  # K pairs
-            ux_, uy_ = ux.flatten(0, -2)[world], uy.flatten(0, -2)[world]  # [K, R]
-            pick = lambda v: v.flatten(0, -2)[world, threat].unsqueeze(-1)  # noqa: E731, [K, 1]
-            t = _circle_hit(ux_, uy_, pick(wx), pick(wy), pick(c), max_range)  # [K, R]
-            rows = world.unsqueeze(-1).expand_as(t)
-            dist = dist.flatten(0, -2).scatter_reduce(0, rows, t, "amin",
-                                                      include_self=True).view_as(dist)
-        dist = torch.clamp(dist, min=0.0)
+    # (no threat, M = 0: both paths leave every ray at max_range)
+    w = centres - origin.unsqueeze(-2)  # [B, M, 2]
+    wx, wy = w[..., 0], w[..., 1]  # [B, M]
+    c = wx * wx + wy * wy - radii * radii  # |w|^2 - r^2, [B, M]
+    if torch.compiler.is_compiling():
+        for m in range(centres.shape[-2]):
+            t = _circle_hit(ux, uy, wx[..., m:m + 1], wy[..., m:m + 1], c[..., m:m + 1],
+                            max_range)
+            dist = torch.minimum(dist, t)
+    else:
+        reach = max_range + radii + _REACH_MARGIN  # [B, M]
+        near = (wx * wx + wy * wy < reach * reach).flatten(0, -2)  # [B', M]
+        world, threat = torch.nonzero(near, as_tuple=True)  # K pairs
+        ux_, uy_ = ux.flatten(0, -2)[world], uy.flatten(0, -2)[world]  # [K, R]
+        pick = lambda v: v.flatten(0, -2)[world, threat].unsqueeze(-1)  # noqa: E731, [K, 1]
+        t = _circle_hit(ux_, uy_, pick(wx), pick(wy), pick(c), max_range)  # [K, R]
+        rows = world.unsqueeze(-1).expand_as(t)
+        dist = dist.flatten(0, -2).scatter_reduce(0, rows, t, "amin",
+                                                  include_self=True).view_as(dist)
+    dist = torch.clamp(dist, min=0.0)
     if bounds is not None:
         ox, oy = origin[..., 0:1], origin[..., 1:2]  # [B, 1]
         inf = _inf(origin)
