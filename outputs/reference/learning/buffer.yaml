@@ -41,3 +41,15 @@ rows:
   setting: 'TD3, D = 1 M'
   command: python -m uav_torchrl.train +experiment=td3 algo.buffer_size=1000000 seed=SEED
   seeds: [0]
+- name: dqn_D10k
+  factor: baseline
+  setting: 'DQN, D = 10 k (the paper)'
+  command: python -m uav_torchrl.train +experiment=dqn algo.buffer_size=10000 seed=SEED
+  dir: outputs/reference/learning/paper_buffer/runs/dqn/seed{seed}
+  seeds: [0]
+- name: dqn_D1M_protocol
+  factor: buffer
+  setting: 'DQN, D = 1 M (the default since the fourth session)'
+  command: python -m uav_torchrl.train +experiment=dqn seed=SEED
+  dir: outputs/reference/runs/dqn/seed{seed}
+  seeds: [0]
