@@ -22,4 +22,4 @@ rows:
   factor: sac
   setting: 'ours: sac with SB3''s hyper-parameters, 100 warm-up steps and 256x256 networks'
   command: python -m uav_torchrl.train +experiment=sac algo.gamma=0.99 algo.tau=0.005 algo.target_update_interval=1 algo.buffer_size=1000000 algo.actor_lr=3e-4 algo.critic_lr=3e-4 algo.learning_starts=100 network.hidden=[256,256] trainer.learning_episodes=300 trainer.exploiting_episodes=0 seed=SEED
-  seeds: [0, 1]
+  seeds: [0, 1, 2]
