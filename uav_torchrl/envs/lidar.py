@@ -4,13 +4,18 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["ray_directions", "cast_rays", "cast_rays_xy"]
+__all__ = ["ray_components", "ray_directions", "cast_rays", "cast_rays_xy"]
+
+
+def ray_components(heading: torch.Tensor, offsets: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(cos, sin)`` ``[..., R]`` of the rays for headings ``[...]`` (rad) and offsets ``[R]``."""
+    angles = heading.unsqueeze(-1) + offsets
+    return torch.cos(angles), torch.sin(angles)
 
 
 def ray_directions(heading: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
     """Unit ray directions ``[..., R, 2]`` for headings ``[...]`` (rad) and ray offsets ``[R]``."""
-    angles = heading.unsqueeze(-1) + offsets
-    return torch.stack((torch.cos(angles), torch.sin(angles)), dim=-1)
+    return torch.stack(ray_components(heading, offsets), dim=-1)
 
 
 def cast_rays(
@@ -63,7 +68,8 @@ def cast_rays_xy(origin: torch.Tensor, ux: torch.Tensor, uy: torch.Tensor,
     # (no threat, M = 0: both paths leave every ray at max_range)
     w = centres - origin.unsqueeze(-2)  # [B, M, 2]
     wx, wy = w[..., 0], w[..., 1]  # [B, M]
-    c = wx * wx + wy * wy - radii * radii  # |w|^2 - r^2, [B, M]
+    d2 = wx * wx + wy * wy  # |w|^2, [B, M]
+    c = d2 - radii * radii
     if torch.compiler.is_compiling():
         for m in range(centres.shape[-2]):
             t = _circle_hit(ux, uy, wx[..., m:m + 1], wy[..., m:m + 1], c[..., m:m + 1],
@@ -71,7 +77,7 @@ def cast_rays_xy(origin: torch.Tensor, ux: torch.Tensor, uy: torch.Tensor,
             dist = torch.minimum(dist, t)
     else:
         reach = max_range + radii + _REACH_MARGIN  # [B, M]
-        near = (wx * wx + wy * wy < reach * reach).flatten(0, -2)  # [B', M]
+        near = (d2 < reach * reach).flatten(0, -2)  # [B', M]
         world, threat = torch.nonzero(near, as_tuple=True)  # K pairs
         ux_, uy_ = ux.flatten(0, -2)[world], uy.flatten(0, -2)[world]  # [K, R]
         pick = lambda v: v.flatten(0, -2)[world, threat].unsqueeze(-1)  # noqa: E731, [K, 1]

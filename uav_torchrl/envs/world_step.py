@@ -14,7 +14,7 @@ import torch
 from tensordict import TensorDict
 
 from uav_torchrl.envs.dynamics import integrate_uav, low_pass, move_threats, wrap_angle
-from uav_torchrl.envs.lidar import cast_rays_xy
+from uav_torchrl.envs.lidar import cast_rays_xy, ray_components
 from uav_torchrl.envs.reward import heading_error, reward_terms, shaped_reward
 
 __all__ = ["Outcome", "world_step", "observe", "sense", "front_distance", "OBS_LAYOUT"]
@@ -36,10 +36,9 @@ OBS_LAYOUT = {"x": 0, "y": 1, "xdot": 2, "ydot": 3, "psi": 4, "phi": 5, "rays": 
 
 def sense(state: TensorDict, params: TensorDict, sense_border: bool) -> torch.Tensor:
     """LiDAR ranges ``[B, R]`` (m) of every world's UAV."""
-    angles = state["heading"].unsqueeze(-1) + params["ray_offsets"]
-    return cast_rays_xy(state["position"], torch.cos(angles), torch.sin(angles),
-                        state["threat_centres"], state["threat_radii"], params["sensor_range"],
-                        params["bounds"] if sense_border else None)
+    ux, uy = ray_components(state["heading"], params["ray_offsets"])
+    return cast_rays_xy(state["position"], ux, uy, state["threat_centres"], state["threat_radii"],
+                        params["sensor_range"], params["bounds"] if sense_border else None)
 
 
 def front_distance(ranges: torch.Tensor, params) -> torch.Tensor:
