@@ -189,7 +189,7 @@ def test_partial_reset_leaves_other_worlds_untouched(disturbed, mask, steps):
 
 # -- configs ------------------------------------------------------------------------------------
 FIELDS = {f.name: f for f in dataclasses.fields(UAVWorldConfig)}
-SKIP = {"compile_step", "check_actions", "output_threats", "output_front_distance",
+SKIP = {"compile_step", "check_actions", "output_kinematics", "output_threats", "output_front_distance",
         "output_reward_terms", "discrete_actions", "sense_border"}
 weird = st.one_of(extreme_floats, st.integers(-3, 5), st.sampled_from(["3", None, True, [], (1,)]))
 

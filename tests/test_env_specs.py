@@ -66,6 +66,32 @@ def test_output_keys_shapes_and_observation_layout():
         assert env.observation_spec[key].is_in(nxt[key]), key
 
 
+KINEMATIC_KEYS = ("position", "velocity", "heading", "roll", "speed", "ranges", "target")
+
+
+@pytest.mark.parametrize("compile_step", [False, True])
+def test_output_kinematics_off_drops_the_copies_and_changes_nothing_else(compile_step):
+    on = UAVWorldEnv(batch_size=3, seed=4, compile_step=compile_step)
+    off = UAVWorldEnv(batch_size=3, seed=4, compile_step=compile_step, output_kinematics=False)
+    check_env_specs(UAVWorldEnv(batch_size=3, compile_step=compile_step, output_kinematics=False),
+                    seed=1)
+    assert not set(KINEMATIC_KEYS) & set(off.observation_spec.keys())
+    assert set(KINEMATIC_KEYS) <= set(on.observation_spec.keys())
+    a, b = on.reset(), off.reset()
+    actions = torch.tensor([[0.9, 0.3], [0.5, -0.8], [1.0, 0.0]])
+    for _ in range(40):  # through resets (auto-reset path as a collector steps)
+        a["action"], b["action"] = actions, actions
+        (a_out, a), (b_out, b) = on.step_and_maybe_reset(a), off.step_and_maybe_reset(b)
+        assert not set(KINEMATIC_KEYS) & (set(b_out["next"].keys()) | set(b.keys()))
+        for key in b_out.keys(True, True):
+            torch.testing.assert_close(b_out[key], a_out[key], rtol=0, atol=0, msg=str(key))
+    # the copies equal the world-state entries they are made of
+    torch.testing.assert_close(a["position"], a["state", "position"])
+    torch.testing.assert_close(a["speed"][:, 0], a["state", "speed"])
+    # a picture of an env without the copies (its rays are sensed again)
+    assert (off.render(b, 1) == on.render(a, 1)).all()
+
+
 def test_step_before_reset_raises():
     env = UAVWorldEnv(batch_size=1, seed=0)
     with pytest.raises(RuntimeError, match="before reset"):

@@ -59,6 +59,19 @@ def test_spaces_and_step_types() -> None:
     assert gym.make(GYM_ENV_ID, discrete_actions=True).action_space == gym.spaces.Discrete(3)
 
 
+def test_info_without_the_env_kinematic_copies() -> None:
+    """``output_kinematics=False`` drops the env's copies; the info reads the world state."""
+    on, off = gym.make(GYM_ENV_ID), gym.make(GYM_ENV_ID, output_kinematics=False)
+    _, i_on = on.reset(seed=3)
+    _, i_off = off.reset(seed=3)
+    for _ in range(5):
+        _, _, _, _, i_on = on.step(np.array([0.6, 0.4], np.float32))
+        _, _, _, _, i_off = off.step(np.array([0.6, 0.4], np.float32))
+    assert set(i_off) == _INFO_KEYS - {"ranges"}
+    for key in i_off:
+        np.testing.assert_array_equal(i_off[key], i_on[key], err_msg=key)
+
+
 def test_seeding_reproduces_worlds() -> None:
     a, b = gym.make(GYM_ENV_ID), gym.make(GYM_ENV_ID)
     oa, ia = a.reset(seed=123)

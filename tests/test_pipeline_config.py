@@ -43,6 +43,8 @@ def test_experiment_composes_and_instantiates(name):
     agent = build_agent(cfg, world.observation_size, env.action_spec_unbatched, seed=0)
     td = agent.policy(env.reset())
     assert env.action_spec.is_in(td["action"])
+    # the pipeline reads none of the env's copies of the world state: it does not pay for them
+    assert not world.output_kinematics and "position" not in td.keys() and "state" in td.keys()
 
 
 @pytest.mark.parametrize("settings", ["ours", "paper"])
@@ -98,10 +100,10 @@ def test_dqn_flies_discrete_at_constant_speed():
     action = data["action"]
     assert not action.is_floating_point()
     assert set(action.unique().tolist()) == {0, 1, 2}  # eps-greedy visits every command
-    speed = data["next", "speed"]
+    speed = data["next", "state", "speed"]
     torch.testing.assert_close(speed, torch.full_like(speed, 20.0))
     # each command is a roll: a_phi = action - 1, low-passed with lambda_phi = 0.3
-    roll = data["next", "roll"].squeeze(-1)
+    roll = data["next", "state", "roll"]
     prev = torch.cat((torch.zeros_like(roll[:, :1]), roll[:, :-1]), dim=1)
     expected = prev + 0.3 * ((action - 1).float() * math.pi / 2 - prev)
     limit = math.radians(80.0)

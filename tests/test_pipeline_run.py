@@ -101,8 +101,9 @@ def test_exploiting_stage_flies_deterministic_with_disturbances(tmp_path, monkey
 
     # a disturbance eta shows as the gap between the velocity and v (cos psi, sin psi)
     def eta(steps):
-        out = stacked(steps, lambda s: torch.cat((s.out["velocity"], s.out["speed"],
-                                                   s.out["heading"]), -1))
+        out = stacked(steps, lambda s: torch.cat((s.out["state", "velocity"],
+                                                   s.out["state", "speed"].unsqueeze(-1),
+                                                   s.out["state", "heading"].unsqueeze(-1)), -1))
         v, speed, psi = out[:, :2], out[:, 2], out[:, 3]
         return v - speed.unsqueeze(-1) * torch.stack((psi.cos(), psi.sin()), -1)
 

@@ -55,7 +55,13 @@ class UAVWorldConfig:
         heading define D_f, the distance of the threat ahead. ``reward_hit``, ``reward_crash``,
         ``reward_lost``: terminal rewards added on the final step. ``target_radius`` (m): hit
         when the UAV is this close to the target. ``max_steps``: T, truncation ("lost").
-    Optional output entries (all off by default)
+    Optional output entries
+        ``output_kinematics`` (on by default): ``position`` [2] m, ``velocity`` [2] m/s,
+        ``heading`` [1] rad, ``roll`` [1] rad, ``speed`` [1] m/s, ``ranges`` [R] m and
+        ``target`` [2] m, copies of the world state that ``"state"`` also holds. The training
+        pipeline turns them off: it reads only ``observation``, ``outcome``, ``path_length``
+        and ``flight_time``, and every entry costs the collector a copy per frame.
+        The others are off by default:
         ``output_threats``: ``threat_centres`` [M, 2] m, ``threat_velocities`` [M, 2] m/s and
         ``threat_radii`` [M] m. ``output_front_distance``: ``front_distance`` [1] m, D_f of
         eq. (7). ``output_reward_terms``: ``reward_terms`` [4] = r_A..r_D of eqs. (4)-(7)
@@ -109,6 +115,7 @@ class UAVWorldConfig:
     target_radius: float = 10.0
     max_steps: int = 1000
 
+    output_kinematics: bool = True
     output_threats: bool = False
     output_front_distance: bool = False
     output_reward_terms: bool = False

@@ -139,26 +139,31 @@ class UAVWorldGymEnv(gymnasium.Env):
     def _info(td) -> dict[str, Any]:
         row = td[0]
 
-        def arr(key):
-            return row[key].detach().cpu().numpy().astype(np.float64)
+        state = row["state"]  # the kinematics are read from the world state: they are there
+        # whether or not the env writes its copies (``output_kinematics``)
 
-        def num(key):
-            return float(row[key].reshape(()))
+        def arr(key, td=row):
+            return td[key].detach().cpu().numpy().astype(np.float64)
+
+        def num(key, td=row):
+            return float(td[key].reshape(()))
 
         outcome = Outcome(int(row["outcome"].reshape(())))
-        return {
-            "position": arr("position"),
-            "velocity": arr("velocity"),
-            "heading": num("heading"),
-            "roll": num("roll"),
-            "speed": num("speed"),
-            "ranges": arr("ranges"),
-            "target": arr("target"),
+        info = {
+            "position": arr("position", state),
+            "velocity": arr("velocity", state),
+            "heading": num("heading", state),
+            "roll": num("roll", state),
+            "speed": num("speed", state),
+            "target": arr("target", state),
             "outcome": outcome.name,
             "is_success": outcome == Outcome.HIT,
             "path_length": num("path_length"),
             "flight_time": num("flight_time"),
         }
+        if "ranges" in row.keys():
+            info["ranges"] = arr("ranges")
+        return info
 
 
 def _observation_bounds(c) -> tuple[np.ndarray, np.ndarray]:

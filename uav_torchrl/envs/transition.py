@@ -26,6 +26,8 @@ Tensors = dict[str, torch.Tensor]
 class Outputs:
     """Which optional entries the env writes (compile-time constants of the pure functions).
 
+    ``kinematics``: ``position``, ``velocity``, ``heading``, ``roll``, ``speed``, ``ranges`` and
+    ``target`` (copies of world-state entries, see ``UAVWorldConfig.output_kinematics``).
     ``threats``: ``threat_centres`` [M, 2] m, ``threat_velocities`` [M, 2] m/s,
     ``threat_radii`` [M] m. ``front_distance``: D_f [1] m. ``reward_terms``: r_A..r_D [4]
     (eqs. (4)-(7); zeros after a reset).
@@ -34,6 +36,7 @@ class Outputs:
     threats: bool = False
     front_distance: bool = False
     reward_terms: bool = False
+    kinematics: bool = True
     #: ``UAVWorldConfig.observation_encoding`` (``"paper"`` or ``"relative"``).
     observation: str = "paper"
 
@@ -44,18 +47,15 @@ def outputs(state: Tensors, ranges: torch.Tensor, params: Tensors, dt: float,
     col = lambda v: v.unsqueeze(-1)  # noqa: E731
     out = {
         "observation": observe(state, ranges, params, opt.observation),
-        "position": state["position"],
-        "velocity": state["velocity"],
-        "heading": col(state["heading"]),
-        "roll": col(state["roll"]),
-        "speed": col(state["speed"]),
-        "ranges": ranges,
-        "target": state["target"],
         "outcome": col(state["outcome"]),
         "path_length": col(state["path_length"]),
         "flight_time": col(state["steps"].to(ranges.dtype) * dt),
         "state": state,
     }
+    if opt.kinematics:
+        out.update(position=state["position"], velocity=state["velocity"],
+                   heading=col(state["heading"]), roll=col(state["roll"]),
+                   speed=col(state["speed"]), ranges=ranges, target=state["target"])
     if opt.threats:
         for key in ("threat_centres", "threat_velocities", "threat_radii"):
             out[key] = state[key]

@@ -57,7 +57,8 @@ class UAVWorldEnv(EnvBase):
     (:class:`Outcome`), ``path_length`` [1] m and ``flight_time`` [1] s since reset; after a
     step ``reward`` [1], ``terminated`` (hit or crash), ``truncated`` (lost) and ``done``.
     Opt-in (config switches): ``threat_centres``/``threat_velocities``/``threat_radii``,
-    ``front_distance`` [1] (D_f), ``reward_terms`` [4] (r_A..r_D).
+    ``front_distance`` [1] (D_f), ``reward_terms`` [4] (r_A..r_D). Opt-out
+    (``output_kinematics=False``): ``position`` .. ``target``, copies of ``"state"`` entries.
 
     State: the whole world state (UAV, target, threats, counters) travels in the tensordict
     under ``"state"`` (keys :data:`~uav_torchrl.envs.deploy.STATE_KEYS`, declared in the
@@ -118,7 +119,7 @@ class UAVWorldEnv(EnvBase):
         self.register_buffer("disturbance", torch.zeros(3, device=self.device))
         self.set_disturbance(c.sigma_xdot, c.sigma_ydot, c.sigma_psidot_deg)
         opt = Outputs(c.output_threats, c.output_front_distance, c.output_reward_terms,
-                      observation=c.observation_encoding)
+                      kinematics=c.output_kinematics, observation=c.observation_encoding)
         compile_ok = c.compile_step and compiler_available(self.device, warn=True)
         physics = dict(dt=c.dt, substeps=c.substeps, discrete=c.discrete_actions,
                        sense_border=c.sense_border, opt=opt)
@@ -220,18 +221,22 @@ class UAVWorldEnv(EnvBase):
         )
         obs = dict(
             observation=u(n_obs),
-            position=u(2),
-            velocity=u(2),
-            heading=Bounded(-math.pi, math.pi, shape=(*b, 1), dtype=f32, device=dev),
-            roll=Bounded(-c.roll_limit, c.roll_limit, shape=(*b, 1), dtype=f32, device=dev),
-            speed=Bounded(0.0, c.v_max, shape=(*b, 1), dtype=f32, device=dev),
-            ranges=Bounded(0.0, c.sensor_range, shape=(*b, c.num_rays), dtype=f32, device=dev),
-            target=u(2),
             outcome=Categorical(len(Outcome), shape=(*b, 1), dtype=torch.int64, device=dev),
             path_length=u(1),
             flight_time=u(1),
             state=state,
         )
+        if c.output_kinematics:
+            obs.update(
+                position=u(2),
+                velocity=u(2),
+                heading=Bounded(-math.pi, math.pi, shape=(*b, 1), dtype=f32, device=dev),
+                roll=Bounded(-c.roll_limit, c.roll_limit, shape=(*b, 1), dtype=f32, device=dev),
+                speed=Bounded(0.0, c.v_max, shape=(*b, 1), dtype=f32, device=dev),
+                ranges=Bounded(0.0, c.sensor_range, shape=(*b, c.num_rays), dtype=f32,
+                               device=dev),
+                target=u(2),
+            )
         if c.output_threats:
             obs.update(threat_centres=u(m, 2), threat_velocities=u(m, 2), threat_radii=u(m))
         if c.output_front_distance:
@@ -481,8 +486,12 @@ class UAVWorldEnv(EnvBase):
             raise TypeError("UAVWorldEnv.render(tensordict, index=0): pass the tensordict "
                             "returned by reset() (or step()['next']), whose 'state' is drawn; "
                             f"got {type(tensordict).__name__}")
-        return render_frame(tensordict["state"][index], tensordict["ranges"][index], self.config,
-                            **kwargs)
+        state = tensordict["state"][index]
+        if "ranges" in tensordict.keys():
+            ranges = tensordict["ranges"][index]
+        else:  # output_kinematics=False: sense the drawn world again
+            ranges = sense(state.unsqueeze(0), self._param_tensors, self.config.sense_border)[0]
+        return render_frame(state, ranges, self.config, **kwargs)
 
 
 class _MaybeCompiled:

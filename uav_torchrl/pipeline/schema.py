@@ -58,12 +58,15 @@ class EnvConf:
     (``world.observation_encoding=relative``, 43 values): on eq. (3) alone (``paper``, the
     env's own default, restored by ``+settings=paper``) Robust-DDPG plateaus at 80-88 % hit
     over 3200 learning episodes, below the paper's 92.6 % (README "Modelling choices").
+    The copies of the world state (``world.output_kinematics=false``: ``position``, ``speed``,
+    ``ranges``, ...) are not written; nothing in the pipeline reads them and the collector
+    stacks every entry of every frame.
     """
 
     batch_size: int = 1
     device: str = "cpu"
     world: UAVWorldConfig = field(default_factory=lambda: UAVWorldConfig(
-        check_actions=False, observation_encoding="relative"))
+        check_actions=False, observation_encoding="relative", output_kinematics=False))
 
 
 @dataclass
