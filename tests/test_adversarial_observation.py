@@ -417,6 +417,24 @@ def test_restore_clean_method_uses_the_transforms_clean_keys_and_passes_options(
     assert "obs_true" not in out.keys()
 
 
+def test_restore_clean_leaves_the_input_and_drops_both_clean_copies():
+    attack = make_attack(seed=1)
+    td = TensorDict(observation=torch.randn(4, 3), batch_size=[4])
+    td["next"] = TensorDict(observation=torch.randn(4, 3), batch_size=[4])
+    attacked, next_attacked = td["observation"] + 1.0, td["next", "observation"] + 1.0
+    clean, next_clean = td["observation"], td["next", "observation"]
+    td["observation_clean"], td["next", "observation_clean"] = clean, next_clean
+    td["observation"], td["next", "observation"] = attacked, next_attacked
+    out = attack.restore_clean(td)
+    # the input is untouched (a collector may yield the same preallocated tensordict again)
+    assert out is not td and td["observation"] is attacked
+    assert td["next", "observation"] is next_attacked
+    assert "observation_clean" in td.keys() and ("next", "observation_clean") in td.keys(True)
+    assert out["observation"] is clean and out["next", "observation"] is next_clean
+    assert "observation_clean" not in out.keys()
+    assert ("next", "observation_clean") not in out.keys(True)
+
+
 def test_target_critic_names_a_network_the_loss_has_no_target_of():
     actor = Actor(MLP(in_features=3, out_features=1, num_cells=[8]), in_keys=["observation"])
     loss = DDPGLoss(actor, ValueOperator(_Q(), in_keys=["observation", "action"]),

@@ -85,7 +85,8 @@ def restore_clean_observation(
         drop_clean: remove ``clean_keys`` from the result (they would duplicate ``in_keys``).
 
     Returns:
-        A shallow copy of ``tensordict`` (the input is not modified).
+        A shallow copy of ``tensordict`` (the input is not modified: a collector may hand out
+        the same preallocated tensordict at every batch).
     """
     in_keys = _as_key_list(in_keys)
     clean_keys = _clean_keys_for(in_keys, clean_keys)
@@ -96,6 +97,7 @@ def restore_clean_observation(
                 f"perturbed_keys must match in_keys, got {perturbed_keys} for {in_keys}"
             )
     out = tensordict.copy()
+    dropped = []
     prefixes: list[tuple[str, ...]] = [()]
     if "next" in out.keys():
         prefixes.append(("next",))
@@ -112,8 +114,10 @@ def restore_clean_observation(
             if perturbed_keys is not None:
                 out.set(_join(prefix, perturbed_keys[i]), out.get(full_key))
             out.set(full_key, clean)
-            if drop_clean:
-                out = out.exclude(full_ckey)
+            dropped.append(full_ckey)
+    if drop_clean:
+        for key in dropped:  # from the copy: one shallow copy in all, not one per key
+            del out[key]
     return out
 
 
