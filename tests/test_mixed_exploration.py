@@ -288,3 +288,189 @@ def test_gaussian_choice_reaches_the_module_from_config():
     assert m.noise == "gaussian" and float(m.ou.sigma) == pytest.approx(0.25)
     with pytest.raises(ValueError, match="noise must be 'ou' or 'gaussian', got 'pink'"):
         MixedExploration(SPEC, noise="pink")
+
+
+# ------------------------------------------------- arguments, defaults, keys, buffers
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(eps_min=-0.1), "eps_min must be in \\[0, 1\\], got -0.1"),
+        (dict(eps_min=1.5), "eps_min must be in \\[0, 1\\], got 1.5"),
+        (dict(eps_grad=-0.2), "eps_grad must be >= 0, got -0.2"),
+        (dict(ou_theta=-0.5), "ou_theta must be >= 0, got -0.5"),
+        (dict(gaussian_sigma=-0.3), "gaussian_sigma must be >= 0, got -0.3"),
+    ],
+)
+def test_bad_arguments_name_the_parameter_and_the_value(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        MixedExploration(SPEC, **kwargs)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [dict(eps_init=1.0), dict(eps_min=1.0), dict(eps_min=0.0), dict(eps_lr=0.0),
+     dict(eps_grad=0.0), dict(ou_theta=0.0), dict(ou_sigma=0.0),
+     dict(noise="gaussian", gaussian_sigma=0.0)],
+)
+def test_boundary_arguments_are_accepted(kwargs):
+    MixedExploration(SPEC, **kwargs)
+
+
+@pytest.mark.parametrize("kwargs", [dict(eps_lr=0.0), dict(eps_grad=0.0)])
+def test_zero_slope_keeps_eps_constant(kwargs):
+    m = MixedExploration(SPEC, eps_init=0.3, **kwargs)
+    m.step(10_000)
+    assert m.eps.item() == pytest.approx(0.3) and m.frames.item() == 10_000
+
+
+def test_eps_init_one_is_always_uniform():
+    m = MixedExploration(SPEC, eps_init=1.0, eps_min=1.0)
+    m.step(100)
+    assert m.eps.item() == 1.0
+    with set_exploration_type(RANDOM):
+        out = m(_td(256, action=0.7, is_init=True))
+    assert (out["action"] != 0.7).all()
+
+
+def test_unbounded_spec_error_names_the_accepted_specs():
+    msg = ("MixedExploration needs a Bounded, Categorical or OneHot action spec to draw "
+           "uniform actions, got UnboundedContinuous")
+    with pytest.raises(ValueError, match=f"^{msg}$"):
+        MixedExploration(Unbounded((1,)))
+
+
+def test_composite_spec_is_projected_on_the_action_key():
+    from torchrl.data import Composite
+
+    m = MixedExploration(Composite(action=SPEC), eps_init=0.0, ou_sigma=5.0)
+    assert m.action_spec == SPEC
+    with set_exploration_type(RANDOM):
+        out = m(_td(1000, action=1.9, is_init=True))
+    assert SPEC.is_in(out["action"]) and out["action"].max().item() == pytest.approx(2.0)
+
+
+def test_step_rejects_bools_and_fractions():
+    m = MixedExploration(SPEC)
+    for bad in (True, 2.5):
+        with pytest.raises(ValueError, match=f"frames must be a non-negative integer, got {bad}"):
+            m.step(bad)
+    assert m.frames.item() == 0
+    m.step(3.0)  # an integral float is a frame count
+    assert m.frames.item() == 3
+
+
+def test_step_default_is_one_frame_and_eps_at_is_pure():
+    m = MixedExploration(SPEC)
+    m.step()
+    assert m.frames.item() == 1
+    assert m.eps.item() == pytest.approx(0.5 - 4e-5, rel=1e-6)
+    m.egreedy.step()
+    assert m.frames.item() == 2
+    for k in (0, 1, 5_000, 12_498, 20_000):
+        assert m.eps_at(k).item() == pytest.approx(max(0.5 - k * 4e-5, 1e-4), rel=1e-6)
+    assert m.eps_at(torch.tensor(100)).item() == pytest.approx(0.5 - 100 * 4e-5, rel=1e-6)
+    assert m.frames.item() == 2  # eps_at changes nothing
+    assert m.eps.item() == pytest.approx(0.5 - 2 * 4e-5, rel=1e-6)
+
+
+def test_default_hyperparameters_are_the_papers():
+    m = MixedExploration(SPEC)
+    assert (m.eps_init, m.eps_min, m.eps_lr, m.eps_grad) == (0.5, 1e-4, 1e-4, 0.4)
+    assert m.eps_decay == pytest.approx(4e-5)
+    assert "eps_min=0.0001" in m.extra_repr() and "eps_init=0.5" in m.extra_repr()
+    # OU defaults theta = 0.15, dt = 1 (sigma = 0 here: deterministic, mu = 1)
+    m = MixedExploration(SPEC, eps_init=0.0, ou_mu=1.0, ou_sigma=0.0)
+    with set_exploration_type(RANDOM):
+        td = m(_td(3, is_init=True))
+        torch.testing.assert_close(td["action"], torch.full((3, 1), 0.15))
+        td["action"] = torch.zeros(3, 1)
+        td["is_init"] = torch.zeros(3, 1, dtype=torch.bool)
+        td = m(td)
+    torch.testing.assert_close(td["action"], torch.full((3, 1), 0.15 + 0.15 * 0.85))
+    assert float(MixedExploration(SPEC, noise="gaussian").ou.sigma) == pytest.approx(0.1)
+
+
+def test_noise_scale_is_not_annealed_by_the_wrapped_modules():
+    """The OU / Gaussian noise scale is fixed: only eps anneals, even if the TorchRL module
+    inside is stepped (as TorchRL's own annealing hooks do with exploration modules)."""
+    g = MixedExploration(SPEC, noise="gaussian", gaussian_sigma=0.25)
+    g.ou.step(50)
+    assert float(g.ou.sigma) == pytest.approx(0.25)
+    o = MixedExploration(SPEC)
+    o.ou.step(50)
+    assert float(o.ou.eps) == 1.0
+
+
+def test_keys_for_ou_gaussian_and_plain_egreedy():
+    assert MixedExploration(SPEC).in_keys == ["_ou_prev_noise", "_ou_steps", "action", "is_init"]
+    assert MixedExploration(SPEC).out_keys == ["_ou_prev_noise", "_ou_steps", "action"]
+    for kw in (dict(noise="gaussian"), dict(ou_enabled=False)):
+        m = MixedExploration(SPEC, **kw)
+        assert m.in_keys == m.out_keys == ["action"]
+
+
+def test_nested_action_key_and_custom_is_init_key():
+    from torchrl.data import Composite
+
+    key, start = ("agents", "act"), "start"
+    spec = Composite(agents=Composite(act=SPEC))
+    m = MixedExploration(spec, action_key=key, is_init_key=start, eps_init=0.0,
+                         ou_mu=1.0, ou_theta=0.5, ou_sigma=0.0)
+    assert m.in_keys == [key, "_ou_prev_noise", "_ou_steps", start]
+    assert m.out_keys == [key, "_ou_prev_noise", "_ou_steps"]
+    td = TensorDict({key: torch.zeros(4, 1), start: torch.ones(4, 1, dtype=torch.bool)},
+                    batch_size=[4])
+    with set_exploration_type(RANDOM):
+        td = m(td)
+        torch.testing.assert_close(td[key], torch.full((4, 1), 0.5))
+        td[key] = torch.zeros(4, 1)
+        td[start] = torch.tensor([[True], [False], [True], [False]])  # per-world restart
+        td = m(td)
+    torch.testing.assert_close(td[key].squeeze(-1), torch.tensor([0.5, 0.75, 0.5, 0.75]))
+    # the Gaussian and the eps-greedy branch write the same nested key
+    for kw in (dict(noise="gaussian", eps_init=0.0), dict(ou_enabled=False, eps_init=1.0)):
+        m = MixedExploration(spec, action_key=key, **kw)
+        assert m.in_keys == m.out_keys == [key]
+        td = TensorDict({key: torch.full((64, 1), 0.7)}, batch_size=[64])
+        with set_exploration_type(RANDOM):
+            out = m(td)
+        assert (out[key] != 0.7).all() and SPEC.is_in(out[key])
+        assert set(out.keys(True, True)) == {key}
+
+
+@pytest.mark.parametrize("kw", [dict(ou_enabled=False), dict(noise="gaussian")])
+def test_buffers_live_on_the_given_device_and_are_in_state_dict(kw):
+    # "meta" stands for an accelerator on this CPU-only machine (TorchRL's OU module cannot be
+    # built on it: it reads eps on the host)
+    m = MixedExploration(SPEC, device="meta", **kw)
+    state = m.state_dict()
+    assert {"_low", "_high", "egreedy.eps", "egreedy.frames"} <= set(state)
+    assert all(t.device.type == "meta" for t in state.values())
+    assert state["egreedy.frames"].dtype == torch.int64
+    assert m.eps_at(3).device.type == "meta"
+    m.step(3)
+    assert m.frames.dtype == torch.int64 and m.frames.device.type == "meta"
+
+
+def test_frames_is_an_int64_buffer_in_state_dict():
+    m = MixedExploration(SPEC)
+    m.step(12_345)
+    assert m.frames.dtype == torch.int64
+    assert m.state_dict()["egreedy.frames"].item() == 12_345
+
+
+def test_paper_egreedy_module_alone():
+    from uav_torchrl.modules.mixed_exploration import PaperEGreedyModule
+
+    with pytest.raises(ValueError, match="eps_decay must be >= 0, got -1"):
+        PaperEGreedyModule(SPEC, 0.5, 0.1, -1)
+    m = PaperEGreedyModule(SPEC, 1.0, 1.0, 0.0)  # eps_decay = 0 is allowed: constant eps
+    assert m.in_keys == ["action"]
+    m.step(7)
+    assert m.eps.item() == 1.0 and m.frames.item() == 7
+    with set_exploration_type(RANDOM):
+        out = m(_td(64, action=0.7))
+    assert (out["action"] != 0.7).all()
+    m = PaperEGreedyModule(SPEC, 0.5, 0.1, 0.01)
+    m.step()
+    assert m.frames.item() == 1 and m.eps.item() == pytest.approx(0.49)
