@@ -377,3 +377,246 @@ def test_schedule_composes_any_update_callable():
     assert calls == [12] and per_step.dropped_updates == 2  # buffer below min_buffer_size
     with pytest.raises(TypeError, match="needs an update"):
         DelayedLearning(42)
+
+
+# ------------------------------------------- gates, metrics, batch layouts, state (fast)
+class _RecordingUpdate:
+    """A stand-in :class:`Update`: counts updates, one target update every ``k``, keeps state."""
+
+    def __init__(self, source=None, k: int = 3) -> None:
+        self.source, self.k = source, k
+        self.calls: list[int] = []
+        self.loaded: list[dict] = []
+        self.updates_done = self.target_updates = 0
+
+    def __call__(self, n: int) -> dict[str, torch.Tensor]:
+        self.calls.append(n)
+        self.updates_done += n
+        self.target_updates = self.updates_done // self.k
+        return {"loss_q": torch.tensor(float(n))}
+
+    def state_dict(self, *, optimizers: bool = True) -> dict:
+        return {"updates_done": self.updates_done, "target_updates": self.target_updates,
+                "with_optimizers": optimizers}
+
+    def load_state_dict(self, state) -> None:
+        self.loaded.append(dict(state))
+        self.updates_done, self.target_updates = state["updates_done"], state["target_updates"]
+
+
+def _one_episode(steps: int) -> TensorDict:
+    return synthetic_batch(done=[[0] * (steps - 1) + [1]], step_count=[list(range(1, steps + 1))])
+
+
+def test_min_buffer_gate_boundaries():
+    # a buffer of exactly min_buffer_size items learns; one item fewer drops the backlog
+    up = _RecordingUpdate(source=[0] * 5)
+    assert DelayedLearning(up, min_buffer_size=5)(_one_episode(3))["updates"] == 3
+    short = DelayedLearning(_RecordingUpdate(source=[0] * 4), min_buffer_size=5)
+    assert short(_one_episode(1))["updates"] == 0  # a backlog of 1 is dropped too
+    assert short.update.calls == [] and short.dropped_updates == 1
+    assert short.pending_updates == 0
+    assert short(_one_episode(2))["updates"] == 0
+    assert short.dropped_updates == 3 and short.pending_updates == 0  # drops accumulate
+    # min_buffer_size = 0 still needs one item; an empty buffer drops
+    assert DelayedLearning(_RecordingUpdate(source=[0]), min_buffer_size=0)(_one_episode(2))[
+        "updates"] == 2
+    empty = DelayedLearning(_RecordingUpdate(source=[]), min_buffer_size=0)
+    assert empty(_one_episode(2))["updates"] == 0 and empty.dropped_updates == 2
+
+
+def test_run_updates_of_zero_keeps_the_backlog():
+    hook = DelayedLearning(_RecordingUpdate(source=[]), min_buffer_size=5)
+    hook.schedule(_one_episode(4))
+    assert hook.run_updates(0)["updates"] == 0
+    assert hook.pending_updates == 4 and hook.dropped_updates == 0  # nothing asked, nothing dropped
+    hook.replay_buffer = [0] * 5
+    assert hook.run_updates(3)["updates"] == 3 and hook.pending_updates == 1
+
+
+def test_metrics_of_a_burst():
+    up = _RecordingUpdate(source=[0] * 10, k=3)
+    hook = DelayedLearning(up)
+    m1 = hook(_one_episode(4))  # 4 updates: target updates at 3
+    assert m1 == {"updates": 4.0, "target_updates": 1.0, "updates_total": 4.0,
+                  "pending_updates": 0.0, "loss_q": 4.0, "episodes": 1.0, "pending_steps": 0.0}
+    batch = synthetic_batch(done=[[0, 1, 0]], step_count=[[1, 2, 1]])
+    m2 = hook(batch)  # 2 more: updates 5, 6 -> target update at 6 (2 in total, 1 now)
+    assert m2["target_updates"] == 1.0 and m2["updates_total"] == 6.0
+    assert m2["pending_steps"] == 1.0 and hook.last_metrics == m2
+    log = hook._log_hook()
+    assert log["delayed_learning/updates"] == 2.0 and log["delayed_learning/pending_steps"] == 1.0
+
+
+def test_episode_lengths_for_1d_and_3d_batches_without_step_count():
+    # an unbatched env's [T] rollout: one running counter
+    hook = DelayedLearning(_RecordingUpdate(source=[0]), step_count_key=None)
+    d = TensorDict(next=TensorDict(done=torch.tensor([[0], [1], [0], [0]], dtype=torch.bool),
+                                   batch_size=[4]), batch_size=[4])
+    assert hook.schedule(d) == 2 and hook.pending_steps == 2
+    assert hook.schedule(d) == 2 + 2 and hook.pending_steps == 2
+    # [2, 2, T] worlds (e.g. two collectors of two worlds): counters per world
+    hook = DelayedLearning(_RecordingUpdate(source=[0]), step_count_key=None)
+    done = torch.tensor([[[0, 1, 0], [0, 0, 0]], [[1, 0, 1], [0, 0, 1]]], dtype=torch.bool)
+    b = TensorDict(next=TensorDict(done=done.unsqueeze(-1), batch_size=[2, 2, 3]),
+                   batch_size=[2, 2, 3])
+    assert hook.schedule(b) == 2 + (1 + 2) + 3 and hook.episodes_done == 4
+    assert hook.pending_steps == 12 - 8
+    # running (1, 3, 0, 0) after the first batch; world (0, 1) has not finished yet
+    assert hook.schedule(b) == (1 + 2) + 0 + (0 + 3) + (0 + 3) and hook.pending_steps == 1 + 6
+    # the default step_count_key, absent from the batch: the same running counters
+    hook = DelayedLearning(_RecordingUpdate(source=[0]))
+    assert hook.schedule(b) == 8 and hook.pending_steps == 4
+
+
+def test_batch_with_no_time_dim_needs_a_step_counter():
+    td = TensorDict(next=TensorDict(done=torch.ones(1, dtype=torch.bool), batch_size=[]),
+                    batch_size=[])
+    with pytest.raises(ValueError, match="^cannot find episode lengths in a batch with no time "
+                       "dim and no \\('next', 'step_count'\\) entry; add a StepCounter to the env$"):
+        DelayedLearning(_RecordingUpdate(source=[0])).schedule(td)
+    with pytest.raises(ValueError, match="add a StepCounter to the env"):
+        DelayedLearning(_RecordingUpdate(source=[0]), step_count_key=None).schedule(td)
+
+
+def test_trailing_dims_of_done_and_step_count():
+    # per-agent flags [W, T, 2]: an episode ends where any is set; its length is the first entry
+    done = torch.tensor([[[0, 0], [0, 1], [0, 0]], [[0, 0], [0, 0], [1, 1]]], dtype=torch.bool)
+    sc = torch.tensor([[[1, 1], [2, 2], [1, 1]], [[5, 5], [6, 6], [7, 7]]], dtype=torch.float32)
+    b = TensorDict(next=TensorDict(done=done, step_count=sc, batch_size=[2, 3]), batch_size=[2, 3])
+    hook = DelayedLearning(_RecordingUpdate(source=[0]))
+    new = hook.schedule(b)
+    assert new == 2 + 7 and type(new) is int and type(hook.episodes_done) is int  # python ints
+    assert hook.episodes_done == 2
+
+
+def test_state_round_trip_keeps_running_counters_and_metrics():
+    b1 = synthetic_batch(done=[[0, 1, 0], [0, 0, 0]], step_count=None)
+    b2 = synthetic_batch(done=[[0, 0, 1], [1, 0, 0]], step_count=None)
+    a = DelayedLearning(_RecordingUpdate(source=[0]), step_count_key=None,
+                        checkpoint_optimizers=False)
+    a(b1)
+    state = a.state_dict()
+    assert torch.equal(state["running"], torch.tensor([1, 3]))
+    assert state["update"] == {"updates_done": 2, "target_updates": 0, "with_optimizers": False}
+    b = DelayedLearning(_RecordingUpdate(source=[0]), step_count_key=None)
+    b.load_state_dict(state)
+    assert b.last_metrics == a.last_metrics and b.update.updates_done == 2
+    a._running += 100  # the state holds a copy ...
+    assert torch.equal(state["running"], torch.tensor([1, 3]))
+    a.load_state_dict(state)
+    state["running"] += 100  # ... and so does the loaded learner
+    assert a(b2) == b(b2) and b.last_metrics["updates"] == (1 + 3) + (3 + 1)
+    # an older state without last_metrics, from a learner with a plain callable update
+    plain = DelayedLearning(lambda n: {}, replay_buffer=[0], step_count_key=None)
+    s = plain.state_dict()
+    assert "update" not in s and s["running"] is None
+    del s["last_metrics"]
+    c = DelayedLearning(_RecordingUpdate(source=[0]), step_count_key=None)
+    c.load_state_dict(s)
+    assert c.last_metrics == {} and c._running is None
+    assert c.update.loaded == []  # nothing to give the update
+
+
+def test_pre_update_checkpoints_are_converted():
+    """Checkpoints written before the update was split out held its counters at the top."""
+    legacy = {"updates_done": 40, "episodes_done": 5, "frames_seen": 60, "episode_steps_done": 40,
+              "pending_updates": 0, "dropped_updates": 0, "running": None,
+              "target_updates": 8, "optimizers": ["opt-state"], "target_updater": "tu-state"}
+    hook = DelayedLearning(_RecordingUpdate(source=[0]))
+    hook.load_state_dict(legacy)
+    assert hook.update.loaded == [{"updates_done": 40, "target_updates": 8,
+                                   "optimizers": ["opt-state"], "target_updater": "tu-state"}]
+    assert hook.target_updates == 8 and hook.updates_done == 40
+    del legacy["optimizers"], legacy["target_updater"]
+    hook = DelayedLearning(_RecordingUpdate(source=[0]))
+    hook.load_state_dict(legacy)
+    assert hook.update.loaded == [{"updates_done": 40, "target_updates": 8}]
+
+
+def test_collector_mask_counts_only_the_valid_frames():
+    b = synthetic_batch(done=[[0, 0, 0], [0, 0, 0]], step_count=[[1, 2, 3], [1, 2, 3]])
+    b["collector", "mask"] = torch.tensor([[True, True, False], [True, False, False]])
+    hook = DelayedLearning(_RecordingUpdate(source=[0]), mode="step")
+    assert hook.schedule(b) == 3 and hook.frames_seen == 3 and type(hook.frames_seen) is int
+    assert hook.schedule(synthetic_batch(done=[[0, 0]], step_count=[[1, 2]])) == 2  # no mask
+
+
+def test_init_arguments_and_defaults():
+    with pytest.raises(ValueError, match="^max_updates_per_call must be >= 1 or None, got 0$"):
+        DelayedLearning(_RecordingUpdate(), max_updates_per_call=0)
+    with pytest.raises(ValueError, match="^min_buffer_size must be >= 0, got -1$"):
+        DelayedLearning(_RecordingUpdate(), min_buffer_size=-1)
+    with pytest.raises(ValueError, match="^DelayedLearning\\(loss, optimizer, replay_buffer\\): "
+                       "no replay_buffer$"):
+        DelayedLearning(torch.nn.Linear(1, 1), torch.optim.SGD(torch.nn.Linear(1, 1).parameters(), 0.1))
+    one = DelayedLearning(_RecordingUpdate(source=[0]), max_updates_per_call=1)
+    assert one(_one_episode(3))["updates"] == 1 and one.pending_updates == 2
+    # the default min_buffer_size (1): one stored item is enough
+    assert DelayedLearning(_RecordingUpdate(source=[0]))(_one_episode(2))["updates"] == 2
+    fresh = DelayedLearning(_RecordingUpdate(source=[0]))
+    assert fresh.last_metrics == {} and fresh._log_hook() == {}
+    assert fresh.state_dict()["last_metrics"] == {}
+
+
+class _SharedLoss(torch.nn.Module):
+    """Actor and critic losses that both reach the actor (a shared part, as with an encoder)."""
+
+    def __init__(self, actor, critic) -> None:
+        super().__init__()
+        self.actor, self.critic = actor, critic
+
+    def forward(self, td):
+        x = td["x"]
+        return TensorDict({"loss_actor": self.actor(x).pow(2).mean(),
+                           "loss_critic": (self.critic(x) + self.actor(x)).pow(2).mean()}, [])
+
+
+def _who_steps(optimizer_form: str, intervals, n: int = 4, **kw) -> list[tuple[bool, bool]]:
+    from torchrl.data import LazyTensorStorage, ReplayBuffer
+
+    torch.manual_seed(0)
+    actor, critic = torch.nn.Linear(3, 1), torch.nn.Linear(3, 1)
+    rb = ReplayBuffer(storage=LazyTensorStorage(16))
+    rb.extend(TensorDict({"x": torch.randn(16, 3)}, [16]))
+    opts = [torch.optim.SGD(actor.parameters(), lr=0.1), torch.optim.SGD(critic.parameters(), lr=0.1)]
+    if optimizer_form == "dict":
+        opts = dict(actor=opts[0], critic=opts[1])
+    learner = DelayedLearning(_SharedLoss(actor, critic), opts, rb, batch_size=4, mode="step",
+                              tau=None, optimizer_intervals=intervals, **kw)
+    learner.schedule(synthetic_batch(done=[[0] * n], step_count=None))
+    steps = []
+    for _ in range(n):
+        before_a, before_c = actor.weight.clone(), critic.weight.clone()
+        learner.run_updates(1)
+        steps.append((not torch.equal(before_a, actor.weight),
+                      not torch.equal(before_c, critic.weight)))
+    return steps
+
+
+@pytest.mark.parametrize("form", ["list", "dict"])
+def test_delayed_optimizer_skips_the_critic_only_updates(form):
+    """With a part shared by both losses, the delayed optimizer must not step on critic-only
+    updates even though its parameters have gradients there."""
+    assert _who_steps(form, [2, 1]) == [(False, True), (True, True)] * 2
+    assert _who_steps(form, None) == [(True, True)] * 4  # no intervals: no delay at all
+
+
+def test_optimizer_intervals_validation():
+    for bad in ([True, 1], [1.5, 1], [2]):
+        with pytest.raises(ValueError, match="optimizer_intervals must hold one integer >= 1 per "
+                           "optimizer \\(2\\), got"):
+            _who_steps("list", bad)
+    with pytest.raises(ValueError, match="the delayed optimizers must share one interval .*"
+                       "got \\[2, 3\\]"):
+        _who_steps("list", [2, 3])
+
+
+def test_legacy_form_passes_its_settings_to_the_update(pendulum_data):
+    hook = ddpg_hook(pendulum_data, clip_grad_norm=0.5, device="cpu")
+    assert hook.update.clip_grad_norm == 0.5 and hook.update.device == "cpu"
+    loss, _ = make_loss("ddpg", _SPEC)
+    default = DelayedLearning(loss, torch.optim.Adam(loss.parameters()), make_buffer(pendulum_data))
+    # the paper's N = 256, K = 200, tau = 0.01
+    assert (default.update.batch_size, default.update.target_update_interval) == (256, 200)
+    assert default.update.tau == 0.01 and default.update.clip_grad_norm is None
