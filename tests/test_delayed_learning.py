@@ -554,6 +554,9 @@ def test_init_arguments_and_defaults():
     assert one(_one_episode(3))["updates"] == 1 and one.pending_updates == 2
     # the default min_buffer_size (1): one stored item is enough
     assert DelayedLearning(_RecordingUpdate(source=[0]))(_one_episode(2))["updates"] == 2
+    # an update with no source and no replay_buffer given: no buffer gate
+    bare = DelayedLearning(lambda n: {"loss": torch.tensor(1.0)})
+    assert bare.replay_buffer is None and bare(_one_episode(2))["updates"] == 2
     fresh = DelayedLearning(_RecordingUpdate(source=[0]))
     assert fresh.last_metrics == {} and fresh._log_hook() == {}
     assert fresh.state_dict()["last_metrics"] == {}
@@ -572,7 +575,8 @@ class _SharedLoss(torch.nn.Module):
                            "loss_critic": (self.critic(x) + self.actor(x)).pow(2).mean()}, [])
 
 
-def _who_steps(optimizer_form: str, intervals, n: int = 4, **kw) -> list[tuple[bool, bool]]:
+def _who_steps(optimizer_form: str, intervals, n: int = 4, shared: bool = True,
+               **kw) -> list[tuple[bool, bool]]:
     from torchrl.data import LazyTensorStorage, ReplayBuffer
 
     torch.manual_seed(0)
@@ -582,7 +586,11 @@ def _who_steps(optimizer_form: str, intervals, n: int = 4, **kw) -> list[tuple[b
     opts = [torch.optim.SGD(actor.parameters(), lr=0.1), torch.optim.SGD(critic.parameters(), lr=0.1)]
     if optimizer_form == "dict":
         opts = dict(actor=opts[0], critic=opts[1])
-    learner = DelayedLearning(_SharedLoss(actor, critic), opts, rb, batch_size=4, mode="step",
+    loss = _SharedLoss(actor, critic)
+    if not shared:  # the actor only in loss_actor
+        loss.forward = lambda td: TensorDict({"loss_actor": actor(td["x"]).pow(2).mean(),
+                                              "loss_critic": critic(td["x"]).pow(2).mean()}, [])
+    learner = DelayedLearning(loss, opts, rb, batch_size=4, mode="step",
                               tau=None, optimizer_intervals=intervals, **kw)
     learner.schedule(synthetic_batch(done=[[0] * n], step_count=None))
     steps = []
@@ -600,6 +608,9 @@ def test_delayed_optimizer_skips_the_critic_only_updates(form):
     updates even though its parameters have gradients there."""
     assert _who_steps(form, [2, 1]) == [(False, True), (True, True)] * 2
     assert _who_steps(form, None) == [(True, True)] * 4  # no intervals: no delay at all
+    # ... and every update is a policy update (the actor loss is in each one)
+    assert _who_steps(form, None, shared=False) == [(True, True)] * 4
+    assert _who_steps(form, [2, 1], shared=False) == [(False, True), (True, True)] * 2
 
 
 def test_optimizer_intervals_validation():
