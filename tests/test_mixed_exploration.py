@@ -377,7 +377,7 @@ def test_default_hyperparameters_are_the_papers():
     m = MixedExploration(SPEC)
     assert (m.eps_init, m.eps_min, m.eps_lr, m.eps_grad) == (0.5, 1e-4, 1e-4, 0.4)
     assert m.eps_decay == pytest.approx(4e-5)
-    assert "eps_min=0.0001" in m.extra_repr() and "eps_init=0.5" in m.extra_repr()
+    assert "eps_min=0.0001" in repr(m) and "eps_init=0.5" in repr(m)
     # OU defaults theta = 0.15, dt = 1 (sigma = 0 here: deterministic, mu = 1)
     m = MixedExploration(SPEC, eps_init=0.0, ou_mu=1.0, ou_sigma=0.0)
     with set_exploration_type(RANDOM):

@@ -255,6 +255,10 @@ class MixedExploration(TensorDictModuleBase):
             tensordict = self.egreedy(tensordict)
         return tensordict
 
+    # TensorDictModuleBase.__repr__ lists keys only; nn.Module's shows the schedule
+    # (extra_repr) and the two TorchRL modules it is built on
+    __repr__ = torch.nn.Module.__repr__
+
     def extra_repr(self) -> str:
         return (f"eps_init={self.eps_init}, eps_min={self.eps_min}, "
                 f"eps_decay={self.eps_decay:g}, ou_enabled={self.ou_enabled}, noise={self.noise!r}")
