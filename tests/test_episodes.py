@@ -1,14 +1,17 @@
 """EpisodeLog reads the env's StepCounter / RewardSum at the done steps of a batch."""
 from __future__ import annotations
 
+import csv
+
 import pytest
 import torch
+from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.envs import Compose, InitTracker, RewardSum, StepCounter, TransformedEnv
 
 from uav_torchrl.envs import UAVWorldEnv
 from uav_torchrl.envs.world_step import Outcome
-from uav_torchrl.pipeline.episodes import EpisodeLog
+from uav_torchrl.pipeline.episodes import EpisodeLog, EpisodeRecord
 
 
 def _batch(worlds: int = 3, steps: int = 40):
@@ -79,3 +82,143 @@ def test_state_round_trip_keeps_records_and_rates():
     fresh = EpisodeLog(window=3)
     fresh.load_state_dict(log.state_dict())
     assert fresh.records == log.records and fresh.rates() == log.rates()
+
+
+# -- hand-built batches: exact records without an env ------------------------------------------
+def _hand_batch(done, ret, length, outcome, path, time, worlds_first=True):
+    """A collector-like batch from nested lists ``[B][T]`` (or ``[T]``) of the read entries."""
+    done = torch.tensor(done, dtype=torch.bool)
+    shape = done.shape
+    return TensorDict({"next": {
+        "done": done.unsqueeze(-1),
+        "episode_reward": torch.tensor(ret, dtype=torch.float32).unsqueeze(-1),
+        "step_count": torch.tensor(length, dtype=torch.int64).unsqueeze(-1),
+        "outcome": torch.tensor(outcome, dtype=torch.int64).unsqueeze(-1),
+        "path_length": torch.tensor(path, dtype=torch.float32),
+        "flight_time": torch.tensor(time, dtype=torch.float32),
+    }}, batch_size=shape)
+
+
+H, C, L, R = int(Outcome.HIT), int(Outcome.CRASH), int(Outcome.LOST), int(Outcome.RUNNING)
+
+
+def _two_world_batch():
+    # world 0 ends at t=2 (hit); world 1 ends at t=0 (crash) and t=2 (lost)
+    return _hand_batch(
+        done=[[False, False, True], [True, False, True]],
+        ret=[[0.5, 1.0, 1.5], [-1.25, 0.25, 2.75]],
+        length=[[1, 2, 3], [4, 1, 2]],
+        outcome=[[R, R, H], [C, R, L]],
+        path=[[0.0, 1.0, 2.5], [8.0, 0.5, 3.0]],
+        time=[[0.0, 0.1, 0.25], [0.75, 0.125, 0.5]],
+    )
+
+
+def test_hand_built_batch_gives_exact_records_in_time_then_world_order():
+    log = EpisodeLog(window=10)
+    got = log.update(_two_world_batch(), "exploring", 0.5)
+    assert got == [
+        EpisodeRecord(1, "exploring", "crash", -1.25, 4, 8.0, 0.75, 0.5, 1),
+        EpisodeRecord(2, "exploring", "hit", 1.5, 3, 2.5, 0.25, 0.5, 0),
+        EpisodeRecord(3, "exploring", "lost", 2.75, 2, 3.0, 0.5, 0.5, 1),
+    ]
+    assert log.records == got and log.episodes == 3
+    assert all(type(r.length) is int and type(r.world) is int and type(r.epsilon) is float
+               for r in got)
+    assert log.rates() == {"hit": 1 / 3, "crash": 1 / 3, "lost": 1 / 3}
+    # a second batch numbers on; a tensor epsilon becomes a float
+    more = log.update(_two_world_batch(), "learning", torch.tensor(0.25))
+    assert [r.episode for r in more] == [4, 5, 6]
+    assert [r.stage for r in more] == ["learning"] * 3
+    assert all(type(r.epsilon) is float and r.epsilon == 0.25 for r in more)
+
+
+def test_flat_time_batch_reads_world_zero():
+    batch = _hand_batch(done=[False, True, False, True], ret=[1.0, 2.0, 3.0, 4.5],
+                        length=[1, 2, 1, 2], outcome=[R, L, R, H],
+                        path=[0.5, 1.5, 0.25, 0.75], time=[0.1, 0.2, 0.1, 0.2])
+    log = EpisodeLog()
+    got = log.update(batch, "learning", 0.0)
+    assert got == [EpisodeRecord(1, "learning", "lost", 2.0, 2, 1.5, pytest.approx(0.2), 0.0, 0),
+                   EpisodeRecord(2, "learning", "hit", 4.5, 2, 0.75, pytest.approx(0.2), 0.0, 0)]
+    assert log.update(batch[:1], "learning", 0.0) == []  # [T] batch without an ending
+
+
+def test_window_is_validated_and_names_the_value():
+    with pytest.raises(ValueError, match=r"trainer\.rate_window=0: expected an integer >= 1"):
+        EpisodeLog(window=0)
+    with pytest.raises(ValueError, match=r"rate_window=-3"):
+        EpisodeLog(window=-3)
+    log = EpisodeLog(window=1)  # the smallest window
+    assert log.window == 1
+    log2 = EpisodeLog(window=2.0)
+    assert log2.window == 2 and type(log2.window) is int
+    assert EpisodeLog().window == 500
+
+
+def test_rates_empty_single_and_rolling():
+    assert EpisodeLog().rates() == {"hit": 0.0, "crash": 0.0, "lost": 0.0}
+    one = EpisodeLog(window=5)
+    one.update(_hand_batch([[True]], [[1.0]], [[1]], [[H]], [[1.0]], [[0.1]]), "learning", 0.0)
+    assert one.rates() == {"hit": 1.0, "crash": 0.0, "lost": 0.0}
+    log = EpisodeLog(window=2)  # crash, hit, lost: the window keeps hit, lost
+    log.update(_two_world_batch(), "learning", 0.0)
+    assert log.rates() == {"hit": 0.5, "crash": 0.0, "lost": 0.5}
+    assert log.episodes == 3  # records are not windowed
+
+
+def test_state_dict_is_plain_and_reloads_into_a_smaller_window():
+    log = EpisodeLog(window=7)
+    log.update(_two_world_batch(), "learning", 0.5)
+    state = log.state_dict()
+    assert state["window"] == 7
+    assert state["records"][0] == {"episode": 1, "stage": "learning", "outcome": "crash",
+                                   "ret": -1.25, "length": 4, "path_length": 8.0,
+                                   "flight_time": 0.75, "epsilon": 0.5, "world": 1}
+    small = EpisodeLog(window=2)
+    small.load_state_dict(state)
+    assert small.records == log.records and small.window == 2
+    assert small.rates() == {"hit": 0.5, "crash": 0.0, "lost": 0.5}  # the latest two
+    # the reloaded window still rolls: one more crash pushes the hit out
+    small.update(_hand_batch([[True]], [[1.0]], [[1]], [[C]], [[1.0]], [[0.1]]), "learning", 0.0)
+    assert small.rates() == {"hit": 0.0, "crash": 0.5, "lost": 0.5}
+    assert small.records[-1].episode == 4
+    big = EpisodeLog(window=7)
+    big.load_state_dict(state)
+    assert big.rates() == log.rates()
+
+
+def _csv_rows(path):
+    with open(path, newline="") as f:
+        return list(csv.reader(f))
+
+
+HEADER = ["episode", "stage", "outcome", "ret", "length", "path_length", "flight_time",
+          "epsilon", "world"]
+
+
+def test_write_csv_replaces_the_file_atomically(tmp_path):
+    log = EpisodeLog()
+    log.update(_two_world_batch(), "learning", 0.5)
+    path = tmp_path / "metrics.csv"
+    path.write_text("stale\n")
+    log.write_csv(path)
+    rows = _csv_rows(path)
+    assert rows[0] == HEADER
+    assert rows[1:] == [["1", "learning", "crash", "-1.25", "4", "8.0", "0.75", "0.5", "1"],
+                        ["2", "learning", "hit", "1.5", "3", "2.5", "0.25", "0.5", "0"],
+                        ["3", "learning", "lost", "2.75", "2", "3.0", "0.5", "0.5", "1"]]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["metrics.csv"]  # no temp file left
+
+
+def test_append_csv_writes_the_header_once(tmp_path):
+    log = EpisodeLog()
+    first = log.update(_two_world_batch(), "learning", 0.5)
+    path = tmp_path / "metrics.csv"
+    EpisodeLog.append_csv(path, first[:1])
+    EpisodeLog.append_csv(path, first[1:])
+    rows = _csv_rows(path)
+    assert rows[0] == HEADER and HEADER not in rows[1:]
+    assert [r[0] for r in rows[1:]] == ["1", "2", "3"]
+    EpisodeLog.append_csv(path, [])
+    assert _csv_rows(path) == rows
