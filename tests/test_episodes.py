@@ -222,3 +222,12 @@ def test_append_csv_writes_the_header_once(tmp_path):
     assert [r[0] for r in rows[1:]] == ["1", "2", "3"]
     EpisodeLog.append_csv(path, [])
     assert _csv_rows(path) == rows
+
+
+def test_lengths_beyond_float32_precision_stay_exact():
+    # the host copy is float64: a float32 table would round 2**24 + 1 to 2**24
+    big = 2**24 + 1
+    log = EpisodeLog()
+    (rec,) = log.update(_hand_batch([[False, True]], [[0.0, 1.0]], [[1, big]], [[R, H]],
+                                    [[0.0, 1.0]], [[0.0, 1.0]]), "learning", 0.0)
+    assert rec.length == big
