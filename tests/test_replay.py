@@ -102,10 +102,11 @@ def test_bad_arguments_name_the_value():
         rb.extend(rows(0, 4).reshape(2, 2))
     with pytest.raises(ValueError, match=r"got batch size \(\)"):
         rb.extend(rows(0, 1)[0])
-    with pytest.raises(RuntimeError, match="cannot sample from an empty TransitionReplay"):
+    with pytest.raises(RuntimeError, match=r"^cannot sample from an empty TransitionReplay$"):
         rb.sample_indices(2)
     rb.extend(rows(0, 2))
-    with pytest.raises(ValueError, match=r"sample needs a batch_size \(none set at construction\)"):
+    with pytest.raises(ValueError, match=r"^TransitionReplay\.sample needs a batch_size "
+                                         r"\(none set at construction\)$"):
         rb.sample()
 
 
@@ -261,3 +262,53 @@ def test_repr():
     assert repr(rb) == "TransitionReplay(capacity=3, len=0, keys=['obs'], device=None)"
     rb.extend(rows(0, 2))
     assert repr(rb) == "TransitionReplay(capacity=3, len=2, keys=['obs'], device=cpu)"
+
+
+def test_storage_indices_and_views_live_on_the_given_device():
+    # `meta` stands in for an accelerator on this CPU-only machine: any tensor left on the CPU
+    # (storage, row indices, the copied rows) makes index_copy_ fail or shows in the devices
+    meta = torch.device("meta")
+    rb = TransitionReplay(4, device="meta", generator=torch.Generator(), batch_size=2)
+    out = rb.extend(rows(0, 3))
+    assert out.device == meta and rb.device == meta
+    assert all(v.device == meta for v in rb._storage.values())
+    assert rb[:].device == meta and rb[:]["obs"].device == meta
+    assert rb.sample_indices(5).device == meta
+    s = rb.sample()
+    assert s.device == meta and s["obs"].device == meta
+    assert rb.state_dict()["storage"].device == meta
+
+
+def test_state_whose_rows_carry_no_device_loads_on_the_cpu():
+    rb = TransitionReplay(4)
+    rb.extend(rows(0, 3))
+    state = rb.state_dict()
+    state["storage"] = TensorDict(dict(state["storage"].items()), batch_size=[3])  # device None
+    assert state["storage"].device is None
+    back = TransitionReplay(4)
+    back.load_state_dict(state)
+    assert back.device == torch.device("cpu") and ids(back) == [0, 1, 2]
+
+
+def test_torchrl_state_with_only_nested_keys_or_a_nested_key_first():
+    # TorchRL flattens nested keys with "."; here every key (or the first one) is dotted
+    only = ReplayBuffer(storage=LazyTensorStorage(4))
+    only.extend(TensorDict({"next": {"reward": torch.arange(3).unsqueeze(-1)}}, [3]))
+    rb = TransitionReplay(4)
+    rb.load_state_dict(only.state_dict())
+    assert rb.keys == [("next", "reward")] and ids(rb) == [0, 1, 2] and len(rb) == 3
+    first = ReplayBuffer(storage=LazyTensorStorage(4))
+    first.extend(TensorDict({"next": {"reward": torch.arange(3).unsqueeze(-1)},
+                             "obs": torch.zeros(3, 2)}, [3]))
+    assert next(iter(first.state_dict()["_storage"]["_storage"])) == "next.reward"
+    rb2 = TransitionReplay(4)
+    rb2.load_state_dict(first.state_dict())
+    assert ids(rb2) == [0, 1, 2] and rb2[:]["obs"].shape == (3, 2)
+    assert sorted(map(str, rb2.keys)) == sorted(map(str, ["obs", ("next", "reward")]))
+
+
+def test_torchrl_storage_state_without_a_length_is_empty():
+    rb = TransitionReplay(4)
+    rb.extend(rows(0, 2))
+    rb.load_state_dict({"_storage": {}})
+    assert len(rb) == 0 and rb._cursor == 0 and rb._storage == {}
