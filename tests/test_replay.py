@@ -312,3 +312,14 @@ def test_torchrl_storage_state_without_a_length_is_empty():
     rb.extend(rows(0, 2))
     rb.load_state_dict({"_storage": {}})
     assert len(rb) == 0 and rb._cursor == 0 and rb._storage == {}
+
+
+def test_device_defaults_to_the_first_batch_and_to_the_saved_rows():
+    meta = torch.device("meta")
+    rb = TransitionReplay(4)  # no device given: the batch's (meta) wins over the CPU default
+    rb.extend(rows(0, 3).to(meta))
+    assert rb.device == meta and rb._storage["obs"].device == meta
+    state = rb.state_dict()
+    back = TransitionReplay(4)  # no device given: the saved rows' device
+    back.load_state_dict(state)
+    assert back.device == meta and back._storage["obs"].device == meta and len(back) == 3
