@@ -228,6 +228,12 @@ def test_loads_a_torchrl_lazy_tensor_storage_state():
     rb2 = TransitionReplay(4)
     rb2.load_state_dict(wrapped)
     assert len(rb2) == 4 and rb2._cursor == 1 and ids(rb2) == [100, 1, 2, 3]
+    # ... loaded into a larger ring: oldest first, the next rows after the newest
+    rb3 = TransitionReplay(6)
+    rb3.load_state_dict(wrapped)
+    assert len(rb3) == 4 and rb3._cursor == 4 and ids(rb3) == [1, 2, 3, 100]
+    rb3.extend(rows(50, 1))
+    assert len(rb3) == 5 and ids(rb3) == [1, 2, 3, 100, 50]  # no unwritten row counted
 
 
 def test_torchrl_state_too_large_or_empty():

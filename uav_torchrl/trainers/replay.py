@@ -193,9 +193,16 @@ class TransitionReplay:
                                  f"{self.capacity}")
             if self.device is None:
                 self.device = torch.device("cpu")
+        cursor = int(state.get("_writer", {}).get("_cursor", n))
+        if n:
+            rotate = n != self.capacity and cursor % n
+            if rotate:  # a full TorchRL ring loaded into a larger one: oldest row first, so
+                # that the next rows go after the newest and never count an unwritten row
+                rows = torch.cat([rows[cursor % n:], rows[:cursor % n]])
+                cursor = n
             self._allocate(rows)
             self.extend(rows)
-        self._cursor = int(state.get("_writer", {}).get("_cursor", n)) % self.capacity
+        self._cursor = cursor % self.capacity
         self._len = n
 
     def __repr__(self) -> str:
