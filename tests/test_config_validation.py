@@ -34,6 +34,7 @@ def base():
     ("threads=0", "threads=0: expected null or an integer >= 1"),
     ("trainer.exploiting_episodes=-2", "trainer.exploiting_episodes=-2: expected an integer >= 0"),
     ("trainer.checkpoint_every=0", "trainer.checkpoint_every=0: expected an integer >= 1"),
+    ("trainer.snapshot_every=-1", "trainer.snapshot_every=-1: expected an integer >= 0"),
     ("trainer.max_updates_per_batch=0", "trainer.max_updates_per_batch=0: expected null or an integer >= 1"),
     ("trainer.exploit_sigma_ydot=-1.0", "trainer.exploit_sigma_ydot=-1.0: expected a finite number >= 0"),
     ("algo.critic_lr=0", "algo.critic_lr=0.0: expected a finite number > 0"),

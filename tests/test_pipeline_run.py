@@ -139,6 +139,33 @@ def test_resume_equals_uninterrupted_run(tmp_path, name, extra):
     _same_run(full.run_dir, resumed.run_dir)
 
 
+def test_snapshots_are_the_learning_policies_and_survive_a_resume(tmp_path):
+    """snapshot_every=2 over 4 learning episodes: the policies after episodes 2 and 4; the
+    last equals the exported policy (nothing learns while exploiting); a run cut after
+    episode 3 and resumed writes the same files; none in the exploiting stage."""
+    extra = ("trainer.snapshot_every=2", "trainer.learning_episodes=4",
+             "trainer.exploiting_episodes=2")
+    full = train(_cfg(tmp_path / "full", *extra))
+    names = sorted(p.name for p in (full.run_dir / "snapshots").iterdir())
+    assert names == ["policy_ep00002.pt", "policy_ep00004.pt"]
+
+    def weights(path):
+        return load_policy(path)[0].state_dict()
+
+    last, final, first = (weights(full.run_dir / "snapshots" / "policy_ep00004.pt"),
+                          weights(full.run_dir / "policy.pt"),
+                          weights(full.run_dir / "snapshots" / "policy_ep00002.pt"))
+    assert all(torch.equal(last[k], final[k]) for k in final)
+    assert not all(torch.equal(first[k], final[k]) for k in final)  # it learnt in between
+    cut = train(_cfg(tmp_path / "cut", *extra), stop_after_episodes=3)
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        resumed = train(compose(config_name="config", overrides=[f"resume={cut.run_dir}"]))
+    for name in names:
+        a, b = weights(full.run_dir / "snapshots" / name), weights(resumed.run_dir / "snapshots" / name)
+        assert all(torch.equal(a[k], b[k]) for k in a), name
+    assert train(_cfg(tmp_path / "none")).run_dir.joinpath("snapshots").exists() is False
+
+
 def test_new_run_refuses_an_existing_run_dir(tmp_path):
     first = train(_cfg(tmp_path / "run"))
     before = (first.run_dir / "metrics.csv").read_bytes()

@@ -292,6 +292,7 @@ class _Run:
     wall_before: float = 0.0  # wall-clock of earlier sessions (resume)
     start: float = field(default_factory=time.perf_counter)
     next_ckpt: int = 0
+    next_snapshot: int = 0
     checked: int = 0  # episodes finished when the guard last found all finite
     metrics: dict = field(default_factory=dict)
     logger: Any = None
@@ -306,6 +307,10 @@ class _Run:
     def plan_next_checkpoint(self) -> None:
         every = self.cfg.trainer.checkpoint_every
         self.next_ckpt = (self.episodes.episodes // every + 1) * every
+
+    def plan_next_snapshot(self) -> None:
+        every = self.cfg.trainer.snapshot_every
+        self.next_snapshot = (self.episodes.episodes // every + 1) * every if every else 0
 
 
 def _open_run_dir(cfg: DictConfig) -> tuple[DictConfig, Path, dict | None]:
@@ -347,6 +352,7 @@ def _start(p: _Pipeline, cfg: DictConfig, run_dir: Path, resume_state: dict | No
     run.logger = _make_logger(cfg, run_dir)
     run.bar = _progress(cfg, total, run.episodes.episodes)
     run.plan_next_checkpoint()
+    run.plan_next_snapshot()
     run.guard = FiniteGuard.for_module(p.agent.loss)
     run.checked = run.episodes.episodes
     run.start = time.perf_counter()
@@ -393,6 +399,19 @@ def _book_keep(p: _Pipeline, run: _Run, batch: TensorDictBase) -> list:
         run.bar.set_postfix(stage=run.stage, hit=f"{rates['hit']:.2f}", crash=f"{rates['crash']:.2f}",
                             lost=f"{rates['lost']:.2f}", eps=f"{last.epsilon:.3f}")
     return finished
+
+
+def _snapshot_if_due(p: _Pipeline, run: _Run) -> None:
+    """Stage 6b: every ``snapshot_every`` learning episodes, export the policy as it is then
+    (``snapshots/policy_ep<episodes>.pt``, readable by ``load_policy`` and the re-flight)."""
+    if not run.next_snapshot or run.stage != LEARNING or run.episodes.episodes < run.next_snapshot:
+        return
+    cfg = run.cfg
+    path = run.run_dir / "snapshots" / f"policy_ep{run.episodes.episodes:05d}.pt"
+    path.parent.mkdir(exist_ok=True)
+    export_policy(path, p.agent.actor, algorithm=cfg.algo.name, network=cfg.network,
+                  world=cfg.env.world)
+    run.plan_next_snapshot()
 
 
 def _switch_to_exploiting(p: _Pipeline, cfg: DictConfig) -> None:
@@ -446,6 +465,8 @@ def train(cfg: DictConfig | TrainConfig | dict, *, stop_after_episodes: int | No
         for batch in _collect(p, run):
             _learn(p, run, batch)
             finished = _book_keep(p, run, batch)
+            if finished:
+                _snapshot_if_due(p, run)
             if finished and run.stage == LEARNING and run.episodes.episodes >= cfg.trainer.learning_episodes:
                 run.stage = EXPLOITING
                 _switch_to_exploiting(p, cfg)

@@ -176,6 +176,9 @@ class TrainerConf:
     exploit_sigma_psidot_deg: float = 5.0
     rate_window: int = 500
     checkpoint_every: int = 100
+    #: every this many learning episodes, export the policy to
+    #: ``snapshots/policy_ep<episodes>.pt`` (0: none); the exported ``policy.pt`` is the last
+    snapshot_every: int = 0
     steps_per_batch: int = 1
     progress: bool = True
     max_updates_per_batch: Optional[int] = None

@@ -48,6 +48,7 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "trainer.exploit_sigma_psidot_deg": _NON_NEGATIVE,
     "trainer.rate_window": _int_at_least(1),
     "trainer.checkpoint_every": _int_at_least(1),
+    "trainer.snapshot_every": _int_at_least(0),
     "trainer.steps_per_batch": _int_at_least(1),
     "trainer.max_updates_per_batch": _optional(_int_at_least(1)),
     "algo.gamma": ((lambda v: 0 <= v <= 1), "a discount in [0, 1]"),
