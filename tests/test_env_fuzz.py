@@ -44,7 +44,10 @@ B = 3
 
 extreme_floats = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True, width=32),
-    st.sampled_from([0.0, -0.0, 1.0, -1.0, 0.5, 1e-45, -1e-45, 1e30, -1e30, 3.4e38, -3.4e38]),
+    # float32 values exactly (1e30 or 1e-45 as Python floats do not round-trip, and newer
+    # hypothesis releases refuse array elements that change when stored)
+    st.sampled_from([float(np.float32(v)) for v in
+                     (0.0, -0.0, 1.0, -1.0, 0.5, 1e-45, -1e-45, 1e30, -1e30, 3.4e38, -3.4e38)]),
 )
 
 
