@@ -40,3 +40,13 @@ rows:
   setting: 'dqn, defaults, a protocol run stopped (SIGTERM) at learning episode 1406'
   command: python -m uav_torchrl.train +experiment=dqn seed=SEED  (stopped at episode 1406)
   seeds: [2]
+- name: rddpg_snapclean
+  factor: snapshots
+  setting: 'robust_ddpg, clean learning, 2000 learning episodes, policy snapshots every 250 (snapshots/*.reflight.json)'
+  command: python -m uav_torchrl.train +experiment=robust_ddpg trainer.learning_episodes=2000 trainer.exploiting_episodes=0 trainer.snapshot_every=250 seed=SEED
+  seeds: [0]
+- name: rddpg_snapdist
+  factor: snapshots
+  setting: 'robust_ddpg, learning disturbed, 2000 learning episodes, policy snapshots every 250 (snapshots/*.reflight.json)'
+  command: python -m uav_torchrl.train +experiment=robust_ddpg env.world.sigma_xdot=10 env.world.sigma_ydot=10 env.world.sigma_psidot_deg=5 trainer.learning_episodes=2000 trainer.exploiting_episodes=0 trainer.snapshot_every=250 seed=SEED
+  seeds: [0]
