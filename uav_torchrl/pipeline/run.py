@@ -248,6 +248,11 @@ def _stage_rates(records: list, stage: str, window: int) -> dict[str, float]:
     return out
 
 
+def _export_policy(path: Path, p: _Pipeline, cfg: DictConfig) -> None:
+    export_policy(path, p.agent.actor, algorithm=cfg.algo.name, network=cfg.network,
+                  world=cfg.env.world)
+
+
 def _write_outputs(run_dir: Path, cfg: DictConfig, p: _Pipeline, episodes: EpisodeLog,
                    wall: float, completed: bool, interrupted: str | None = None) -> dict:
     episodes.write_csv(run_dir / "metrics.csv")
@@ -257,8 +262,7 @@ def _write_outputs(run_dir: Path, cfg: DictConfig, p: _Pipeline, episodes: Episo
         run_dir / "learning_curves.png", window=cfg.trainer.rate_window,
         stage_boundary=cfg.trainer.learning_episodes if cfg.trainer.exploiting_episodes else None,
     )
-    export_policy(run_dir / "policy.pt", p.agent.actor, algorithm=cfg.algo.name,
-                  network=cfg.network, world=cfg.env.world)
+    _export_policy(run_dir / "policy.pt", p, cfg)
     # the attacked evaluation's Q' without the checkpoint (which holds the replay buffer)
     export_critic(run_dir / CRITIC_FILE, p.agent.loss, algorithm=cfg.algo.name,
                   network=cfg.network, world=cfg.env.world)
@@ -406,11 +410,9 @@ def _snapshot_if_due(p: _Pipeline, run: _Run) -> None:
     (``snapshots/policy_ep<episodes>.pt``, readable by ``load_policy`` and the re-flight)."""
     if not run.next_snapshot or run.stage != LEARNING or run.episodes.episodes < run.next_snapshot:
         return
-    cfg = run.cfg
     path = run.run_dir / "snapshots" / f"policy_ep{run.episodes.episodes:05d}.pt"
     path.parent.mkdir(exist_ok=True)
-    export_policy(path, p.agent.actor, algorithm=cfg.algo.name, network=cfg.network,
-                  world=cfg.env.world)
+    _export_policy(path, p, run.cfg)
     run.plan_next_snapshot()
 
 

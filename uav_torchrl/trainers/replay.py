@@ -179,6 +179,7 @@ class TransitionReplay:
         (checkpoints written before this class); its generator lives elsewhere."""
         storage = state["_storage"]
         n = int(storage.get("_len", 0))
+        cursor = int(state.get("_writer", {}).get("_cursor", n))
         self._storage, self._cursor, self._len = {}, 0, 0
         if n:
             rows = storage["_storage"]
@@ -193,11 +194,9 @@ class TransitionReplay:
                                  f"{self.capacity}")
             if self.device is None:
                 self.device = torch.device("cpu")
-        cursor = int(state.get("_writer", {}).get("_cursor", n))
-        if n:
-            rotate = n != self.capacity and cursor % n
-            if rotate:  # a full TorchRL ring loaded into a larger one: oldest row first, so
-                # that the next rows go after the newest and never count an unwritten row
+            if n != self.capacity and cursor % n:  # a full TorchRL ring loaded into a larger
+                # one: oldest row first, so the next rows follow the newest and no unwritten
+                # row is ever counted
                 rows = torch.cat([rows[cursor % n:], rows[:cursor % n]])
                 cursor = n
             self._allocate(rows)
