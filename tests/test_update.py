@@ -13,6 +13,7 @@ from uav_torchrl.pipeline.run import resolve_config
 from uav_torchrl.trainers import (
     DDPGObjective,
     LossModuleObjective,
+    SACObjective,
     TD3Objective,
     TransitionReplay,
     Update,
@@ -96,7 +97,8 @@ def all_tensors(loss) -> dict:
 @pytest.mark.parametrize("algo, fast, objective", [
     ("ddpg", True, DDPGObjective), ("td3", True, TD3Objective),
     ("ddpg", False, LossModuleObjective), ("td3", False, LossModuleObjective),
-    ("sac", True, LossModuleObjective), ("dqn", True, LossModuleObjective),
+    ("sac", True, SACObjective), ("sac", False, LossModuleObjective),
+    ("dqn", True, LossModuleObjective),
 ])
 def test_lean_update_equals_stock_torchrl(algo, fast, objective):
     """Same parameters and targets after 20 updates as DDPGLoss/TD3Loss/... + Adam + SoftUpdate."""
@@ -205,3 +207,16 @@ def test_make_objective_falls_back_for_other_estimators():
     agent, _ = agent_for("ddpg")
     agent.loss.make_value_estimator(ValueEstimators.TD1, gamma=0.9)
     assert type(make_objective(agent.loss)) is LossModuleObjective
+
+
+def test_sac_objective_is_used_only_where_it_equals_the_loss():
+    """SACLoss variants the tensor objective does not reproduce go through the loss module:
+    ``skip_done_states`` (actions drawn only for live next states) and a logit penalty (DDPG
+    / TD3 only, refused)."""
+    agent, _ = agent_for("sac")
+    assert type(make_objective(agent.loss)) is SACObjective
+    agent.loss.skip_done_states = True
+    assert type(make_objective(agent.loss)) is LossModuleObjective
+    agent.loss.skip_done_states = False
+    with pytest.raises(ValueError, match="actor_logit_penalty=0.01"):
+        make_objective(agent.loss, actor_logit_penalty=0.01)

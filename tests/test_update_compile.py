@@ -35,16 +35,18 @@ def run_updates(algo: str, compile: bool, n: int = 30, penalty: float = 0.0):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("algo", ["ddpg", "td3"])
+@pytest.mark.parametrize("algo", ["ddpg", "td3", "sac"])
 def test_compiled_update_equals_eager_within_float32_rounding(algo, compile_on):
     """Inductor reorders float32 arithmetic, so the compiled loss is not bit-identical: the
     documented tolerance is 1e-5 absolute / relative on every parameter and target after 30
     updates (lr 1e-3: a wrong gradient moves weights by ~1e-3). TD3's smoothing noise is drawn
-    outside the compiled graph, so the global RNG stream is the eager one."""
+    outside the compiled graph, and so are SAC's two action draws, so the global RNG stream is
+    the eager one."""
     if not uav_world.compiler_available("cpu"):
         pytest.skip("no compiler")
-    eager, a, ma, rng_a = run_updates(algo, compile=False, penalty=0.01)
-    compiled, b, mb, rng_b = run_updates(algo, compile=True, penalty=0.01)
+    penalty = 0.0 if algo == "sac" else 0.01  # the pre-tanh penalty is DDPG / TD3 only
+    eager, a, ma, rng_a = run_updates(algo, compile=False, penalty=penalty)
+    compiled, b, mb, rng_b = run_updates(algo, compile=True, penalty=penalty)
     assert compiled.compiled and not eager.compiled
     assert torch.equal(rng_a, rng_b)
     for k in a:

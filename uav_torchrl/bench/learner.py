@@ -34,7 +34,7 @@ KEYS = ["observation", "action", ("next", "observation"), ("next", "reward"),
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--algo", choices=["ddpg", "td3"], default="ddpg")
+    parser.add_argument("--algo", choices=["ddpg", "td3", "sac"], default="ddpg")
     parser.add_argument("--batch-size", type=int, default=256)
     parser.add_argument("--buffer-size", type=int, default=10_000)
     parser.add_argument("--updates", type=int, default=100, help="updates per timed round")

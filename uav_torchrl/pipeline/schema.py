@@ -106,8 +106,8 @@ class AlgoConf:
     #: output (0: none, the paper's actor loss).
     actor_logit_penalty: float = 0.0
     epsilon_greedy: bool = False
-    #: DDPG / TD3: evaluate the update's loss (forward and backward) through torch.compile
-    #: where a compiler works (off with UAV_TORCHRL_COMPILE=0, and for SAC / DQN); results
+    #: DDPG / TD3 / SAC: evaluate the update's loss (forward and backward) through torch.compile
+    #: where a compiler works (off with UAV_TORCHRL_COMPILE=0, and for DQN); results
     #: agree with the eager update to float32 rounding (README "The update").
     compile_update: bool = True
     # TD3 only: target policy smoothing and TD3's own *delayed policy update* (another idea

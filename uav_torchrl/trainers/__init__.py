@@ -5,6 +5,7 @@ from uav_torchrl.trainers.seeds import SeedStack
 from uav_torchrl.trainers.update import (
     DDPGObjective,
     LossModuleObjective,
+    SACObjective,
     TD3Objective,
     Update,
     make_objective,
@@ -18,6 +19,7 @@ __all__ = [
     "Update",
     "make_objective",
     "DDPGObjective",
+    "SACObjective",
     "TD3Objective",
     "LossModuleObjective",
     "target_pairs",

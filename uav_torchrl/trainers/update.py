@@ -23,10 +23,12 @@ Objectives take the parameters *of the TorchRL loss module* (``loss.actor_networ
 that reads the loss keep working. :func:`make_objective` picks:
 
 - :class:`DDPGObjective` / :class:`TD3Objective` for ``DDPGLoss`` / ``TD3Loss`` over plain
-  networks (``TensorDictModule`` / ``TensorDictSequential`` / ``TanhModule`` chains): the same
-  mathematics as TorchRL's loss, evaluated on tensors without TensorDict traffic (the
-  equality with the stock path is a test, ``tests/test_update.py``);
-- :class:`LossModuleObjective` for every other loss (``SACLoss``, ``DQNLoss``, custom ones):
+  networks (``TensorDictModule`` / ``TensorDictSequential`` / ``TanhModule`` chains), and
+  :class:`SACObjective` for ``SACLoss`` (v2) with a ``TanhNormal`` ``ProbabilisticActor``: the
+  same mathematics as TorchRL's loss, evaluated on tensors without TensorDict traffic (the
+  equality with the stock path is a test, ``tests/test_update.py`` and
+  ``tests/test_update_sac.py``);
+- :class:`LossModuleObjective` for every other loss (``DQNLoss``, custom ones):
   the TorchRL loss module itself on a TensorDict built from the mini-batch.
 """
 from __future__ import annotations
@@ -40,8 +42,8 @@ import torch
 import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
-from torchrl.modules import TanhModule
-from torchrl.objectives import DDPGLoss, TD3Loss
+from torchrl.modules import TanhModule, TanhNormal
+from torchrl.objectives import DDPGLoss, SACLoss, TD3Loss
 from torchrl.objectives.utils import TargetNetUpdater
 
 from uav_torchrl.modules.tensor_net import _TensorNet, _tensor_steps, _Unsupported  # noqa: F401
@@ -52,6 +54,7 @@ __all__ = [
     "make_objective",
     "DDPGObjective",
     "TD3Objective",
+    "SACObjective",
     "LossModuleObjective",
     "target_pairs",
 ]
@@ -267,6 +270,130 @@ class TD3Objective(_FastObjective):
         return loss_actor + loss_q, out
 
 
+class SACObjective(_FastObjective):
+    """``SACLoss`` (version 2: twin Q-networks, no V-network) on tensors.
+
+    With ``pi`` the tanh-Gaussian actor (``TanhNormal`` over the action bounds), ``alpha =
+    exp(log_alpha)`` (no gradient) and ``a' ~ pi(s')`` drawn with the *online* actor, as
+    TorchRL does:
+
+    - ``loss_qvalue`` = sum_i l(Q_i(s, a), r + gamma (1 - term) min_i [Q'_i(s', a') - alpha log pi(a'|s')]);
+    - ``loss_actor`` = alpha log pi(a~|s) - min_i Q_i(s, a~), ``a~ ~ pi(s)`` reparameterised, the
+      critics detached;
+    - ``loss_alpha`` = -log_alpha (log pi(a~|s) + target_entropy), the log-prob detached.
+
+    Means over the batch ``[N]``. The two standard-normal draws ``[N, act_dim]`` come from the
+    global generator in TorchRL's order (next state first, then the current state) and outside
+    the (possibly compiled) loss; the squashing and the log-density are TorchRL's own
+    ``TanhNormal`` transforms, so with the same seed the losses equal ``SACLoss``'s.
+    """
+
+    metric_names = ("loss_actor", "loss_qvalue", "loss_alpha")
+
+    def __init__(self, loss: SACLoss) -> None:
+        if getattr(loss, "_version", None) != 2:
+            raise _Unsupported("SACLoss with a value network (version 1)")
+        if getattr(loss, "skip_done_states", False):
+            raise _Unsupported("SACLoss(skip_done_states=True)")
+        actor = loss.actor_network
+        steps = list(getattr(actor, "module", []))
+        head = steps[-1] if steps else None
+        if (len(steps) != 2 or getattr(head, "distribution_class", None) is not TanhNormal
+                or set(head.distribution_kwargs) - {"low", "high"}
+                or list(head.in_keys) != ["loc", "scale"]):
+            raise _Unsupported(f"SAC actor {type(actor).__name__}: only a TanhNormal "
+                               f"ProbabilisticActor over one (loc, scale) network is fused")
+        net = steps[0]
+        if list(net.out_keys) != ["loc", "scale"]:
+            raise _Unsupported(f"SAC actor network out_keys {net.out_keys}")
+        self._keys(loss, net, loss.qvalue_network)
+        self.action_key = loss.tensor_keys.action
+        v = self.value_key
+        n = loss.num_qvalue_nets
+        q, qt = loss.qvalue_network_params, loss.target_qvalue_network_params
+        # loss.actor_network_params holds the actor module's own parameters
+        self.dist_net = _TensorNet(net, None, "loc")
+        kwargs = head.distribution_kwargs
+        self.low, self.high = kwargs.get("low", -1.0), kwargs.get("high", 1.0)
+        self.critics = [_TensorNet(loss.qvalue_network, q[i], v) for i in range(n)]
+        self.critics_detached = [_TensorNet(loss.qvalue_network, q[i].detach(), v) for i in range(n)]
+        self.target_critics = [_TensorNet(loss.qvalue_network, qt[i], v) for i in range(n)]
+        self.log_alpha = loss.log_alpha
+        self.min_log_alpha = getattr(loss, "min_log_alpha", None)
+        self.max_log_alpha = getattr(loss, "max_log_alpha", None)
+        self.target_entropy = loss.target_entropy
+
+    def _keys(self, loss, actor, critic) -> None:
+        if getattr(loss, "reduction", "mean") != "mean":
+            raise _Unsupported(f"reduction={loss.reduction!r}")
+        if len(actor.in_keys) != 1:
+            raise _Unsupported(f"actor in_keys {actor.in_keys}")
+        self.obs_key = actor.in_keys[0]
+        action_key = loss.tensor_keys.action
+        if list(critic.in_keys) != [self.obs_key, action_key]:
+            raise _Unsupported(f"critic in_keys {critic.in_keys}")
+        keys = loss.tensor_keys
+        self.reward_key = ("next", keys.reward)
+        self.terminated_key = ("next", keys.terminated)
+        self.done_key = ("next", keys.done)
+        self.next_obs_key = ("next", self.obs_key) if isinstance(self.obs_key, str) else ("next", *self.obs_key)
+        self._obs, self._act = _arg(self.obs_key), _arg(action_key)
+        self.value_key = keys.state_action_value
+        self.distance = _distance(loss.loss_function)
+        self.gamma = _td0(loss)
+
+    def _alpha(self) -> torch.Tensor:
+        if self.min_log_alpha is not None or self.max_log_alpha is not None:
+            self.log_alpha.data.clamp_(self.min_log_alpha, self.max_log_alpha)
+        return self.log_alpha.detach().exp()
+
+    def _sample(self, o: torch.Tensor, eps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(a, log pi(a|s))``, ``[N, act_dim]`` and ``[N]``, for the preimage ``loc + scale eps``.
+
+        As ``TanhNormal.rsample_and_log_prob``: the log-density is scored on the pre-tanh
+        value itself, not recovered from the squashed action.
+        """
+        out = self.dist_net.all_outputs(**{self._obs: o})
+        dist = TanhNormal(out["loc"], out["scale"], low=self.low, high=self.high)
+        normal = dist.base_dist.base_dist  # Independent(Normal(loc, scale), 1)
+        preimage = normal.loc + eps * normal.scale
+        transform = dist.transforms[0]
+        action = transform(preimage)
+        log_prob = dist.base_dist.log_prob(preimage) - transform.log_abs_det_jacobian(
+            preimage, action).sum(-1)
+        return action, log_prob
+
+    def __call__(self, batch: Batch, policy: bool = True) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        # drawn outside the (possibly compiled) loss, in SACLoss's order: a' ~ pi(s'), then a~ ~ pi(s)
+        shape = batch[self.action_key].shape
+        eps_next = torch.randn(shape, dtype=batch[self.obs_key].dtype, device=batch[self.obs_key].device)
+        eps = torch.randn_like(eps_next) if policy else None
+        return self._core(batch, eps_next, eps, policy)
+
+    def _loss(self, batch: Batch, eps_next: torch.Tensor, eps: torch.Tensor | None,
+              policy: bool = True) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        o, a, o2 = batch[self.obs_key], batch[self.action_key], batch[self.next_obs_key]
+        ko, ka = self._obs, self._act
+        alpha = self._alpha()
+        with torch.no_grad():
+            a2, logp2 = self._sample(o2, eps_next)
+            q2 = torch.stack([c(**{ko: o2, ka: a2}) for c in self.target_critics])  # [n, N, 1]
+            v2 = (q2 - alpha * logp2.unsqueeze(-1)).min(0)[0]
+            target = self._target(batch, v2).squeeze(-1)
+        pred = torch.stack([c(**{ko: o, ka: a}) for c in self.critics]).squeeze(-1)
+        loss_q = self.distance(pred, target.expand_as(pred)).sum(0).mean()
+        out = {"loss_qvalue": loss_q.detach()}
+        if not policy:
+            return loss_q, out
+        a_new, logp = self._sample(o, eps)
+        q_new = torch.stack([c(**{ko: o, ka: a_new}) for c in self.critics_detached])
+        loss_actor = (alpha * logp - q_new.min(0)[0].squeeze(-1)).mean()
+        loss_alpha = (-self.log_alpha * (logp.detach() + self.target_entropy)).mean()
+        out["loss_actor"] = loss_actor.detach()
+        out["loss_alpha"] = loss_alpha.detach()
+        return loss_actor + loss_q + loss_alpha, out
+
+
 class LossModuleObjective:
     """Any TorchRL loss module (``SACLoss``, ``DQNLoss``, ...) on a TensorDict mini-batch.
 
@@ -329,6 +456,8 @@ def make_objective(loss: torch.nn.Module, *, fast: bool = True, actor_logit_pena
                 objective = DDPGObjective(loss)
             elif type(loss) is TD3Loss:
                 objective = TD3Objective(loss)
+            elif type(loss) is SACLoss and not actor_logit_penalty:
+                objective = SACObjective(loss)
         except _Unsupported:
             objective = None
     if objective is None:
@@ -477,7 +606,7 @@ class Update:
         device: where mini-batches from a TorchRL buffer are moved.
         compile: evaluate the objective through ``torch.compile`` (its forward and backward
             graphs; the optimiser steps and the soft update are single fused / foreach kernels
-            already). Only the tensor-level DDPG / TD3 objectives compile (they have a
+            already). Only the tensor-level DDPG / TD3 / SAC objectives compile (they have a
             ``compile()`` method); any other objective runs eagerly. :attr:`compiled` tells
             which ran. Where no compiler works, or ``UAV_TORCHRL_COMPILE=0``, it stays eager.
     """
