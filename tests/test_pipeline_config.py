@@ -76,6 +76,24 @@ def test_paper_defaults(settings):
     assert all(cfg.tricks[k] for k in ("delayed_learning", "adversarial_attack", "mixed_exploration"))
 
 
+@pytest.mark.parametrize("extra", [[], ["+settings=paper"]])
+def test_disturbed_learning_preset(extra):
+    """``+settings=disturbed_learning`` disturbs the learning world at 1.5 x the exploiting
+    stage's sigmas and changes nothing else (alone, or beside ``paper`` as a list)."""
+    sets = "+settings=[paper,disturbed_learning]" if extra else "+settings=disturbed_learning"
+    base = resolve_config(_compose("+experiment=robust_ddpg", *extra))
+    cfg = resolve_config(_compose("+experiment=robust_ddpg", sets))
+    world, t = world_config(cfg), cfg.trainer
+    assert (world.sigma_xdot, world.sigma_ydot, world.sigma_psidot_deg) == (
+        1.5 * t.exploit_sigma_xdot, 1.5 * t.exploit_sigma_ydot, 1.5 * t.exploit_sigma_psidot_deg)
+    assert world_config(base).sigma_xdot == 0.0
+    changed = {k for k in ("sigma_xdot", "sigma_ydot", "sigma_psidot_deg")}
+    a, b = OmegaConf.to_container(base), OmegaConf.to_container(cfg)
+    for k in changed:
+        a["env"]["world"].pop(k), b["env"]["world"].pop(k)
+    assert a == b
+
+
 @pytest.mark.parametrize("encoding, n_obs", [("paper", 38), ("relative", 43)])
 def test_network_shapes_match_the_paper(encoding, n_obs):
     """38 x 100 x 100 x 2 and 40 x 100 x 100 x 1 on eq. (3); 5 more inputs when relative."""
