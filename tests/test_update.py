@@ -1,6 +1,8 @@
 """The lean update against the stock TorchRL update, and the preallocated replay."""
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -220,3 +222,57 @@ def test_sac_objective_is_used_only_where_it_equals_the_loss():
     agent.loss.skip_done_states = False
     with pytest.raises(ValueError, match="actor_logit_penalty=0.01"):
         make_objective(agent.loss, actor_logit_penalty=0.01)
+
+
+@pytest.mark.parametrize("algo", ["ddpg", "td3", "sac"])
+def test_fast_objectives_report_the_torchrl_loss_names(algo):
+    """The metrics of a tensor objective are named as the TorchRL loss names its terms (what
+    the pipeline logs); ``policy`` defaults to a full update."""
+    agent, _ = agent_for(algo)
+    fast = make_objective(agent.loss)
+    data = transitions(BATCH)
+    batch = {k: data.get(k) for k in fast.select_keys(list(data.keys(True, True)))}
+    stock = {k for k in agent.loss(data.clone()).keys() if k.startswith("loss")}
+    _, values = fast(batch)
+    assert set(values) == set(fast.metric_names) == stock
+
+
+def test_sac_critic_only_update_draws_only_the_next_actions():
+    """``policy=False``: the Q loss alone, from one standard-normal draw of the batch's action
+    shape (a' ~ pi(s')); the actor's draw and its losses are skipped."""
+    agent, _ = agent_for("sac")
+    fast = make_objective(agent.loss)
+    data = transitions(BATCH)
+    batch = {k: data.get(k) for k in fast.select_keys(list(data.keys(True, True)))}
+    torch.manual_seed(3)
+    _, values = fast(batch, False)
+    after = torch.get_rng_state()
+    torch.manual_seed(3)
+    torch.randn(BATCH, 2)
+    assert set(values) == {"loss_qvalue"} and torch.equal(after, torch.get_rng_state())
+
+
+def test_sac_objective_clamps_the_temperature_as_the_loss_does():
+    """SACLoss(min_alpha, max_alpha) clamps log(alpha) in place before using it: with
+    log(alpha) outside the range the tensor objective's losses still equal the stock's."""
+    from torchrl.objectives import SACLoss
+
+    for log_alpha in (math.log(5.0), math.log(0.01)):
+        agent, cfg = agent_for("sac")
+        old = agent.loss
+        loss = SACLoss(old.actor_network, old.qvalue_network, num_qvalue_nets=2,
+                       min_alpha=0.1, max_alpha=2.0, action_spec=UAVWorldEnv(batch_size=1).action_spec_unbatched,
+                       delay_qvalue=True)
+        loss.make_value_estimator(gamma=cfg.algo.gamma)
+        data = transitions(BATCH)
+        out = []
+        for objective in (make_objective(loss), LossModuleObjective(loss)):
+            with torch.no_grad():
+                loss.log_alpha.fill_(log_alpha)
+            batch = (data.clone() if objective.wants_tensordict else
+                     {k: data.get(k) for k in objective.select_keys(list(data.keys(True, True)))})
+            torch.manual_seed(11)
+            out.append({k: v.item() for k, v in objective(batch, True)[1].items()})
+            assert 0.1 - 1e-6 <= loss.log_alpha.exp().item() <= 2.0 + 1e-6
+        assert type(make_objective(loss)) is SACObjective
+        assert out[0] == pytest.approx(out[1], rel=1e-6, abs=1e-6)

@@ -147,7 +147,8 @@ class _FastObjective:
         loss = (-q_of(out[self.action_key]).squeeze(-1)).mean()
         return loss + self.logit_penalty * out[self.logit_key].pow(2).mean()
 
-    def _keys(self, loss, actor: torch.nn.Module, critic: torch.nn.Module) -> None:
+    def _keys(self, loss, actor: torch.nn.Module, critic: torch.nn.Module, *,
+              actor_writes_action: bool = True) -> None:
         if getattr(loss, "reduction", "mean") != "mean":
             raise _Unsupported(f"reduction={loss.reduction!r}")
         if len(actor.in_keys) != 1:
@@ -163,8 +164,7 @@ class _FastObjective:
         self.next_obs_key = ("next", self.obs_key) if isinstance(self.obs_key, str) else ("next", *self.obs_key)
         self._obs, self._act = _arg(self.obs_key), _arg(self.action_key)
         self.value_key = keys.state_action_value
-        self.actor_out = [k for k in actor.out_keys if k == self.action_key]
-        if not self.actor_out:
+        if actor_writes_action and self.action_key not in actor.out_keys:
             raise _Unsupported(f"actor out_keys {actor.out_keys} lack {self.action_key!r}")
         self.distance = _distance(loss.loss_function)
         self.gamma = _td0(loss)
@@ -291,56 +291,31 @@ class SACObjective(_FastObjective):
     metric_names = ("loss_actor", "loss_qvalue", "loss_alpha")
 
     def __init__(self, loss: SACLoss) -> None:
-        if getattr(loss, "_version", None) != 2:
+        if loss._version != 2:
             raise _Unsupported("SACLoss with a value network (version 1)")
-        if getattr(loss, "skip_done_states", False):
+        if loss.skip_done_states:
             raise _Unsupported("SACLoss(skip_done_states=True)")
-        actor = loss.actor_network
-        steps = list(getattr(actor, "module", []))
-        head = steps[-1] if steps else None
-        if (len(steps) != 2 or getattr(head, "distribution_class", None) is not TanhNormal
-                or set(head.distribution_kwargs) - {"low", "high"}
-                or list(head.in_keys) != ["loc", "scale"]):
-            raise _Unsupported(f"SAC actor {type(actor).__name__}: only a TanhNormal "
-                               f"ProbabilisticActor over one (loc, scale) network is fused")
-        net = steps[0]
-        if list(net.out_keys) != ["loc", "scale"]:
-            raise _Unsupported(f"SAC actor network out_keys {net.out_keys}")
-        self._keys(loss, net, loss.qvalue_network)
-        self.action_key = loss.tensor_keys.action
+        steps = list(loss.actor_network.module)
+        net, head = steps[0], steps[-1]
+        if (len(steps) != 2 or head.distribution_class is not TanhNormal
+                or list(head.in_keys) != ["loc", "scale"] or list(net.out_keys) != ["loc", "scale"]):
+            raise _Unsupported("SAC actor: only a TanhNormal ProbabilisticActor over one "
+                               "(loc, scale) network is fused")
+        # the actor network (loc, scale) reads the observation; the head writes the action
+        self._keys(loss, net, loss.qvalue_network, actor_writes_action=False)
         v = self.value_key
         n = loss.num_qvalue_nets
         q, qt = loss.qvalue_network_params, loss.target_qvalue_network_params
         # loss.actor_network_params holds the actor module's own parameters
         self.dist_net = _TensorNet(net, None, "loc")
-        kwargs = head.distribution_kwargs
-        self.low, self.high = kwargs.get("low", -1.0), kwargs.get("high", 1.0)
+        self.dist_kwargs = dict(head.distribution_kwargs)  # low / high: the action bounds
         self.critics = [_TensorNet(loss.qvalue_network, q[i], v) for i in range(n)]
         self.critics_detached = [_TensorNet(loss.qvalue_network, q[i].detach(), v) for i in range(n)]
         self.target_critics = [_TensorNet(loss.qvalue_network, qt[i], v) for i in range(n)]
         self.log_alpha = loss.log_alpha
-        self.min_log_alpha = getattr(loss, "min_log_alpha", None)
+        self.min_log_alpha = getattr(loss, "min_log_alpha", None)  # buffers only when set
         self.max_log_alpha = getattr(loss, "max_log_alpha", None)
         self.target_entropy = loss.target_entropy
-
-    def _keys(self, loss, actor, critic) -> None:
-        if getattr(loss, "reduction", "mean") != "mean":
-            raise _Unsupported(f"reduction={loss.reduction!r}")
-        if len(actor.in_keys) != 1:
-            raise _Unsupported(f"actor in_keys {actor.in_keys}")
-        self.obs_key = actor.in_keys[0]
-        action_key = loss.tensor_keys.action
-        if list(critic.in_keys) != [self.obs_key, action_key]:
-            raise _Unsupported(f"critic in_keys {critic.in_keys}")
-        keys = loss.tensor_keys
-        self.reward_key = ("next", keys.reward)
-        self.terminated_key = ("next", keys.terminated)
-        self.done_key = ("next", keys.done)
-        self.next_obs_key = ("next", self.obs_key) if isinstance(self.obs_key, str) else ("next", *self.obs_key)
-        self._obs, self._act = _arg(self.obs_key), _arg(action_key)
-        self.value_key = keys.state_action_value
-        self.distance = _distance(loss.loss_function)
-        self.gamma = _td0(loss)
 
     def _alpha(self) -> torch.Tensor:
         if self.min_log_alpha is not None or self.max_log_alpha is not None:
@@ -354,7 +329,7 @@ class SACObjective(_FastObjective):
         value itself, not recovered from the squashed action.
         """
         out = self.dist_net.all_outputs(**{self._obs: o})
-        dist = TanhNormal(out["loc"], out["scale"], low=self.low, high=self.high)
+        dist = TanhNormal(out["loc"], out["scale"], **self.dist_kwargs)
         normal = dist.base_dist.base_dist  # Independent(Normal(loc, scale), 1)
         preimage = normal.loc + eps * normal.scale
         transform = dist.transforms[0]
