@@ -252,16 +252,20 @@ def test_sac_critic_only_update_draws_only_the_next_actions():
     assert set(values) == {"loss_qvalue"} and torch.equal(after, torch.get_rng_state())
 
 
-def test_sac_objective_clamps_the_temperature_as_the_loss_does():
-    """SACLoss(min_alpha, max_alpha) clamps log(alpha) in place before using it: with
-    log(alpha) outside the range the tensor objective's losses still equal the stock's."""
+@pytest.mark.parametrize("min_alpha, max_alpha", [(0.1, 2.0), (None, 2.0)])
+def test_sac_objective_clamps_the_temperature_as_the_loss_does(min_alpha, max_alpha):
+    """SACLoss(min_alpha, max_alpha) clamps log(alpha) in place before using it (either bound
+    alone too): with log(alpha) outside the range the tensor objective's losses still equal
+    the stock's."""
     from torchrl.objectives import SACLoss
 
+    low = min_alpha or 0.0
     for log_alpha in (math.log(5.0), math.log(0.01)):
         agent, cfg = agent_for("sac")
         old = agent.loss
         loss = SACLoss(old.actor_network, old.qvalue_network, num_qvalue_nets=2,
-                       min_alpha=0.1, max_alpha=2.0, action_spec=UAVWorldEnv(batch_size=1).action_spec_unbatched,
+                       min_alpha=min_alpha, max_alpha=max_alpha,
+                       action_spec=UAVWorldEnv(batch_size=1).action_spec_unbatched,
                        delay_qvalue=True)
         loss.make_value_estimator(gamma=cfg.algo.gamma)
         data = transitions(BATCH)
@@ -273,6 +277,25 @@ def test_sac_objective_clamps_the_temperature_as_the_loss_does():
                      {k: data.get(k) for k in objective.select_keys(list(data.keys(True, True)))})
             torch.manual_seed(11)
             out.append({k: v.item() for k, v in objective(batch, True)[1].items()})
-            assert 0.1 - 1e-6 <= loss.log_alpha.exp().item() <= 2.0 + 1e-6
+            assert low - 1e-6 <= loss.log_alpha.exp().item() <= max_alpha + 1e-6
         assert type(make_objective(loss)) is SACObjective
         assert out[0] == pytest.approx(out[1], rel=1e-6, abs=1e-6)
+
+
+def test_sac_actor_of_another_distribution_goes_through_the_loss_module():
+    """Only a TanhNormal actor is fused; SAC over another distribution (here a Gaussian
+    without squashing) is left to the TorchRL loss itself."""
+    from tensordict.nn import NormalParamExtractor, TensorDictModule
+    from torchrl.modules import IndependentNormal, MLP, ProbabilisticActor
+    from torchrl.objectives import SACLoss
+
+    agent, _ = agent_for("sac")
+    net = TensorDictModule(torch.nn.Sequential(MLP(in_features=38, out_features=4, num_cells=[8]),
+                                               NormalParamExtractor()),
+                           in_keys=["observation"], out_keys=["loc", "scale"])
+    actor = ProbabilisticActor(net, in_keys=["loc", "scale"], distribution_class=IndependentNormal,
+                               spec=UAVWorldEnv(batch_size=1).action_spec_unbatched)
+    loss = SACLoss(actor, agent.loss.qvalue_network, num_qvalue_nets=2,
+                   action_spec=UAVWorldEnv(batch_size=1).action_spec_unbatched)
+    loss.make_value_estimator(gamma=0.9)
+    assert type(make_objective(loss)) is LossModuleObjective

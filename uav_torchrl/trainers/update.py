@@ -313,8 +313,7 @@ class SACObjective(_FastObjective):
         self.critics_detached = [_TensorNet(loss.qvalue_network, q[i].detach(), v) for i in range(n)]
         self.target_critics = [_TensorNet(loss.qvalue_network, qt[i], v) for i in range(n)]
         self.log_alpha = loss.log_alpha
-        self.min_log_alpha = getattr(loss, "min_log_alpha", None)  # buffers only when set
-        self.max_log_alpha = getattr(loss, "max_log_alpha", None)
+        self.min_log_alpha, self.max_log_alpha = loss.min_log_alpha, loss.max_log_alpha  # or None
         self.target_entropy = loss.target_entropy
 
     def _alpha(self) -> torch.Tensor:
