@@ -11,10 +11,13 @@ import yaml
 from uav_torchrl.pipeline.protocol import collect, load, main, table
 
 
-def _run(root, name, seed, outcomes, *, completed=True, exploit_hit=0.5):
+def _run(root, name, seed, outcomes, *, completed=True, exploit_hit=0.5, world=None):
     d = root / f"{name}_{seed}"
     d.mkdir(parents=True)
-    (d / "config.yaml").write_text(yaml.safe_dump({"experiment_name": name, "seed": seed}))
+    cfg = {"experiment_name": name, "seed": seed}
+    if world is not None:
+        cfg["env"] = {"world": world}
+    (d / "config.yaml").write_text(yaml.safe_dump(cfg))
     n = len(outcomes)
     rates = {o: outcomes[-500:].count(o) / len(outcomes[-500:]) for o in ("hit", "crash", "lost")}
     (d / "summary.json").write_text(json.dumps({
@@ -82,3 +85,19 @@ def test_report_writes_the_table_and_one_figure_per_experiment(tmp_path):
     out = tmp_path / "ref/learning"
     assert "| sac | 0 | 34 |" in (out / "protocol.md").read_text()
     assert (out / "protocol_sac.png").stat().st_size > 1000 and (out / "protocol_all.png").exists()
+
+
+def test_report_says_which_runs_learnt_in_a_disturbed_world(tmp_path):
+    """The report's header names the learning world: clean for the paper's protocol, the
+    sigmas per experiment where a run learnt disturbed (read from each run's config)."""
+    collect([_run(tmp_path / "r", "ddpg", 0, ["hit"] * 30)], tmp_path / "clean")
+    main(["report", "--dest", str(tmp_path / "clean")])
+    head = (tmp_path / "clean/learning/protocol.md").read_text().split("\n\n")[1]
+    assert "Learning world clean" in head and "σ = 10 / 10 / 5°." in head
+    noisy = {"sigma_xdot": 15.0, "sigma_ydot": 15.0, "sigma_psidot_deg": 7.5}
+    collect([_run(tmp_path / "r", "robust_ddpg", 0, ["hit"] * 30, world=noisy),
+             _run(tmp_path / "r", "td3", 0, ["hit"] * 30)], tmp_path / "noisy")
+    main(["report", "--dest", str(tmp_path / "noisy")])
+    head = (tmp_path / "noisy/learning/protocol.md").read_text().split("\n\n")[1]
+    assert "Learning world disturbed" in head
+    assert "robust_ddpg: σ = 15 / 15 / 7.5°" in head and "td3: clean" in head

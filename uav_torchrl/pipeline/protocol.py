@@ -86,6 +86,10 @@ class SeedResult:
     outcomes: list[str]
     returns: list[float]
     completed: bool
+    #: (sigma_xdot, sigma_ydot, sigma_psidot_deg) of the learning world (zeros: clean)
+    learning_sigma: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    #: the same for the exploiting stage (``trainer.exploit_sigma_*``)
+    exploit_sigma: tuple[float, float, float] = (10.0, 10.0, 5.0)
 
     @property
     def to70(self) -> int | None:
@@ -101,12 +105,41 @@ def load(dest: Path) -> dict[str, list[SeedResult]]:
             rows = list(csv.DictReader(fh))
         learning = [r for r in rows if r["stage"] == "learning"]
         reflight = json.loads((d / "reflight.json").read_text()) if (d / "reflight.json").exists() else {}
+        learning_sigma, exploit_sigma = _disturbances(d / "config.yaml")
         found.setdefault(d.parent.name, []).append(SeedResult(
             d.parent.name, int(d.name.removeprefix("seed")), int(summary["episodes"]),
             summary["learning"], summary["exploiting"], reflight,
             [r["outcome"] for r in learning], [float(r["ret"]) for r in learning],
-            bool(summary.get("completed"))))
+            bool(summary.get("completed")), learning_sigma, exploit_sigma))
     return dict(sorted(found.items(), key=lambda kv: ORDER.index(kv[0]) if kv[0] in ORDER else 99))
+
+
+def _disturbances(config: Path) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """The learning world's and the exploiting stage's (sigma_x, sigma_y, sigma_psi) of a run."""
+    cfg = yaml.safe_load(config.read_text()) if config.exists() else {}
+    world = ((cfg or {}).get("env") or {}).get("world") or {}
+    trainer = (cfg or {}).get("trainer") or {}
+    learn = tuple(float(world.get(k, 0.0)) for k in ("sigma_xdot", "sigma_ydot", "sigma_psidot_deg"))
+    exploit = tuple(float(trainer.get(f"exploit_{k}", d)) for k, d in
+                    (("sigma_xdot", 10.0), ("sigma_ydot", 10.0), ("sigma_psidot_deg", 5.0)))
+    return learn, exploit
+
+
+def _sigmas(s: tuple[float, ...]) -> str:
+    return f"σ = {s[0]:g} / {s[1]:g} / {s[2]:g}°"
+
+
+def worlds_line(results: dict[str, list[SeedResult]]) -> str:
+    """One sentence: the learning world (clean, or disturbed per experiment) and the exploiting one."""
+    learn = {name: sorted({r.learning_sigma for r in seeds}) for name, seeds in results.items()}
+    exploit = sorted({r.exploit_sigma for seeds in results.values() for r in seeds})
+    exploiting = "exploiting stage disturbed, " + ", ".join(_sigmas(e) for e in exploit)
+    if all(s == [(0.0, 0.0, 0.0)] for s in learn.values()):
+        return f"Learning world clean (the paper's protocol); {exploiting}."
+    parts = [f"{name}: " + ", ".join("clean" if not any(s) else _sigmas(s) for s in sig)
+             for name, sig in learn.items()]
+    return ("**Learning world disturbed** (not the paper's protocol; learning-stage rates are "
+            f"measured in it): {'; '.join(parts)}. The {exploiting}.")
 
 
 def _pct(x) -> str:
@@ -207,9 +240,9 @@ def main(argv: list[str] | None = None):
     (out_dir / "protocol.md").write_text(
         "# The paper's protocol (5000 learning + 2000 exploiting episodes), per experiment and seed\n\n"
         "Written by `python -m uav_torchrl.pipeline.protocol report`. Learning-stage rates: the last "
-        "500 learning episodes; exploiting-stage: all exploiting episodes (disturbed, σ = 10 / 10 / "
-        "5°); re-flown: the exported policy on 500 fresh worlds (seed 10000), clean and disturbed.\n\n"
-        + text + "\n")
+        "500 learning episodes; exploiting-stage: all exploiting episodes; re-flown: the exported "
+        "policy on 500 fresh worlds (seed 10000), clean and disturbed (σ = 10 / 10 / 5°). "
+        + worlds_line(results) + "\n\n" + text + "\n")
     plot(results, out_dir)
     print(text)
     return text
