@@ -7,7 +7,7 @@
 runs_root: outputs/reference/learning/runs
 rows:
 - name: rddpg_clean600
-  factor: learning world
+  factor: learning_world
   setting: 'robust_ddpg, defaults: clean learning, 600 episodes'
   command: python -m uav_torchrl.train +experiment=robust_ddpg trainer.learning_episodes=600 trainer.exploiting_episodes=0 seed=SEED
   seeds: [0, 1, 2]
@@ -17,12 +17,12 @@ rows:
   command: python -m uav_torchrl.train +experiment=robust_ddpg exploration.gaussian_sigma=0.3 trainer.learning_episodes=600 trainer.exploiting_episodes=0 seed=SEED
   seeds: [0]
 - name: rddpg_dist600
-  factor: learning world
+  factor: learning_world
   setting: 'robust_ddpg, learning disturbed as the exploiting stage (sigma 10 / 10 / 5 deg), 600 episodes'
   command: python -m uav_torchrl.train +experiment=robust_ddpg env.world.sigma_xdot=10 env.world.sigma_ydot=10 env.world.sigma_psidot_deg=5 trainer.learning_episodes=600 trainer.exploiting_episodes=0 seed=SEED
   seeds: [0, 1, 2]
 - name: rddpg_dist15_600
-  factor: learning world
+  factor: learning_world
   setting: 'robust_ddpg, learning disturbed at 1.5 x the exploiting sigmas (15 / 15 / 7.5 deg), 600 episodes'
   command: python -m uav_torchrl.train +experiment=robust_ddpg env.world.sigma_xdot=15 env.world.sigma_ydot=15 env.world.sigma_psidot_deg=7.5 trainer.learning_episodes=600 trainer.exploiting_episodes=0 seed=SEED
   seeds: [0, 1]
