@@ -31,3 +31,13 @@ rows:
   setting: 'robust_td3, learning disturbed (10 / 10 / 5 deg), 600 episodes'
   command: python -m uav_torchrl.train +experiment=robust_td3 env.world.sigma_xdot=10 env.world.sigma_ydot=10 env.world.sigma_psidot_deg=5 trainer.learning_episodes=600 trainer.exploiting_episodes=0 seed=SEED
   seeds: [0, 1]
+- name: ddpg_dist15_600
+  factor: baseline
+  setting: 'ddpg, learning disturbed at 1.5 x (15 / 15 / 7.5 deg), 600 episodes'
+  command: python -m uav_torchrl.train +experiment=ddpg env.world.sigma_xdot=15 env.world.sigma_ydot=15 env.world.sigma_psidot_deg=7.5 trainer.learning_episodes=600 trainer.exploiting_episodes=0 seed=SEED
+  seeds: [0, 1]
+- name: ddpg_dist15stop
+  factor: baseline
+  setting: 'ddpg, learning disturbed at 1.5 x, a protocol run stopped (SIGTERM) at learning episode 1469'
+  command: python -m uav_torchrl.train +experiment=ddpg env.world.sigma_xdot=15 env.world.sigma_ydot=15 env.world.sigma_psidot_deg=7.5 seed=SEED  (stopped at episode 1469)
+  seeds: [0]
