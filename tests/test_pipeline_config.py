@@ -87,9 +87,8 @@ def test_disturbed_learning_preset(extra):
     assert (world.sigma_xdot, world.sigma_ydot, world.sigma_psidot_deg) == (
         1.5 * t.exploit_sigma_xdot, 1.5 * t.exploit_sigma_ydot, 1.5 * t.exploit_sigma_psidot_deg)
     assert world_config(base).sigma_xdot == 0.0
-    changed = {k for k in ("sigma_xdot", "sigma_ydot", "sigma_psidot_deg")}
     a, b = OmegaConf.to_container(base), OmegaConf.to_container(cfg)
-    for k in changed:
+    for k in ("sigma_xdot", "sigma_ydot", "sigma_psidot_deg"):
         a["env"]["world"].pop(k), b["env"]["world"].pop(k)
     assert a == b
 

@@ -27,10 +27,15 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from uav_torchrl.envs import UAVWorldConfig
 from uav_torchrl.evaluate.paper import TABLE1
 from uav_torchrl.pipeline.ablation import episodes_to_reach
 from uav_torchrl.pipeline.export import CRITIC_FILE, critic_companion
 from uav_torchrl.pipeline.figures import rolling_rate
+from uav_torchrl.pipeline.schema import TrainerConf
+
+_SIGMAS = ("sigma_xdot", "sigma_ydot", "sigma_psidot_deg")
+_WORLD, _TRAINER = UAVWorldConfig(), TrainerConf()
 
 ARTIFACTS = ("metrics.csv", "config.yaml", "summary.json", "reflight.json", "learning_curves.png")
 OUTCOMES = ("hit", "crash", "lost")
@@ -86,10 +91,10 @@ class SeedResult:
     outcomes: list[str]
     returns: list[float]
     completed: bool
-    #: (sigma_xdot, sigma_ydot, sigma_psidot_deg) of the learning world (zeros: clean)
-    learning_sigma: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    #: the same for the exploiting stage (``trainer.exploit_sigma_*``)
-    exploit_sigma: tuple[float, float, float] = (10.0, 10.0, 5.0)
+    #: (sigma_xdot, sigma_ydot, sigma_psidot_deg) of the learning world (zeros: clean) and of
+    #: the exploiting stage (``trainer.exploit_sigma_*``), from the run's config
+    learning_sigma: tuple[float, float, float]
+    exploit_sigma: tuple[float, float, float]
 
     @property
     def to70(self) -> int | None:
@@ -115,13 +120,14 @@ def load(dest: Path) -> dict[str, list[SeedResult]]:
 
 
 def _disturbances(config: Path) -> tuple[tuple[float, ...], tuple[float, ...]]:
-    """The learning world's and the exploiting stage's (sigma_x, sigma_y, sigma_psi) of a run."""
-    cfg = yaml.safe_load(config.read_text()) if config.exists() else {}
-    world = ((cfg or {}).get("env") or {}).get("world") or {}
-    trainer = (cfg or {}).get("trainer") or {}
-    learn = tuple(float(world.get(k, 0.0)) for k in ("sigma_xdot", "sigma_ydot", "sigma_psidot_deg"))
-    exploit = tuple(float(trainer.get(f"exploit_{k}", d)) for k, d in
-                    (("sigma_xdot", 10.0), ("sigma_ydot", 10.0), ("sigma_psidot_deg", 5.0)))
+    """The learning world's and the exploiting stage's (sigma_x, sigma_y, sigma_psi) of a run
+    (keys absent from its config take the schema's defaults)."""
+    cfg = (yaml.safe_load(config.read_text()) if config.exists() else None) or {}
+    world = (cfg.get("env") or {}).get("world") or {}
+    trainer = cfg.get("trainer") or {}
+    learn = tuple(float(world.get(k, getattr(_WORLD, k))) for k in _SIGMAS)
+    exploit = tuple(float(trainer.get(f"exploit_{k}", getattr(_TRAINER, f"exploit_{k}")))
+                    for k in _SIGMAS)
     return learn, exploit
 
 

@@ -26,8 +26,8 @@ that reads the loss keep working. :func:`make_objective` picks:
   networks (``TensorDictModule`` / ``TensorDictSequential`` / ``TanhModule`` chains), and
   :class:`SACObjective` for ``SACLoss`` (v2) with a ``TanhNormal`` ``ProbabilisticActor``: the
   same mathematics as TorchRL's loss, evaluated on tensors without TensorDict traffic (the
-  equality with the stock path is a test, ``tests/test_update.py`` and
-  ``tests/test_update_sac.py``);
+  equality with the stock path is a test, ``tests/test_update.py``, and the compiled one
+  ``tests/test_update_compile.py``);
 - :class:`LossModuleObjective` for every other loss (``DQNLoss``, custom ones):
   the TorchRL loss module itself on a TensorDict built from the mini-batch.
 """
@@ -91,6 +91,11 @@ def _distance(loss_function: str) -> Callable[[torch.Tensor, torch.Tensor], torc
         raise _Unsupported(f"loss_function {loss_function!r}")
     fn = fns[loss_function]
     return lambda a, b: fn(a, b, reduction="none")
+
+
+def _stacked(nets: Sequence[_TensorNet], **inputs: torch.Tensor) -> torch.Tensor:
+    """``[n, N, 1]``: each of the ``n`` (twin) critics on the same inputs."""
+    return torch.stack([net(**inputs) for net in nets])
 
 
 class _FastObjective:
@@ -258,9 +263,9 @@ class TD3Objective(_FastObjective):
         noise = (noise * self.policy_noise).clamp(-self.noise_clip, self.noise_clip)
         with torch.no_grad():
             a2 = (self.target_actor(**{ko: o2}) + noise).clamp(self.min_action, self.max_action)
-            q2 = torch.stack([c(**{ko: o2, ka: a2}) for c in self.target_critics]).squeeze(-1)
+            q2 = _stacked(self.target_critics, **{ko: o2, ka: a2}).squeeze(-1)
             target = self._target(batch, q2.min(0)[0].unsqueeze(-1)).squeeze(-1)
-        pred = torch.stack([c(**{ko: o, ka: a}) for c in self.critics]).squeeze(-1)
+        pred = _stacked(self.critics, **{ko: o, ka: a}).squeeze(-1)
         loss_q = self.distance(pred, target.expand_as(pred)).sum(0).mean()
         out = {"loss_qvalue": loss_q.detach()}
         if not policy:
@@ -351,16 +356,16 @@ class SACObjective(_FastObjective):
         alpha = self._alpha()
         with torch.no_grad():
             a2, logp2 = self._sample(o2, eps_next)
-            q2 = torch.stack([c(**{ko: o2, ka: a2}) for c in self.target_critics])  # [n, N, 1]
+            q2 = _stacked(self.target_critics, **{ko: o2, ka: a2})
             v2 = (q2 - alpha * logp2.unsqueeze(-1)).min(0)[0]
             target = self._target(batch, v2).squeeze(-1)
-        pred = torch.stack([c(**{ko: o, ka: a}) for c in self.critics]).squeeze(-1)
+        pred = _stacked(self.critics, **{ko: o, ka: a}).squeeze(-1)
         loss_q = self.distance(pred, target.expand_as(pred)).sum(0).mean()
         out = {"loss_qvalue": loss_q.detach()}
         if not policy:
             return loss_q, out
         a_new, logp = self._sample(o, eps)
-        q_new = torch.stack([c(**{ko: o, ka: a_new}) for c in self.critics_detached])
+        q_new = _stacked(self.critics_detached, **{ko: o, ka: a_new})
         loss_actor = (alpha * logp - q_new.min(0)[0].squeeze(-1)).mean()
         loss_alpha = (-self.log_alpha * (logp.detach() + self.target_entropy)).mean()
         out["loss_actor"] = loss_actor.detach()
