@@ -408,3 +408,21 @@ def test_evaluation_worlds_step_eagerly_unless_asked(tmp_path):
     assert all(u.world["num_threats"] == 4 for u in eager if u.kind == "fresh")  # merged
     compiled = app._units(_eval_cfg(tmp_path, "compile_step=true"))
     assert all(u.world["compile_step"] is True for u in compiled)
+
+
+@pytest.mark.parametrize("ddpg_hit, verdict", [
+    ([0.98, 0.90, 0.34], "does NOT hold (p = 0.0253, but ddpg is ahead"),
+    ([0.96, 0.85, 0.30], "holds (p = 0.0253;"),
+])
+def test_friedman_claim_needs_robust_ddpg_ahead_not_only_significance(ddpg_hit, verdict):
+    """A significant Friedman test supports the paper's claim only when Robust-DDPG is the one
+    ahead (here: DDPG ahead at every point, then behind at every point; same p-value)."""
+    from uav_torchrl.evaluate.report import _claims
+
+    results = {"table1": {}, "table2": {}, "attacked": {},
+               "sweeps": {"density": {"values": [0.1, 0.3, 0.5],
+                                      "hit": {"robust_ddpg": [0.97, 0.88, 0.32],
+                                              "ddpg": ddpg_hit}}},
+               "friedman": {"density": {"robust_ddpg,ddpg": 0.0253}}}
+    lines = [s for s in _claims(results, {}) if "Friedman(robust_ddpg,ddpg)" in s]
+    assert len(lines) == 1 and verdict in lines[0], lines

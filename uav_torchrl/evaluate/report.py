@@ -522,9 +522,19 @@ def _claims(results, details) -> list[str]:
                        + f"); smallest decline: {'holds' if slow else 'does NOT hold'} ("
                        + ", ".join(f"{n} {100 * v:.1f} points" for n, v in decline.items()) + ").")
         for pair, p in results["friedman"].get(name, {}).items():
+            # the paper's claim is Robust-DDPG significantly *better*: a significant test
+            # with another agent ahead does not support it
             sig = (not math.isnan(p)) and p < 0.05
-            out.append(f"- {name} sweep, Friedman({pair}) significant at 0.05: "
-                       f"{'holds' if sig else 'does NOT hold'} (p = {_p(p)}).")
+            agents = pair.split(",")
+            mean = {n: sum(h[n]) / len(h[n]) for n in agents if n in h and h[n]}
+            ahead = (R in mean and len(mean) == len(agents)
+                     and all(mean[R] > mean[n] for n in agents if n != R))
+            best = max(mean, key=mean.get) if mean else None
+            why = "" if not sig or ahead or best is None else f", but {best} is ahead"
+            out.append(f"- {name} sweep, Friedman({pair}) significant at 0.05 with Robust-DDPG "
+                       f"ahead: {'holds' if sig and ahead else 'does NOT hold'} (p = {_p(p)}"
+                       f"{why}; mean hit over the points "
+                       + ", ".join(f"{n} {100 * v:.1f} %" for n, v in mean.items()) + ").")
     att = results["attacked"]
     if R in att and B in att:
         common = sorted(set(att[R]) & set(att[B]), key=float)
