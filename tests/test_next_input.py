@@ -33,8 +33,15 @@ def test_next_input_is_the_collectors_next_input(batch_size, max_steps, steps):
 
 
 def test_next_input_before_a_step_raises():
-    with pytest.raises(RuntimeError, match="has not stepped yet"):
+    with pytest.raises(RuntimeError,
+                       match=r"^NextInput\.next_input\(\): the env has not stepped yet$"):
         NextInput().next_input()
+
+
+def test_next_input_reads_and_writes_no_key():
+    """A pass-through: no in / out keys, so it never renames or transforms an entry."""
+    carry = NextInput()
+    assert list(carry.in_keys) == [] and list(carry.out_keys) == []
 
 
 @pytest.mark.parametrize("collector", ["same", "fresh"])
