@@ -526,11 +526,11 @@ def _claims(results, details) -> list[str]:
             # with another agent ahead does not support it
             sig = (not math.isnan(p)) and p < 0.05
             agents = pair.split(",")
-            mean = {n: sum(h[n]) / len(h[n]) for n in agents if n in h and h[n]}
+            mean = {n: sum(h[n]) / len(h[n]) for n in agents if h.get(n)}
             ahead = (R in mean and len(mean) == len(agents)
                      and all(mean[R] > mean[n] for n in agents if n != R))
-            best = max(mean, key=mean.get) if mean else None
-            why = "" if not sig or ahead or best is None else f", but {best} is ahead"
+            best = max(mean, key=mean.get, default=R)
+            why = f", but {best} is ahead" if sig and best != R else ""
             out.append(f"- {name} sweep, Friedman({pair}) significant at 0.05 with Robust-DDPG "
                        f"ahead: {'holds' if sig and ahead else 'does NOT hold'} (p = {_p(p)}"
                        f"{why}; mean hit over the points "
