@@ -72,3 +72,29 @@ def test_reset_input_keeps_every_entry(collector):
         assert torch.equal(carrier[key], saved[key]), key
     p.collector.shutdown()
     target.collector.shutdown()
+
+
+def test_next_input_follows_the_envs_own_reward_key():
+    """An env whose reward is not under ``"reward"`` (renamed by a transform): the rebuilt
+    input leaves that key out as the collector's ``step_mdp`` does, reading the env's
+    ``reward_keys`` rather than TorchRL's default name."""
+    from torchrl.collectors import Collector
+    from torchrl.envs import Compose, RenameTransform, StepCounter, TransformedEnv
+
+    from uav_torchrl.envs import UAVWorldEnv
+
+    carry = NextInput()
+    env = TransformedEnv(UAVWorldEnv(batch_size=2, seed=0, max_steps=6, compile_step=False),
+                         Compose(StepCounter(), RenameTransform(["reward"], ["r"]), carry))
+    assert env.reward_keys == ["r"]
+    collector = Collector(env, None, frames_per_batch=2, total_frames=-1)
+    batches = iter(collector)
+    for _ in range(8):
+        next(batches)
+        carrier = collector._carrier.exclude("collector")
+        rebuilt = carry.next_input()
+        assert "r" not in rebuilt.keys()
+        assert set(rebuilt.keys(True, True)) == set(carrier.keys(True, True))
+        for key in carrier.keys(True, True):
+            assert torch.equal(rebuilt[key], carrier[key]), key
+    collector.shutdown()

@@ -49,6 +49,22 @@ def test_a_batch_larger_than_capacity_keeps_its_last_rows():
     assert exact.extend(rows(0, 3)).tolist() == [0, 1, 2] and exact._cursor == 0
 
 
+def test_a_multi_dim_batch_is_flattened_row_major_like_reshape():
+    """A collector's ``[B, T]`` batch goes in as it is: the stored keys are flattened as
+    ``reshape(-1)`` flattens them, and the entries not stored are never touched."""
+    grid = rows(0, 6).reshape(2, 3)
+    grid.set("not_stored", torch.zeros(2, 3, 5))
+    flat, direct = TransitionReplay(4, keys=["obs", ("next", "reward")]), TransitionReplay(
+        4, keys=["obs", ("next", "reward")])
+    assert direct.extend(grid).tolist() == flat.extend(grid.reshape(-1)).tolist() == [0, 1, 2, 3]
+    assert ids(direct) == ids(flat) == [2, 3, 4, 5]  # the last 4 of 6
+    torch.testing.assert_close(direct[:]["obs"], flat[:]["obs"])
+    assert direct._storage["obs"].shape == (4, 2)  # the batch dims are not part of a row
+    three = TransitionReplay(3)  # larger than capacity: the last rows of the flattened batch
+    three.extend(rows(0, 4).reshape(2, 2))
+    assert ids(three) == [1, 2, 3]
+
+
 def test_capacity_one_keeps_the_latest_row():
     rb = TransitionReplay(1)
     rb.extend(rows(0, 1))
@@ -97,10 +113,8 @@ def test_bad_arguments_name_the_value():
     assert TransitionReplay(4, batch_size=1).batch_size == 1
     assert TransitionReplay(4).batch_size is None
     rb = TransitionReplay(4)
-    with pytest.raises(ValueError, match=r"expects a flat \[N\] TensorDict, got batch size \(2, 2\): "
-                                         r"reshape\(-1\) it first"):
-        rb.extend(rows(0, 4).reshape(2, 2))
-    with pytest.raises(ValueError, match=r"got batch size \(\)"):
+    with pytest.raises(ValueError, match=r"expects a TensorDict with at least one batch dim, "
+                                         r"got batch size \(\)$"):
         rb.extend(rows(0, 1)[0])
     with pytest.raises(RuntimeError, match=r"^cannot sample from an empty TransitionReplay$"):
         rb.sample_indices(2)

@@ -193,8 +193,8 @@ def test_transition_replay_matches_torchrl_buffer_and_resumes():
 
 def test_transition_replay_bad_input():
     replay = TransitionReplay(10, keys=["observation", ("next", "reward")])
-    with pytest.raises(ValueError, match="flat \\[N\\] TensorDict"):
-        replay.extend(transitions(4).reshape(2, 2))
+    with pytest.raises(ValueError, match="at least one batch dim"):
+        replay.extend(transitions(4)[0])
     with pytest.raises(KeyError, match="reward"):
         replay.extend(transitions(4).exclude(("next", "reward")))
     with pytest.raises(RuntimeError, match="empty"):

@@ -16,6 +16,13 @@ results are equal: to the last bit for DDPG when our update uses the stock's (un
 to rounding with fused Adam (whose rounding Adam amplifies where a gradient is near zero). ``stock_core_ms`` is the stock loss + backward + Adam on a batch
 sampled once (no sampling, no soft update). ``ours_S_seeds`` is :class:`~uav_torchrl.trainers.SeedStack`:
 S independent DDPG learners updated as one on stacked parameters (DDPG only).
+
+``floor`` (DDPG only) is the arithmetic of one DDPG update and nothing else: the 28 matrix
+products of :func:`floor_gemms` (forward and backward passes of both losses, with the
+networks' own weight shapes) as plain ``torch.addmm`` / ``torch.mm`` calls on preallocated
+tensors, plus the ReLU masks. No autograd, optimiser, sampling or Python module machinery. It
+is what this CPU needs per update at the least; ``ours_compiled / floor`` says how much of our
+update is overhead.
 """
 from __future__ import annotations
 
@@ -184,6 +191,73 @@ def _stacked(data: TensorDict, args, device) -> _Variant:
     return _Variant(f"ours_{args.seeds}_seeds", stack.run, None)
 
 
+def _linears(module: torch.nn.Module) -> list[torch.nn.Linear]:
+    layers = [m for m in module.modules() if isinstance(m, torch.nn.Linear)]
+    if not layers:
+        raise ValueError(f"bench learner floor: no Linear layer in {type(module).__name__}")
+    return layers
+
+
+def floor_gemms(actor: list[torch.nn.Linear], critic: list[torch.nn.Linear],
+                batch: int) -> list[tuple[int, int, int]]:
+    """The ``(m, k, n)`` matrix products of one DDPG update (``[m, k] @ [k, n]``).
+
+    Forward: Q(s, a), mu'(s'), Q'(s', a'), mu(s), Q(s, mu(s)): 3 critic and 2 actor passes.
+    Backward of the critic loss: every critic weight gradient and the input gradients of all
+    layers but the first. Backward of the actor loss (TorchRL's ``DDPGLoss`` detaches the
+    critic's parameters): the critic's input gradients down to the action, then the actor's
+    weight gradients and input gradients of all layers but the first.
+    """
+    def fwd(layers):
+        return [(batch, l.in_features, l.out_features) for l in layers]
+
+    def wgrad(layers):
+        return [(l.in_features, batch, l.out_features) for l in layers]
+
+    def igrad(layers, first: bool):
+        return [(batch, l.out_features, l.in_features) for l in (layers if first else layers[1:])]
+
+    return (3 * fwd(critic) + 2 * fwd(actor) + wgrad(critic) + igrad(critic, False)
+            + igrad(critic, True) + wgrad(actor) + igrad(actor, False))
+
+
+def _floor(args, device) -> _Variant:
+    agent, _ = _agent("ddpg", device)
+    actor, critic = _linears(agent.actor), _linears(agent.loss.value_network)
+    shapes = floor_gemms(actor, critic, args.batch_size)
+    g = torch.Generator(device=device).manual_seed(0)
+    ops = []
+    for m, k, n in shapes:  # one output buffer per product, as an autograd graph holds them
+        a = torch.randn(m, k, generator=g, device=device)
+        b = torch.randn(k, n, generator=g, device=device)
+        ops.append((a, b, torch.empty(m, n, device=device), torch.zeros(n, device=device)))
+    n_forward = 3 * len(critic) + 2 * len(actor)
+    # ReLU of every hidden output of the 5 forward passes; its mask applied to the gradient
+    # at every hidden layer the backward passes cross (2 + 2 in the critic, 2 in the actor)
+    hidden = critic[:-1] * 3 + actor[:-1] * 2
+    relus = [torch.randn(args.batch_size, l.out_features, generator=g, device=device) for l in hidden]
+    backward_hidden = critic[:-1] * 2 + actor[:-1]
+    masks = [(torch.randn(args.batch_size, l.out_features, generator=g, device=device) > 0,
+              torch.empty(args.batch_size, l.out_features, device=device)) for l in backward_hidden]
+
+    def step_n(n: int) -> None:
+        for _ in range(n):
+            for i, (a, b, out, bias) in enumerate(ops):
+                if i < n_forward:  # forward products add the bias
+                    torch.addmm(bias, a, b, out=out)
+                else:
+                    torch.mm(a, b, out=out)
+            for r in relus:
+                torch.relu(r)
+            for mask, grad in masks:
+                torch.mul(grad, mask, out=grad)
+
+    variant = _Variant("floor", step_n, None)
+    variant.gemms = len(shapes)
+    variant.mflop = 2e-6 * sum(m * k * n for m, k, n in shapes)
+    return variant
+
+
 def _max_diff(a: torch.nn.Module, b: torch.nn.Module) -> float:
     sa, sb = a.state_dict(), b.state_dict()
     return max(float((sa[k].float() - sb[k].float()).abs().max()) for k in sa if sa[k].numel())
@@ -204,6 +278,9 @@ def run(args: argparse.Namespace) -> tuple[str, dict]:
     extra = [core]
     if args.seeds and args.algo == "ddpg":
         extra.append(_stacked(data, args, device))
+    floor = _floor(args, device) if args.algo == "ddpg" else None
+    if floor is not None:
+        extra.append(floor)
     for v in variants:  # warm-up; the compiled variant compiles here
         elapsed = v.round(20, timed=False)
         if v.name == "ours_compiled":
@@ -235,6 +312,12 @@ def run(args: argparse.Namespace) -> tuple[str, dict]:
         "target_update_interval": args.target_update_interval,
         "updates_per_variant": 20 + args.rounds * args.updates, "device": str(device),
     }
+    if floor is not None:
+        best = ms.get("ours_compiled", ms["ours"])
+        figures["floor"] = {"floor_ms": ms["floor"], "floor_cpu_ms": cpu_ms["floor"],
+                            "gemms": floor.gemms, "mflop": floor.mflop,
+                            "gflop_per_s": floor.mflop / ms["floor"],
+                            "ours_over_floor": best / ms["floor"]}
     stacked = f"ours_{args.seeds}_seeds"
     if stacked in ms:
         figures["seeds"] = {"S": args.seeds, "stacked_ms": ms[stacked], "one_seed_ms": ms["ours"],
@@ -246,6 +329,11 @@ def run(args: argparse.Namespace) -> tuple[str, dict]:
         if name in ms:
             lines.append(f"{name:<16}{ms[name]:>10.3f}{ms['stock'] / ms[name]:>9.2f}"
                          f"{cpu_ms[name]:>9.3f}{cpu_ms['stock'] / cpu_ms[name]:>9.2f}")
+    if floor is not None:
+        f = figures["floor"]
+        lines.append(f"{'floor':<16}{ms['floor']:>10.3f}   (the bare arithmetic: {f['gemms']} "
+                     f"matrix products, {f['mflop']:.1f} MFLOP, {f['gflop_per_s']:.1f} GFLOP/s; "
+                     f"our best update is {f['ours_over_floor']:.2f}x it)")
     if stacked in ms:
         lines.append(f"{stacked:<16}{ms[stacked]:>10.3f}   ({ms[stacked] / ms['ours']:.2f}x the cost "
                      f"of one seed, for {args.seeds} seeds)")

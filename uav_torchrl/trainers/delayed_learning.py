@@ -17,6 +17,7 @@ from tensordict.utils import NestedKey
 from torchrl.objectives.utils import TargetNetUpdater
 from torchrl.trainers import TrainerHookBase
 
+from uav_torchrl.trainers.replay import TransitionReplay
 from uav_torchrl.trainers.update import Update
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -91,7 +92,8 @@ class DelayedLearning(TrainerHookBase):
         max_updates_per_call: cap on updates per call; the rest stays in the backlog.
         min_buffer_size: if the buffer holds fewer items, the scheduled updates are dropped
             (counted in ``dropped_updates``). Default 1.
-        extend_buffer: if ``True``, ``replay_buffer.extend(batch.reshape(-1))`` first.
+        extend_buffer: if ``True``, ``replay_buffer.extend(batch.reshape(-1))`` first (a
+            :class:`TransitionReplay` gets the batch as it is and flattens only its keys).
         checkpoint_optimizers: include the update's optimizer states in :meth:`state_dict`.
 
     The original form also takes ``batch_size`` (paper 256), ``tau`` (0.01),
@@ -261,7 +263,9 @@ class DelayedLearning(TrainerHookBase):
         ``pending_steps`` and the mean of each loss entry over the burst.
         """
         if self.extend_buffer:
-            self.replay_buffer.extend(batch.reshape(-1))
+            # TransitionReplay flattens only the keys it stores; a generic buffer gets it flat
+            flat = isinstance(self.replay_buffer, TransitionReplay) or batch.batch_dims <= 1
+            self.replay_buffer.extend(batch if flat else batch.reshape(-1))
         episodes_before = self.episodes_done
         self.schedule(batch)
         metrics = self.run_updates()

@@ -82,27 +82,32 @@ class TransitionReplay:
             if v is None:
                 raise KeyError(f"TransitionReplay.extend: the batch has no entry {k!r} "
                                f"(stored keys: {self.keys})")
-            self._storage[k] = torch.zeros((self.capacity, *v.shape[1:]), dtype=v.dtype,
+            self._storage[k] = torch.zeros((self.capacity, *v.shape[data.batch_dims:]), dtype=v.dtype,
                                            device=self.device)
 
     def extend(self, data: TensorDictBase) -> torch.Tensor:
-        """Append the ``[N]`` transitions of ``data`` (a flat TensorDict); return their row indices.
+        """Append the transitions of ``data``; return their ``[N]`` row indices.
 
-        Rows past ``capacity`` overwrite the oldest. ``N > capacity`` keeps the last ``capacity``.
+        ``data`` is a TensorDict of batch size ``[N]`` or ``[*B]`` (e.g. a collector's
+        ``[B, T]`` batch): its batch dims are flattened row-major, as ``data.reshape(-1)``
+        would, but only for the stored keys (a collector's batch holds many more). Rows past
+        ``capacity`` overwrite the oldest; ``N > capacity`` keeps the last ``capacity``.
         """
-        if data.batch_dims != 1:
-            raise ValueError(f"TransitionReplay.extend expects a flat [N] TensorDict, got batch "
-                             f"size {tuple(data.batch_size)}: reshape(-1) it first")
+        if data.batch_dims < 1:
+            raise ValueError(f"TransitionReplay.extend expects a TensorDict with at least one "
+                             f"batch dim, got batch size {tuple(data.batch_size)}")
         if not self._storage:
             self._allocate(data)
-        n = data.batch_size[0]
-        if n > self.capacity:
-            data, n = data[n - self.capacity:], self.capacity
+        nb = data.batch_dims
+        n = data.batch_size.numel()
+        first = max(n - self.capacity, 0)
+        n -= first
         rows = torch.arange(self._cursor, self._cursor + n, device=self.device) % self.capacity
         for k, store in self._storage.items():
             v = data.get(k, None)
             if v is None:
                 raise KeyError(f"TransitionReplay.extend: the batch has no entry {k!r}")
+            v = v.reshape(-1, *v.shape[nb:])[first:]
             store.index_copy_(0, rows, v.to(device=store.device, dtype=store.dtype))
         self._cursor = (self._cursor + n) % self.capacity
         self._len = min(self._len + n, self.capacity)

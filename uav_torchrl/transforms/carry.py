@@ -53,7 +53,7 @@ class NextInput(Transform):
             raise RuntimeError("NextInput.next_input(): the env has not stepped yet")
         env = self.parent
         root, nxt = self._last
-        full = root.exclude("next", "collector").set("next", nxt)
+        full = root.exclude("collector").set("next", nxt)  # set replaces the root's "next"
         out = step_mdp(full, keep_other=True, exclude_action=False, exclude_reward=True,
                        exclude_done=False, reward_keys=env.reward_keys, done_keys=env.done_keys,
                        action_keys=env.action_keys)
