@@ -68,6 +68,9 @@ REFUSED = [
     # margin 20 m: the deployable box is 260 x 360 m, its diagonal 444.07 m
     (dict(min_start_target_distance=444.1), "min_start_target_distance=444.1: no two deployable "
                                             "points are that far apart"),
+    # a 260 x 195 m deployable box: its diagonal is 325 m exactly, and "that far" is refused
+    (dict(y_range=(-117.5, 117.5), min_start_target_distance=325.0),
+     "min_start_target_distance=325.0: no two deployable points are that far apart"),
 ]
 
 
@@ -82,7 +85,8 @@ ACCEPTED = [
     dict(threat_radius_range=(0.0, 10.0)), dict(num_threats=0),
     dict(threat_density=0.05), dict(moving_fraction=0.0), dict(moving_fraction=1.0),
     dict(spawn_clearance=0.0, sigma_xdot=0.0), dict(reward_lost=-5.0),
-    dict(lambda_v=1.0, lambda_phi=1.0), dict(roll_limit_deg=89.9), dict(num_rays=1, substeps=1),
+    dict(lambda_v=1.0, lambda_phi=1.0), dict(roll_limit_deg=89.9), dict(roll_limit_deg=0.5),
+    dict(sensor_half_angle_deg=0.5, front_half_angle_deg=0.0), dict(num_rays=1, substeps=1),
     dict(max_steps=1), dict(sensor_half_angle_deg=180.0), dict(front_half_angle_deg=0.0),
     dict(front_half_angle_deg=45.0), dict(initial_speed=45.0), dict(min_speed=0.0),
     dict(min_speed=45.0), dict(discrete_speed=45.0), dict(border_margin=149.0, min_start_target_distance=1.0),
