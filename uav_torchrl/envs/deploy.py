@@ -93,9 +93,10 @@ def deploy_random(
     The random numbers are drawn first (:func:`deployment_draws`), then turned into worlds by
     the pure :func:`place_worlds`. ``place(draws)``, if given, replaces that step: it must be
     ``place_worlds`` with this config's :func:`placement_constants` (``UAVWorldEnv`` passes it
-    compiled).
+    compiled). Every float entry is in ``dtype``.
     """
-    draws = deployment_draws(n, config, generator, device)
+    # float32 draws whatever the dtype, so a float64 world is the float32 one, upcast
+    draws = {k: v.to(dtype) for k, v in deployment_draws(n, config, generator, device).items()}
     worlds = (place_worlds(draws, **placement_constants(config, device, dtype)) if place is None
               else place(draws))
     return TensorDict(worlds, batch_size=[n], device=device)
