@@ -50,6 +50,8 @@ def test_first_true_picks_the_first_valid_else_the_best_fallback():
     assert _first_true(valid, score).tolist() == [1, 1, 2]
     batched = _first_true(valid.expand(2, 3, 3), score.expand(2, 3, 3))  # any leading dims
     assert batched.tolist() == [[1, 1, 2]] * 2
+    # along the last dim, whatever the others: [2 worlds, 2 threats, 3 candidates]
+    assert _first_true(valid[:2].expand(2, 2, 3), score[:2].expand(2, 2, 3)).tolist() == [[1, 1]] * 2
     empty = _first_true(torch.zeros(4, 0, dtype=torch.bool), torch.zeros(4, 0))
     assert empty.dtype == torch.int64 and empty.tolist() == [0, 0, 0, 0]
     assert _first_true(torch.zeros(2, 3, 0, dtype=torch.bool), torch.zeros(2, 3, 0)).shape == (2, 3)
@@ -152,12 +154,15 @@ def test_deploy_scenario_by_hand():
     assert w["threat_velocities"][0].tolist() == [[1.0, 2.0], [3.0, 4.0]]
     assert w["speed"].tolist() == [20.0] * 3
     still = deploy_scenario(1, Scenario(**{**scenario.__dict__, "threat_velocities": None}),
-                            UAVWorldConfig(), "cpu")
+                            UAVWorldConfig(), "cpu", torch.float64)
     assert still["threat_velocities"].tolist() == [[[0.0, 0.0], [0.0, 0.0]]]
+    assert still["threat_velocities"].dtype == torch.float64
     # a heading given beyond 2 pi is wrapped: 2.5 pi is pi / 2
     turned = deploy_scenario(1, Scenario(**{**scenario.__dict__, "start_heading": 2.5 * math.pi,
-                                            "start_speed": 7.0}), UAVWorldConfig(), "cpu")
+                                            "start_speed": 7.0}), UAVWorldConfig(), "cpu",
+                             torch.float64)
     assert turned["heading"].tolist() == [pytest.approx(math.pi / 2)]
+    assert turned["heading"].dtype == torch.float64
     assert turned["speed"].tolist() == [7.0]
 
 
