@@ -105,7 +105,12 @@ class SeedStack:
 
         def stack(name: str, grad: bool) -> TensorDictBase:
             td = torch.stack([getattr(l, name).data.clone() for l in losses]).contiguous()
-            return td.apply(lambda t: nn.Parameter(t) if grad and t.is_floating_point() else t)
+            if not grad:
+                return td
+            # trainable where the loss trains it: the actor's action bounds stay buffers
+            trainable = {k for k, v in getattr(losses[0], name).items(True, True) if v.requires_grad}
+            return td.named_apply(lambda k, t: nn.Parameter(t) if k in trainable else t,
+                                  nested_keys=True)
 
         self.actor_params = stack("actor_network_params", True)
         self.critic_params = stack("value_network_params", True)
