@@ -69,6 +69,7 @@ def test_defaults_and_the_optimisers_over_the_stacked_tensors():
                        adam_eps=1e-6, fused=False)
     assert custom.optimizers["actor"].param_groups[0]["lr"] == 1e-3
     assert custom.optimizers["critic"].param_groups[0]["lr"] == 2e-3
+    assert custom.optimizers["actor"].param_groups[0]["eps"] == 1e-6
     assert custom.optimizers["critic"].param_groups[0]["eps"] == 1e-6
     assert not custom.optimizers["critic"].param_groups[0]["fused"]
 
