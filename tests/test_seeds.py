@@ -87,3 +87,31 @@ def test_bad_inputs_are_refused_with_the_counts_or_the_loss_type():
     td3 = [build_agent(cfg, 38, spec, seed=s).loss for s in range(S)]
     with pytest.raises(TypeError, match=r"^SeedStack stacks DDPGLoss learners only$"):
         SeedStack(td3, _replays())
+
+
+@pytest.mark.parametrize("net, message", [
+    (lambda: torch.nn.Sequential(torch.nn.Linear(38, 16), torch.nn.LayerNorm(16),
+                                 torch.nn.Linear(16, 2)), "stacked seeds: layer LayerNorm"),
+    (lambda: torch.nn.Linear(38, 2), "stacked seeds: module Linear"),
+])
+def test_a_network_it_cannot_stack_is_named(net, message):
+    """Only MLP chains of Linear and parameter-free layers stack; anything else is refused
+    with the type named, before any update."""
+    from tensordict.nn import TensorDictModule, TensorDictSequential
+    from torchrl.modules import TanhModule
+    from torchrl.objectives import DDPGLoss
+
+    from uav_torchrl.pipeline.models import q_critic
+    from uav_torchrl.trainers.update import _Unsupported
+
+    spec = UAVWorldEnv(batch_size=1).action_spec_unbatched
+    cfg = resolve_config({})
+    losses = []
+    for _ in range(S):
+        actor = TensorDictSequential(
+            TensorDictModule(net(), in_keys=["observation"], out_keys=["action_logits"]),
+            TanhModule(in_keys=["action_logits"], out_keys=["action"], spec=spec))
+        losses.append(DDPGLoss(actor, q_critic(38, spec, cfg.network), delay_actor=True,
+                               delay_value=True))
+    with pytest.raises(_Unsupported, match="^" + message + "$"):
+        SeedStack(losses, _replays())
