@@ -237,8 +237,11 @@ def _floor(args, device) -> _Variant:
     hidden = critic[:-1] * 3 + actor[:-1] * 2
     relus = [torch.randn(args.batch_size, l.out_features, generator=g, device=device) for l in hidden]
     backward_hidden = critic[:-1] * 2 + actor[:-1]
+    # gradients start as normal draws, not torch.empty: uninitialised memory can hold
+    # denormals or NaNs, whose arithmetic is slower and would skew the floor
     masks = [(torch.randn(args.batch_size, l.out_features, generator=g, device=device) > 0,
-              torch.empty(args.batch_size, l.out_features, device=device)) for l in backward_hidden]
+              torch.randn(args.batch_size, l.out_features, generator=g, device=device))
+             for l in backward_hidden]
 
     def step_n(n: int) -> None:
         for _ in range(n):
