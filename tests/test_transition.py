@@ -1,0 +1,286 @@
+"""The env's pure step and reset (``envs/transition.py``), called directly on small batches.
+
+The env-level tests reach these functions only through ``UAVWorldEnv``; these pin each
+contract of the pure functions on their own (action mapping, disturbance scaling, done flags,
+optional outputs, the pool ring's slot order and cursor, the masked merge of auto-reset), so
+a break names the function. Oracles are written here from the docstrings, not from the code.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from uav_torchrl.envs import UAVWorldConfig, UAVWorldEnv
+from uav_torchrl.envs.deploy import STATE_KEYS, deploy_random
+from uav_torchrl.envs.transition import (Outputs, outputs, reset_worlds, step_and_reset_worlds,
+                                         step_worlds)
+from uav_torchrl.envs.world_step import Outcome, front_distance, observe, sense, world_step
+
+B = 4
+KINEMATIC_KEYS = ("position", "velocity", "heading", "roll", "speed", "ranges", "target")
+THREAT_KEYS = ("threat_centres", "threat_velocities", "threat_radii")
+
+
+@pytest.fixture(scope="module")
+def world():
+    """(config, params, physics kwargs) of a default world, built once."""
+    env = UAVWorldEnv(UAVWorldConfig(compile_step=False), batch_size=B)
+    c = env.config
+    physics = dict(dt=c.dt, substeps=c.substeps, discrete=False, sense_border=c.sense_border)
+    return c, dict(env.params.items()), physics
+
+
+def _states(config, n: int, seed: int) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    return dict(deploy_random(n, config, g, "cpu").items())
+
+
+def _pool(config, params, n: int, seed: int) -> dict[str, torch.Tensor]:
+    pool = _states(config, n, seed)
+    pool["ranges"] = sense(pool, params, config.sense_border)
+    # mark every pool row so that a row read from slot k is recognisable
+    pool["path_length"] = torch.arange(n, dtype=torch.float32) + 1000.0
+    return pool
+
+
+def _same(a, b) -> None:
+    assert set(a) == set(b)
+    for k in a:
+        if isinstance(a[k], dict):
+            _same(a[k], b[k])
+        else:
+            torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+
+
+# -- step_worlds --------------------------------------------------------------------------
+
+def test_continuous_actions_are_clipped_to_the_action_box(world):
+    c, params, physics = world
+    state = _states(c, B, 0)
+    noise = torch.zeros(B, 3)
+    wild = torch.tensor([[-3.0, 7.0], [2.5, -9.0], [0.3, 0.2], [1.0, -1.0]])
+    inside = torch.tensor([[0.0, 1.0], [1.0, -1.0], [0.3, 0.2], [1.0, -1.0]])
+    got = step_worlds(state, wild, noise, torch.zeros(3), params, opt=Outputs(), **physics)
+    want = step_worlds(state, inside, noise, torch.zeros(3), params, opt=Outputs(), **physics)
+    _same(got, want)
+    # and the clipped action is what world_step receives, channel by channel
+    nxt, *_ = world_step(state, inside[:, 0], inside[:, 1], torch.zeros(B, 2), torch.zeros(B),
+                         params, dt=physics["dt"], substeps=physics["substeps"],
+                         fixed_speed=False, sense_border=physics["sense_border"])
+    _same(got["state"], nxt)
+
+
+def test_a_float64_action_is_stepped_as_float32(world):
+    c, params, physics = world
+    state = _states(c, B, 1)
+    a = torch.rand(B, 2, generator=torch.Generator().manual_seed(3))
+    got = step_worlds(state, a.double(), torch.zeros(B, 3), torch.zeros(3), params,
+                      opt=Outputs(), **physics)
+    want = step_worlds(state, a, torch.zeros(B, 3), torch.zeros(3), params, opt=Outputs(),
+                       **physics)
+    assert got["observation"].dtype == torch.float32
+    _same(got, want)
+
+
+def test_discrete_actions_map_to_roll_commands_at_fixed_speed(world):
+    c, params, physics = world
+    state = _states(c, 5, 2)
+    discrete = dict(physics, discrete=True)
+    action = torch.tensor([0, 1, 2, -4, 9])
+    got = step_worlds(state, action, torch.zeros(5, 3), torch.zeros(3), params, opt=Outputs(),
+                      **discrete)
+    a_phi = torch.tensor([-1.0, 0.0, 1.0, -1.0, 1.0])
+    nxt, *_ = world_step(state, torch.zeros(5), a_phi, torch.zeros(5, 2), torch.zeros(5), params,
+                         dt=physics["dt"], substeps=physics["substeps"], fixed_speed=True,
+                         sense_border=physics["sense_border"])
+    _same(got["state"], nxt)
+    torch.testing.assert_close(got["speed"].squeeze(-1),
+                               torch.full((5,), float(params["fixed_speed"])))
+
+
+def test_the_noise_is_scaled_by_the_disturbance_per_channel(world):
+    """eta = noise * disturbance: (x, y) m/s to the position, the third (rad/s) to psi."""
+    c, params, physics = world
+    state = _states(c, B, 4)
+    action = torch.full((B, 2), 0.25)
+    noise = torch.randn(B, 3, generator=torch.Generator().manual_seed(5))
+    sigma = torch.tensor([10.0, 3.0, math.radians(5.0)])
+    got = step_worlds(state, action, noise, sigma, params, opt=Outputs(), **physics)
+    nxt, *_ = world_step(state, action[:, 0], action[:, 1], noise[:, :2] * sigma[:2],
+                         noise[:, 2] * sigma[2], params, dt=physics["dt"],
+                         substeps=physics["substeps"], fixed_speed=False,
+                         sense_border=physics["sense_border"])
+    _same(got["state"], nxt)
+    # a disturbance on x alone moves x and leaves y where the undisturbed step puts it
+    only_x = step_worlds(state, action, noise, torch.tensor([10.0, 0.0, 0.0]), params,
+                         opt=Outputs(), **physics)
+    calm = step_worlds(state, action, noise, torch.zeros(3), params, opt=Outputs(), **physics)
+    assert not torch.equal(only_x["position"][:, 0], calm["position"][:, 0])
+    torch.testing.assert_close(only_x["position"][:, 1], calm["position"][:, 1], rtol=0, atol=0)
+    torch.testing.assert_close(only_x["heading"], calm["heading"], rtol=0, atol=0)
+
+
+def test_done_flags_follow_the_outcome(world):
+    """HIT and CRASH terminate, LOST truncates, RUNNING neither; done is their union."""
+    c, params, physics = world
+    state = _states(c, 4, 6)
+    # world 0 at its target, world 1 inside a threat, world 2 at its last step, world 3 flies
+    state["target"] = state["target"].clone()
+    state["target"][0] = state["position"][0]
+    state["threat_centres"] = state["threat_centres"].clone()
+    state["threat_radii"] = state["threat_radii"].clone()
+    state["threat_centres"][1, 0] = state["position"][1]
+    state["threat_velocities"] = torch.zeros_like(state["threat_velocities"])
+    state["threat_radii"][1, 0] = 50.0
+    state["steps"] = state["steps"].clone()
+    state["steps"][2] = int(params["max_steps"]) - 1
+    out = step_worlds(state, torch.tensor([[0.9, 0.0]] * 4), torch.zeros(4, 3), torch.zeros(3),
+                      params, opt=Outputs(), **physics)
+    outcome = out["outcome"].squeeze(-1).tolist()
+    assert outcome[:3] == [Outcome.HIT, Outcome.CRASH, Outcome.LOST]
+    assert outcome[3] == Outcome.RUNNING
+    assert out["terminated"].squeeze(-1).tolist() == [True, True, False, False]
+    assert out["truncated"].squeeze(-1).tolist() == [False, False, True, False]
+    assert out["done"].squeeze(-1).tolist() == [True, True, True, False]
+    for key in ("terminated", "truncated", "done", "reward", "outcome"):
+        assert out[key].shape == (4, 1), key
+    assert out["terminated"].dtype == torch.bool
+
+
+def test_step_returns_world_steps_reward_and_terms_only_when_asked(world):
+    c, params, physics = world
+    state = _states(c, B, 7)
+    action = torch.full((B, 2), 0.4)
+    nxt, ranges, reward, terms = world_step(
+        state, action[:, 0], action[:, 1], torch.zeros(B, 2), torch.zeros(B), params,
+        dt=physics["dt"], substeps=physics["substeps"], fixed_speed=False,
+        sense_border=physics["sense_border"])
+    plain = step_worlds(state, action, torch.zeros(B, 3), torch.zeros(3), params,
+                        opt=Outputs(), **physics)
+    torch.testing.assert_close(plain["reward"], reward.unsqueeze(-1), rtol=0, atol=0)
+    assert "reward_terms" not in plain
+    with_terms = step_worlds(state, action, torch.zeros(B, 3), torch.zeros(3), params,
+                             opt=Outputs(reward_terms=True), **physics)
+    torch.testing.assert_close(with_terms["reward_terms"], terms, rtol=0, atol=0)
+    torch.testing.assert_close(with_terms["ranges"], ranges, rtol=0, atol=0)
+
+
+# -- outputs --------------------------------------------------------------------------------
+
+def test_outputs_hold_the_optional_entries_only_when_asked(world):
+    c, params, physics = world
+    state = _states(c, B, 8)
+    state["steps"] = torch.tensor([0, 1, 7, 123])
+    ranges = sense(state, params, c.sense_border)
+    dt = physics["dt"]
+    bare = outputs(state, ranges, params, dt, Outputs(kinematics=False))
+    assert set(bare) == {"observation", "outcome", "path_length", "flight_time", "state"}
+    assert bare["state"] is state
+    torch.testing.assert_close(bare["flight_time"].squeeze(-1),
+                               torch.tensor([0, 1, 7, 123], dtype=torch.float32) * dt)
+    torch.testing.assert_close(bare["observation"], observe(state, ranges, params, "paper"))
+    torch.testing.assert_close(bare["outcome"], state["outcome"].unsqueeze(-1))
+    torch.testing.assert_close(bare["path_length"], state["path_length"].unsqueeze(-1))
+
+    full = outputs(state, ranges, params, dt, Outputs(threats=True, front_distance=True,
+                                                      observation="relative"))
+    assert set(full) == set(bare) | set(KINEMATIC_KEYS) | set(THREAT_KEYS) | {"front_distance"}
+    torch.testing.assert_close(full["observation"], observe(state, ranges, params, "relative"))
+    for key in ("position", "velocity", "target"):
+        assert full[key] is state[key]
+    for key in ("heading", "roll", "speed"):
+        torch.testing.assert_close(full[key], state[key].unsqueeze(-1))
+    assert full["ranges"] is ranges
+    for key in THREAT_KEYS:
+        assert full[key] is state[key]
+    torch.testing.assert_close(full["front_distance"],
+                               front_distance(ranges, params).unsqueeze(-1))
+    assert full["front_distance"].shape == (B, 1)
+
+
+# -- reset_worlds ---------------------------------------------------------------------------
+
+def test_reset_takes_the_next_ring_slots_in_world_order_and_wraps(world):
+    c, params, physics = world
+    pool = _pool(c, params, 5, 9)
+    mask = torch.tensor([True, False, True, True])
+    out, cursor = reset_worlds(mask, torch.tensor(3), pool, params, dt=physics["dt"],
+                               opt=Outputs(), by_world=False)
+    assert int(cursor) == 6
+    # the masked worlds 0, 2, 3 take slots 3, 4 and (wrapped) 0
+    got = out["path_length"].squeeze(-1)
+    assert got[[0, 2, 3]].tolist() == [1003.0, 1004.0, 1000.0]
+    for key in STATE_KEYS:
+        torch.testing.assert_close(out["state"][key][[0, 2, 3]], pool[key][[3, 4, 0]],
+                                   rtol=0, atol=0, msg=key)
+    torch.testing.assert_close(out["ranges"][[0, 2, 3]], pool["ranges"][[3, 4, 0]])
+    assert "ranges" not in out["state"]
+    # a second reset goes on from the returned cursor
+    out2, cursor2 = reset_worlds(torch.tensor([False, True, False, False]), cursor, pool, params,
+                                 dt=physics["dt"], opt=Outputs(), by_world=False)
+    assert int(cursor2) == 7 and out2["path_length"][1].item() == 1001.0
+
+
+def test_reset_flags_are_false_and_reward_terms_zero(world):
+    c, params, physics = world
+    pool = _pool(c, params, 6, 10)
+    out, _ = reset_worlds(torch.ones(B, dtype=torch.bool), torch.tensor(0), pool, params,
+                          dt=physics["dt"], opt=Outputs(reward_terms=True), by_world=False)
+    for key in ("done", "terminated", "truncated"):
+        assert out[key].shape == (B, 1) and out[key].dtype == torch.bool
+        assert not out[key].any()
+    assert out["terminated"] is not out["done"] and out["truncated"] is not out["done"]
+    assert out["reward_terms"].shape == (B, 4) and not out["reward_terms"].any()
+    assert out["reward_terms"].dtype == pool["ranges"].dtype
+    plain, _ = reset_worlds(torch.ones(B, dtype=torch.bool), torch.tensor(0), pool, params,
+                            dt=physics["dt"], opt=Outputs(), by_world=False)
+    assert "reward_terms" not in plain
+
+
+def test_a_per_world_pool_restarts_each_world_from_its_own_row(world):
+    c, params, physics = world
+    pool = _pool(c, params, B, 11)
+    mask = torch.tensor([False, True, True, False])
+    out, cursor = reset_worlds(mask, torch.tensor(10), pool, params, dt=physics["dt"],
+                               opt=Outputs(), by_world=True)
+    assert int(cursor) == 12
+    assert out["path_length"].squeeze(-1).tolist() == [1000.0, 1001.0, 1002.0, 1003.0]
+
+
+# -- step_and_reset_worlds ------------------------------------------------------------------
+
+@pytest.mark.parametrize("by_world", [False, True])
+def test_auto_reset_merges_fresh_worlds_into_the_finished_rows_only(world, by_world):
+    c, params, physics = world
+    state = _states(c, B, 12)
+    state["target"] = state["target"].clone()
+    state["target"][[1, 3]] = state["position"][[1, 3]]  # worlds 1 and 3 hit this step
+    pool = _pool(c, params, B if by_world else 7, 13)
+    action = torch.full((B, 2), 0.5)
+    noise = torch.randn(B, 3, generator=torch.Generator().manual_seed(14))
+    sigma = torch.tensor([1.0, 1.0, 0.01])
+    opt = Outputs(reward_terms=True)
+    nxt, root, cursor = step_and_reset_worlds(state, action, noise, sigma, torch.tensor(2), pool,
+                                              params, opt=opt, by_world=by_world, **physics)
+    _same(nxt, step_worlds(state, action, noise, sigma, params, opt=opt, **physics))
+    assert nxt["done"].squeeze(-1).tolist() == [False, True, False, True]
+    fresh, want_cursor = reset_worlds(nxt["done"].squeeze(-1), torch.tensor(2), pool, params,
+                                      dt=physics["dt"], opt=opt, by_world=by_world)
+    assert int(cursor) == int(want_cursor) == 4
+    assert set(root) == set(fresh)
+    done = torch.tensor([False, True, False, True])
+    for key, value in root.items():
+        if key in ("done", "terminated", "truncated"):
+            assert not value.any(), key
+            continue
+        pairs = value.items() if isinstance(value, dict) else [(None, value)]
+        for sub, v in pairs:
+            new = fresh[key][sub] if sub else fresh[key]
+            old = nxt[key][sub] if sub else nxt[key]
+            torch.testing.assert_close(v[done], new[done], rtol=0, atol=0, msg=f"{key}/{sub}")
+            torch.testing.assert_close(v[~done], old[~done], rtol=0, atol=0, msg=f"{key}/{sub}")
+    # the finished rows really changed: world 1 restarts from a pool row
+    assert root["path_length"][1].item() >= 1000.0 > nxt["path_length"][1].item()
