@@ -284,3 +284,35 @@ def test_auto_reset_merges_fresh_worlds_into_the_finished_rows_only(world, by_wo
             torch.testing.assert_close(v[~done], old[~done], rtol=0, atol=0, msg=f"{key}/{sub}")
     # the finished rows really changed: world 1 restarts from a pool row
     assert root["path_length"][1].item() >= 1000.0 > nxt["path_length"][1].item()
+
+
+# -- observe (world_step.py) --------------------------------------------------------------------
+
+def test_the_default_encoding_is_eq3_normalised_about_an_off_centre_world():
+    """eq. (3) by hand for a world that is not centred on the origin: positions centred on the
+    world's middle and divided by its half-extents, velocities by v_max, psi by pi, phi by
+    phi_max, ranges by D_s; nothing appended."""
+    config = UAVWorldConfig(x_range=(0.0, 300.0), y_range=(100.0, 500.0), compile_step=False)
+    params = dict(UAVWorldEnv(config, batch_size=2).params.items())
+    state = _states(config, 2, 15)
+    ranges = sense(state, params, config.sense_border)
+    got = observe(state, ranges, params)
+    assert got.shape == (2, 6 + config.num_rays + 2)
+    pos, tgt, vel = state["position"], state["target"], state["velocity"]
+    centre, half = torch.tensor([150.0, 300.0]), torch.tensor([150.0, 200.0])
+    want = torch.cat([(pos - centre) / half, vel / config.v_max,
+                      state["heading"][:, None] / math.pi, state["roll"][:, None] / config.phi_max,
+                      ranges / config.sensor_range, (tgt - centre) / half], -1)
+    torch.testing.assert_close(got, want)
+
+
+def test_observe_keeps_any_leading_batch_shape():
+    c = UAVWorldConfig(compile_step=False)
+    params = dict(UAVWorldEnv(c, batch_size=1).params.items())
+    state = _states(c, 6, 16)
+    ranges = sense(state, params, c.sense_border)
+    for encoding in ("paper", "relative"):
+        flat = observe(state, ranges, params, encoding)
+        grid = observe({k: v.reshape(2, 3, *v.shape[1:]) for k, v in state.items()},
+                       ranges.reshape(2, 3, -1), params, encoding)
+        torch.testing.assert_close(grid, flat.reshape(2, 3, -1), rtol=0, atol=0)
