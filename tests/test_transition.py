@@ -316,3 +316,31 @@ def test_observe_keeps_any_leading_batch_shape():
         grid = observe({k: v.reshape(2, 3, *v.shape[1:]) for k, v in state.items()},
                        ranges.reshape(2, 3, -1), params, encoding)
         torch.testing.assert_close(grid, flat.reshape(2, 3, -1), rtol=0, atol=0)
+
+
+def test_step_flags_reach_world_step_through_both_step_functions(world):
+    """``discrete`` and ``sense_border`` are passed on by step_worlds and by the auto-reset
+    step: near the east border, facing it, the LiDAR sees the border only when asked."""
+    c, params, physics = world
+    state = _states(c, B, 17)
+    state["position"] = torch.tensor([[c.x_range[1] - 20.0, 0.0]] * B)
+    state["heading"] = torch.zeros(B)
+    state["threat_radii"] = torch.zeros_like(state["threat_radii"])  # nothing else in sight
+    pool = _pool(c, params, 6, 18)
+    action = torch.tensor([0, 1, 2, 1])
+    for border in (False, True):
+        flags = dict(physics, discrete=True, sense_border=border)
+        alone = step_worlds(state, action, torch.zeros(B, 3), torch.zeros(3), params,
+                            opt=Outputs(), **flags)
+        nxt, _, _ = step_and_reset_worlds(state, action, torch.zeros(B, 3), torch.zeros(3),
+                                          torch.tensor(0), pool, params, opt=Outputs(),
+                                          by_world=False, **flags)
+        _same(nxt, alone)
+        torch.testing.assert_close(alone["ranges"], sense(alone["state"], params, border))
+        torch.testing.assert_close(alone["speed"].squeeze(-1),
+                                   torch.full((B,), float(params["fixed_speed"])))
+        front = alone["ranges"].amin(-1)
+        if border:
+            assert (front < c.sensor_range).all()
+        else:
+            assert (front == c.sensor_range).all()
