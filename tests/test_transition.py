@@ -47,12 +47,8 @@ def _pool(config, params, n: int, seed: int) -> dict[str, torch.Tensor]:
 
 
 def _same(a, b) -> None:
-    assert set(a) == set(b)
-    for k in a:
-        if isinstance(a[k], dict):
-            _same(a[k], b[k])
-        else:
-            torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+    """Bit-equal nested dicts of tensors (assert_close also checks the key sets)."""
+    torch.testing.assert_close(a, b, rtol=0, atol=0)
 
 
 # -- step_worlds --------------------------------------------------------------------------
