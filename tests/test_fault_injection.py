@@ -22,22 +22,14 @@ from pathlib import Path
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
+from _configs import CONF, ROOT, compose_config, fast_overrides
 
 from uav_torchrl.envs import UAVWorldEnv
-from uav_torchrl.pipeline import load_policy, register_configs, train
+from uav_torchrl.pipeline import load_policy, train
 from uav_torchrl.trainers import Update
 
-ROOT = Path(__file__).resolve().parent.parent
-CONF = ROOT / "conf"
-register_configs()
-
-OVERRIDES = [
-    "+experiment=robust_ddpg", "env.world.num_threats=4", "env.world.max_steps=25",
-    "trainer.learning_episodes=6", "trainer.exploiting_episodes=2", "trainer.progress=false",
-    "trainer.checkpoint_every=2", "algo.batch_size=16", "algo.learning_starts=16",
-    "attack.attack_point=3", "algo.target_update_interval=5", "trainer.rate_window=3",
-]
+OVERRIDES = ["+experiment=robust_ddpg",
+             *fast_overrides(max_steps=25, learning_episodes=6, attack_point=3)]
 
 CHILD = textwrap.dedent('''
     import json, os, signal, sys
@@ -98,11 +90,6 @@ CHILD = textwrap.dedent('''
 ''')
 
 
-def _compose(overrides):
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        return compose(config_name="config", overrides=overrides)
-
-
 def _child(run_dir: Path, kind: str, at: float, timeout: float = 90) -> int:
     plan = {"run_dir": str(run_dir), "kind": kind, "at": at, "conf": str(CONF),
             "overrides": [*OVERRIDES, f"output_dir={run_dir}"]}
@@ -141,7 +128,7 @@ def reference(tmp_path_factory):
 
     UAVWorldEnv._step, Update.step = counted("env_step", env_step), counted("update", update_step)
     try:
-        train(_compose([*OVERRIDES, f"output_dir={run_dir}"]))
+        train(compose_config(*OVERRIDES, f"output_dir={run_dir}"))
     finally:
         UAVWorldEnv._step, Update.step = env_step, update_step
     assert counts["env_step"] > 0 and counts["update"] > 0, counts
@@ -171,7 +158,7 @@ def test_sigkill_then_resume_equals_uninterrupted_run(tmp_path, reference, kind)
     if kind == "timer" and code == 0:
         pytest.skip(f"{where}: the child finished before the kill")
     assert code == -signal.SIGKILL, f"{where}: the child exited with {code}"
-    resumed = train(_compose([f"resume={run_dir}"]))
+    resumed = train(compose_config(f"resume={run_dir}"))
     assert resumed.summary["completed"] is True, where
     assert (run_dir / "metrics.csv").read_text() == (reference / "metrics.csv").read_text(), where
     ours, ref = _policy(run_dir), _policy(reference)

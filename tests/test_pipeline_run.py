@@ -8,31 +8,22 @@ from pathlib import Path
 
 import pytest
 import torch
+from _configs import CONF, compose_config, fast_overrides, resume
 from _spies import EnvTrace
-from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from uav_torchrl.pipeline import load_critic, load_policy, register_configs, train
+from uav_torchrl.pipeline import load_critic, load_policy, train
 from uav_torchrl.pipeline.critic import main as critic_main
 
-CONF = Path(__file__).resolve().parent.parent / "conf"
 EXPERIMENTS = sorted(p.stem for p in (CONF / "experiment").glob("*.yaml"))
-register_configs()
 
 #: A small, fast world and protocol so a run takes seconds.
-FAST = [
-    "env.world.num_threats=4", "env.world.max_steps=40", "trainer.learning_episodes=3",
-    "trainer.exploiting_episodes=2", "trainer.progress=false", "trainer.checkpoint_every=2",
-    "algo.batch_size=16", "algo.learning_starts=16", "attack.attack_point=2",
-    "algo.target_update_interval=5", "trainer.rate_window=3",
-]
+FAST = fast_overrides(max_steps=40, learning_episodes=3, attack_point=2)
 
 
 def _cfg(tmp_path: Path, *overrides: str, name: str = "ddpg"):
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        return compose(config_name="config", overrides=[f"+experiment={name}", *FAST,
-                                                        f"output_dir={tmp_path}", *overrides])
+    return compose_config(f"+experiment={name}", *FAST, f"output_dir={tmp_path}", *overrides)
 
 
 def _rows(run_dir: Path) -> list[dict]:
@@ -132,9 +123,7 @@ def test_resume_equals_uninterrupted_run(tmp_path, name, extra):
     full = train(_cfg(tmp_path / "full", *extra, name=name))
     cut = train(_cfg(tmp_path / "cut", *extra, name=name), stop_after_episodes=2)
     assert cut.summary["completed"] is False and 2 <= len(_rows(cut.run_dir)) < 5
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        resume_cfg = compose(config_name="config", overrides=[f"resume={cut.run_dir}"])
-    resumed = train(resume_cfg)
+    resumed = resume(cut.run_dir)
     assert resumed.run_dir == cut.run_dir and resumed.summary["completed"] is True
     _same_run(full.run_dir, resumed.run_dir)
 
@@ -158,8 +147,7 @@ def test_snapshots_are_the_learning_policies_and_survive_a_resume(tmp_path):
     assert all(torch.equal(last[k], final[k]) for k in final)
     assert not all(torch.equal(first[k], final[k]) for k in final)  # it learnt in between
     cut = train(_cfg(tmp_path / "cut", *extra), stop_after_episodes=3)
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        resumed = train(compose(config_name="config", overrides=[f"resume={cut.run_dir}"]))
+    resumed = resume(cut.run_dir)
     for name in names:
         a, b = weights(full.run_dir / "snapshots" / name), weights(resumed.run_dir / "snapshots" / name)
         assert all(torch.equal(a[k], b[k]) for k in a), name
@@ -175,10 +163,9 @@ def test_new_run_refuses_an_existing_run_dir(tmp_path):
 
 
 def test_resume_of_missing_or_foreign_directory(tmp_path):
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        missing = compose(config_name="config", overrides=[f"resume={tmp_path / 'nope'}"])
-        (tmp_path / "foreign").mkdir()
-        foreign = compose(config_name="config", overrides=[f"resume={tmp_path / 'foreign'}"])
+    missing = compose_config(f"resume={tmp_path / 'nope'}")
+    (tmp_path / "foreign").mkdir()
+    foreign = compose_config(f"resume={tmp_path / 'foreign'}")
     with pytest.raises(FileNotFoundError, match="no such run directory"):
         train(missing)
     with pytest.raises(ValueError, match="not a uav_torchrl run directory"):

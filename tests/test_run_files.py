@@ -8,31 +8,17 @@ from pathlib import Path
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
+from _configs import compose_config, fast_overrides
+from _configs import resume as _resume
 
-from uav_torchrl.pipeline import load_policy, register_configs, train
+from uav_torchrl.pipeline import load_policy, train
 from uav_torchrl.pipeline.checkpoint import CorruptFileError, NoGoodCheckpointError
 
-CONF = Path(__file__).resolve().parent.parent / "conf"
-register_configs()
-
-FAST = [
-    "env.world.num_threats=4", "env.world.max_steps=30", "trainer.learning_episodes=4",
-    "trainer.exploiting_episodes=2", "trainer.progress=false", "trainer.checkpoint_every=2",
-    "algo.batch_size=16", "algo.learning_starts=16", "attack.attack_point=2",
-    "algo.target_update_interval=5", "trainer.rate_window=3",
-]
+FAST = fast_overrides(max_steps=30, learning_episodes=4, attack_point=2)
 
 
 def _cfg(run_dir: Path, *overrides: str, name: str = "robust_ddpg"):
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        return compose(config_name="config",
-                       overrides=[f"+experiment={name}", *FAST, f"output_dir={run_dir}", *overrides])
-
-
-def _resume(run_dir: Path):
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        return train(compose(config_name="config", overrides=[f"resume={run_dir}"]))
+    return compose_config(f"+experiment={name}", *FAST, f"output_dir={run_dir}", *overrides)
 
 
 def _assert_same_run(a: Path, b: Path) -> None:

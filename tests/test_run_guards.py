@@ -13,31 +13,20 @@ from pathlib import Path
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
+from _configs import ROOT, compose_config, fast_overrides, resume
 
 from uav_torchrl.envs import UAVWorldEnv
-from uav_torchrl.pipeline import load_policy, register_configs, train
+from uav_torchrl.pipeline import load_policy, train
 from uav_torchrl.pipeline.checkpoint import load_latest_checkpoint
 from uav_torchrl.pipeline.guard import FiniteGuard, NonFiniteError, StopSignals
 from uav_torchrl.trainers import Update
 
-ROOT = Path(__file__).resolve().parent.parent
-CONF = ROOT / "conf"
-register_configs()
-
-FAST = [
-    "env.world.num_threats=4", "env.world.max_steps=30", "trainer.exploiting_episodes=2",
-    "trainer.progress=false", "trainer.checkpoint_every=2", "algo.batch_size=16",
-    "algo.learning_starts=16", "attack.attack_point=2", "algo.target_update_interval=5",
-    "trainer.rate_window=3",
-]
+FAST = fast_overrides(max_steps=30, attack_point=2)
 
 
 def _cfg(run_dir: Path, *overrides: str, name: str = "robust_ddpg"):
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        return compose(config_name="config", overrides=[f"+experiment={name}", *FAST,
-                                                        "trainer.learning_episodes=5",
-                                                        f"output_dir={run_dir}", *overrides])
+    return compose_config(f"+experiment={name}", *FAST, "trainer.learning_episodes=5",
+                          f"output_dir={run_dir}", *overrides)
 
 
 # -- FiniteGuard on its own -------------------------------------------------------------------
@@ -226,8 +215,7 @@ def test_signal_to_the_cli_stops_cleanly_and_resumes_exactly(tmp_path, uninterru
     state, _ = load_latest_checkpoint(run_dir / "checkpoints")
     assert len(state["episodes"]["records"]) == done
     assert _rows(run_dir) == _rows(uninterrupted)[: done + 1]
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        resumed = train(compose(config_name="config", overrides=[f"resume={run_dir}"]))
+    resumed = resume(run_dir)
     assert resumed.summary["completed"] is True and resumed.interrupted is None
     assert _rows(run_dir) == _rows(uninterrupted)
     pa, pb = load_policy(run_dir / "policy.pt")[0].state_dict(), load_policy(uninterrupted / "policy.pt")[0].state_dict()

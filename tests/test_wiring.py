@@ -25,30 +25,19 @@ from pathlib import Path
 
 import pytest
 import torch
+from _configs import BATCH, compose_config, fast_overrides
 from _spies import OBS_DIM, EnvTrace, InEnv, LinearInputs, ParamMoves, capture_losses, row_keys
-from hydra import compose, initialize_config_dir
 from torchrl.objectives import DQNLoss, SACLoss, TD3Loss
 
 from uav_torchrl.envs import Outcome, Scenario, UAVWorldEnv
-from uav_torchrl.pipeline import register_configs, train
+from uav_torchrl.pipeline import train
 
-CONF = Path(__file__).resolve().parent.parent / "conf"
-register_configs()
-
-#: 3 learning + 2 exploiting episodes of at most 40 steps, learning from the 16th transition.
-FAST = [
-    "env.world.num_threats=4", "env.world.max_steps=40", "trainer.learning_episodes=3",
-    "trainer.exploiting_episodes=2", "trainer.progress=false", "trainer.checkpoint_every=5",
-    "algo.batch_size=16", "algo.learning_starts=16", "algo.target_update_interval=5",
-    "trainer.rate_window=3",
-]
-BATCH = 16  # algo.batch_size above
+#: 3 learning + 2 exploiting episodes of at most 40 steps, learning from the BATCH-th transition.
+FAST = fast_overrides(max_steps=40, learning_episodes=3, checkpoint_every=5)
 
 
 def _cfg(tmp_path: Path, name: str, *overrides: str):
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        return compose(config_name="config", overrides=[f"+experiment={name}", *FAST,
-                                                        f"output_dir={tmp_path}", *overrides])
+    return compose_config(f"+experiment={name}", *FAST, f"output_dir={tmp_path}", *overrides)
 
 
 # -- Robust-DDPG: what the buffer holds, when the attack is on --------------------------------
