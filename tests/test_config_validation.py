@@ -6,21 +6,18 @@ import re
 from pathlib import Path
 
 import pytest
-from hydra import compose, initialize_config_dir
+from _configs import CONF, compose_config
 from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
 
-from uav_torchrl.pipeline import register_configs, resolve_config, train
+from uav_torchrl.pipeline import resolve_config, train
 from uav_torchrl.pipeline.validation import RULES
 
-CONF = Path(__file__).resolve().parent.parent / "conf"
 EXPERIMENTS = sorted(p.stem for p in (CONF / "experiment").glob("*.yaml"))
-register_configs()
 
 
 def _compose(*overrides: str):
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        return compose(config_name="config", overrides=["+experiment=ddpg", *overrides])
+    return compose_config("+experiment=ddpg", *overrides)
 
 
 @pytest.fixture(scope="module")
@@ -105,8 +102,7 @@ def test_every_rule_names_a_key_of_the_schema(base):
 
 @pytest.mark.parametrize("name", EXPERIMENTS)
 def test_every_experiment_passes_validation(name):
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        resolve_config(compose(config_name="config", overrides=[f"+experiment={name}"]))
+    resolve_config(compose_config(f"+experiment={name}"))
 
 
 @pytest.mark.parametrize("override, code, message", [

@@ -6,26 +6,23 @@ from pathlib import Path
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
+from _configs import compose_config
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from uav_torchrl.envs import UAVWorldEnv
-from uav_torchrl.pipeline import export_critic, export_policy, load_critic, register_configs, resolve_config
+from uav_torchrl.pipeline import export_critic, export_policy, load_critic, resolve_config
 from uav_torchrl.pipeline.agent import build_agent
 from uav_torchrl.pipeline.checkpoint import FILE_VERSION, CorruptFileError, UnsafeFileError
 from uav_torchrl.pipeline.export import critic_companion
 from uav_torchrl.pipeline.run import world_config
 from uav_torchrl.transforms.adversarial import AdversarialObservation, TargetCritic
 
-CONF = Path(__file__).resolve().parent.parent / "conf"
-register_configs()
 pytestmark = pytest.mark.filterwarnings("ignore:No target network updater")
 
 
 def _agent(name: str):
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        cfg = resolve_config(compose(config_name="config", overrides=[f"+experiment={name}"]))
+    cfg = resolve_config(compose_config(f"+experiment={name}"))
     spec = UAVWorldEnv(world_config(cfg), batch_size=1, seed=0).action_spec_unbatched
     agent = build_agent(cfg, world_config(cfg).observation_size, spec, seed=0)
     # Target weights unlike the online ones (and, for twins, unlike each other), as after training.

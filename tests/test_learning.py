@@ -11,18 +11,14 @@ episodes and 90-93 % of 500 fresh worlds (3 runs); an untrained actor hits ~0 %.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
-from hydra import compose, initialize_config_dir
+from _configs import compose_config
 
 from uav_torchrl.envs import UAVWorldEnv
-from uav_torchrl.pipeline import load_policy, register_configs, resolve_config, train
+from uav_torchrl.pipeline import load_policy, resolve_config, train
 from uav_torchrl.pipeline.agent import build_agent
 from uav_torchrl.pipeline.evaluation import fly_policy
 
-CONF = Path(__file__).resolve().parent.parent / "conf"
-register_configs()
 
 BUDGET = ["trainer.learning_episodes=200", "trainer.exploiting_episodes=0",
           "trainer.progress=false", "trainer.checkpoint_every=1000"]
@@ -31,9 +27,7 @@ FRESH_WORLDS, WORLD_SEED = 100, 10_000
 
 @pytest.mark.slow
 def test_ddpg_learns_to_hit_the_target_in_the_paper_world(tmp_path):
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        cfg = compose(config_name="config",
-                      overrides=["+experiment=ddpg", "seed=0", *BUDGET, f"output_dir={tmp_path}"])
+    cfg = compose_config("+experiment=ddpg", "seed=0", *BUDGET, f"output_dir={tmp_path}")
     result = train(cfg)
     actor, world = load_policy(result.run_dir / "policy.pt")
     assert world.num_threats == 24 and world.moving_fraction == 0.5 and world.v_max == 45.0
