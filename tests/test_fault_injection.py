@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from _configs import CONF, ROOT, compose_config, fast_overrides
+from _configs import CONF, ROOT, compose_config, fast_overrides, resume
 
 from uav_torchrl.envs import UAVWorldEnv
 from uav_torchrl.pipeline import load_policy, train
@@ -158,7 +158,7 @@ def test_sigkill_then_resume_equals_uninterrupted_run(tmp_path, reference, kind)
     if kind == "timer" and code == 0:
         pytest.skip(f"{where}: the child finished before the kill")
     assert code == -signal.SIGKILL, f"{where}: the child exited with {code}"
-    resumed = train(compose_config(f"resume={run_dir}"))
+    resumed = resume(run_dir)
     assert resumed.summary["completed"] is True, where
     assert (run_dir / "metrics.csv").read_text() == (reference / "metrics.csv").read_text(), where
     ours, ref = _policy(run_dir), _policy(reference)

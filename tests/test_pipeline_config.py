@@ -19,7 +19,6 @@ from uav_torchrl.pipeline.agent import build_agent
 from uav_torchrl.pipeline.run import world_config
 
 EXPERIMENTS = sorted(p.stem for p in (CONF / "experiment").glob("*.yaml"))
-_compose = compose_config
 
 
 def test_every_experiment_file_is_tested():
@@ -28,7 +27,7 @@ def test_every_experiment_file_is_tested():
 
 @pytest.mark.parametrize("name", EXPERIMENTS)
 def test_experiment_composes_and_instantiates(name):
-    cfg = resolve_config(_compose(f"+experiment={name}"))
+    cfg = resolve_config(compose_config(f"+experiment={name}"))
     assert cfg.experiment_name == name
     world = world_config(cfg)
     env = UAVWorldEnv(world, batch_size=2, seed=0)
@@ -45,7 +44,7 @@ def test_paper_defaults(settings):
     "Modelling choices"), which ``+settings=paper`` restores."""
     extra = (["+settings=paper", "algo.exploration_noise=ou", "algo.actor_logit_penalty=0"]
              if settings == "paper" else [])
-    cfg = resolve_config(_compose("+experiment=robust_ddpg", *extra))
+    cfg = resolve_config(compose_config("+experiment=robust_ddpg", *extra))
     paper = settings == "paper"
     assert cfg.env.world.observation_encoding == ("paper" if paper else "relative")
     assert cfg.algo.target_update_interval == (200 if paper else 1)
@@ -73,8 +72,8 @@ def test_disturbed_learning_preset(extra):
     """``+settings=disturbed_learning`` disturbs the learning world at 1.5 x the exploiting
     stage's sigmas and changes nothing else (alone, or beside ``paper`` as a list)."""
     sets = "+settings=[paper,disturbed_learning]" if extra else "+settings=disturbed_learning"
-    base = resolve_config(_compose("+experiment=robust_ddpg", *extra))
-    cfg = resolve_config(_compose("+experiment=robust_ddpg", sets))
+    base = resolve_config(compose_config("+experiment=robust_ddpg", *extra))
+    cfg = resolve_config(compose_config("+experiment=robust_ddpg", sets))
     world, t = world_config(cfg), cfg.trainer
     assert (world.sigma_xdot, world.sigma_ydot, world.sigma_psidot_deg) == (
         1.5 * t.exploit_sigma_xdot, 1.5 * t.exploit_sigma_ydot, 1.5 * t.exploit_sigma_psidot_deg)
@@ -88,7 +87,7 @@ def test_disturbed_learning_preset(extra):
 @pytest.mark.parametrize("encoding, n_obs", [("paper", 38), ("relative", 43)])
 def test_network_shapes_match_the_paper(encoding, n_obs):
     """38 x 100 x 100 x 2 and 40 x 100 x 100 x 1 on eq. (3); 5 more inputs when relative."""
-    cfg = resolve_config(_compose("+experiment=ddpg", f"env.world.observation_encoding={encoding}"))
+    cfg = resolve_config(compose_config("+experiment=ddpg", f"env.world.observation_encoding={encoding}"))
     env = UAVWorldEnv(world_config(cfg), batch_size=1, seed=0)
     assert env.observation_spec["observation"].shape[-1] == n_obs
     agent = build_agent(cfg, n_obs, env.action_spec_unbatched, seed=0)
@@ -101,7 +100,7 @@ def test_network_shapes_match_the_paper(encoding, n_obs):
 def test_dqn_flies_discrete_at_constant_speed():
     """The dqn experiment's agent, exploring in the world its config builds, commands rolls
     in {-1, 0, 1} (actions {0, 1, 2}) and flies at 20 m/s whatever it commands."""
-    cfg = resolve_config(_compose("+experiment=dqn", "env.world.num_threats=0"))
+    cfg = resolve_config(compose_config("+experiment=dqn", "env.world.num_threats=0"))
     env = TransformedEnv(UAVWorldEnv(world_config(cfg), batch_size=8, seed=0), InitTracker())
     agent = build_agent(cfg, world_config(cfg).observation_size, env.action_spec_unbatched, seed=0)
     with set_exploration_type(ExplorationType.RANDOM):
@@ -121,7 +120,7 @@ def test_dqn_flies_discrete_at_constant_speed():
 
 def test_tricks_compose_with_every_algorithm():
     for name in ("ddpg", "td3", "sac", "dqn"):
-        cfg = resolve_config(_compose(f"+experiment={name}", "tricks.delayed_learning=true",
+        cfg = resolve_config(compose_config(f"+experiment={name}", "tricks.delayed_learning=true",
                                       "tricks.adversarial_attack=true", "tricks.mixed_exploration=true"))
         env = UAVWorldEnv(world_config(cfg), batch_size=2, seed=0)
         agent = build_agent(cfg, world_config(cfg).observation_size, env.action_spec_unbatched, seed=0)
@@ -131,19 +130,19 @@ def test_tricks_compose_with_every_algorithm():
 def test_misspelt_key_fails_naming_it():
     with pytest.raises((ConfigAttributeError, ConfigKeyError, ConfigCompositionException),
                        match="learning_episode"):
-        _compose("+experiment=ddpg", "trainer.learning_episode=3")
+        compose_config("+experiment=ddpg", "trainer.learning_episode=3")
 
 
 def test_bad_enum_value_names_allowed_values():
     with pytest.raises(ConfigCompositionException, match="algo.name=ppo") as info:
-        _compose("algo.name=ppo")
+        compose_config("algo.name=ppo")
     cause = str(info.value.__cause__)
     assert "ppo" in cause and all(name in cause for name in ("dqn", "ddpg", "td3", "sac"))
 
 
 def test_wrong_type_fails():
     with pytest.raises(ConfigCompositionException, match="env.batch_size=many") as info:
-        _compose("env.batch_size=many")
+        compose_config("env.batch_size=many")
     assert isinstance(info.value.__cause__, ValidationError)
     assert "env.batch_size" in str(info.value.__cause__)
 
@@ -159,11 +158,11 @@ def test_wrong_type_fails():
 ])
 def test_out_of_range_values_fail_naming_the_key(override, key):
     with pytest.raises(ValueError, match=key):
-        resolve_config(_compose("+experiment=ddpg", override))
+        resolve_config(compose_config("+experiment=ddpg", override))
 
 
 def test_schema_round_trip_through_yaml(tmp_path):
-    cfg = resolve_config(_compose("+experiment=robust_td3"))
+    cfg = resolve_config(compose_config("+experiment=robust_td3"))
     path = tmp_path / "c.yaml"
     path.write_text(OmegaConf.to_yaml(cfg, resolve=True))
     again = resolve_config(OmegaConf.load(path))
@@ -179,7 +178,7 @@ def test_tensorboard_backend_without_the_package_fails_before_work(tmp_path):
         pytest.skip("tensorboard is installed")
     from uav_torchrl.pipeline import train
 
-    cfg = _compose("+experiment=ddpg", "logger.backend=tensorboard", f"output_dir={tmp_path / 'run'}")
+    cfg = compose_config("+experiment=ddpg", "logger.backend=tensorboard", f"output_dir={tmp_path / 'run'}")
     with pytest.raises(ValueError, match="logger.backend=tensorboard"):
         train(cfg)
     assert not (tmp_path / "run").exists()

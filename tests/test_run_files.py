@@ -8,8 +8,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from _configs import compose_config, fast_overrides
-from _configs import resume as _resume
+from _configs import compose_config, fast_overrides, resume
 
 from uav_torchrl.pipeline import load_policy, train
 from uav_torchrl.pipeline.checkpoint import CorruptFileError, NoGoodCheckpointError
@@ -39,7 +38,7 @@ def test_truncated_last_checkpoint_falls_back_to_prev(tmp_path, full_run, caplog
     last = ckpts / "last.pt"
     last.write_bytes(last.read_bytes()[: last.stat().st_size // 3])
     with caplog.at_level(logging.WARNING):
-        resumed = _resume(cut)
+        resumed = resume(cut)
     assert f"{last}: truncated or corrupt" in caplog.text
     assert "resuming from the previous checkpoint" in caplog.text and "prev.pt" in caplog.text
     assert (ckpts / "last.pt.corrupt").exists()
@@ -53,7 +52,7 @@ def test_truncated_metrics_csv_is_reported_and_rewritten(tmp_path, full_run, cap
     damaged = metrics.read_text()[:-7]
     metrics.write_text(damaged)
     with caplog.at_level(logging.WARNING):
-        _resume(cut)
+        resume(cut)
     [line] = [r.getMessage() for r in caplog.records if "metrics.csv" in r.getMessage()]
     assert line.startswith(f"{metrics}: truncated") and "kept as metrics.csv.corrupt" in line
     assert (cut / "metrics.csv.corrupt").read_text() == damaged
@@ -71,7 +70,7 @@ def test_resume_refuses_a_checkpoint_that_carries_code(tmp_path):
     last = cut / "checkpoints" / "last.pt"
     torch.save({"format": "uav_torchrl.run/1", "x": Payload()}, last)
     with pytest.raises(NoGoodCheckpointError, match=rf"{last}: refused"):
-        _resume(cut)
+        resume(cut)
     assert not marker.exists()
 
 
@@ -84,7 +83,7 @@ def test_resume_refuses_a_changed_config_yaml(tmp_path, damage, message):
     config = cut / "config.yaml"
     config.write_text(damage(config.read_text()))
     with pytest.raises(CorruptFileError, match=message):
-        _resume(cut)
+        resume(cut)
 
 
 def test_resume_names_a_damaged_run_json_or_unparsable_config(tmp_path):
@@ -93,11 +92,11 @@ def test_resume_names_a_damaged_run_json_or_unparsable_config(tmp_path):
     good = marker.read_text()
     marker.write_text(good[:10])
     with pytest.raises(CorruptFileError, match=r"run\.json: corrupt JSON"):
-        _resume(cut)
+        resume(cut)
     marker.write_text(good.replace('"config_sha256"', '"no_digest"'))  # as written before digests
     (cut / "config.yaml").write_text("trainer: [unclosed\n")
     with pytest.raises(CorruptFileError, match=r"config\.yaml: not valid YAML"):
-        _resume(cut)
+        resume(cut)
 
 
 def test_resume_refuses_a_config_yaml_naming_code(tmp_path):
@@ -110,5 +109,5 @@ def test_resume_refuses_a_config_yaml_naming_code(tmp_path):
     config = cut / "config.yaml"
     config.write_text(config.read_text() + "payload:\n  _target_: os.system\n  command: touch pwned\n")
     with pytest.raises(ConfigKeyError, match="payload"):
-        _resume(cut)
+        resume(cut)
     assert not (tmp_path / "pwned").exists() and not (cut / "pwned").exists()
