@@ -340,3 +340,64 @@ def test_step_flags_reach_world_step_through_both_step_functions(world):
             assert (front < c.sensor_range).all()
         else:
             assert (front == c.sensor_range).all()
+
+
+# -- world_step ---------------------------------------------------------------------------
+
+def _ws(state, params, physics, a_v=0.2):
+    n = state["position"].shape[:-1]
+    return world_step(state, torch.full(n, a_v), torch.zeros(n), torch.zeros(*n, 2),
+                      torch.zeros(n), params, dt=physics["dt"], substeps=physics["substeps"],
+                      fixed_speed=False, sense_border=physics["sense_border"])
+
+
+def test_world_step_keeps_any_leading_batch_shape(world):
+    """A ``[2, 3]`` batch steps as the same six worlds flattened: every reduction is over the
+    vector / ray / threat dimension, never over a batch dimension."""
+    c, params, physics = world
+    state = _states(c, 6, 19)
+    state["threat_velocities"] = state["threat_velocities"].clone()
+    flat = _ws(state, params, physics)
+    grid = _ws({k: v.reshape(2, 3, *v.shape[1:]) for k, v in state.items()}, params, physics)
+    for got, want in zip(grid[1:], flat[1:]):
+        torch.testing.assert_close(got, want.reshape(2, 3, *want.shape[1:]), rtol=0, atol=0)
+    for key, want in flat[0].items():
+        torch.testing.assert_close(grid[0][key], want.reshape(2, 3, *want.shape[1:]),
+                                   rtol=0, atol=0, msg=key)
+
+
+def _one_clear_world(c, params, physics, seed):
+    """A world with its threats far away and still, and where its UAV is one step later."""
+    state = _states(c, 1, seed)
+    state["threat_velocities"] = torch.zeros_like(state["threat_velocities"])
+    state["threat_radii"] = torch.zeros_like(state["threat_radii"])
+    state["position"] = torch.tensor([[10.0, -20.0]])
+    state["target"] = torch.tensor([[200.0, 150.0]])
+    nxt, *_ = _ws(state, params, physics)
+    return state, nxt["position"][0]
+
+
+def test_the_outcome_sets_are_closed_at_their_boundaries(world):
+    """A UAV exactly on the target circle has hit it, exactly on a threat circle has crashed
+    into it, and exactly on the world border is still inside (crash only beyond it). Each
+    boundary is set to the float distance the step itself computes, so "exactly" is exact."""
+    c, params, physics = world
+    state, p = _one_clear_world(c, params, physics, 20)
+    assert _ws(state, params, physics)[0]["outcome"].item() == Outcome.RUNNING
+
+    on_target = dict(params, target_radius=torch.linalg.vector_norm(state["target"][0] - p))
+    assert _ws(state, on_target, physics)[0]["outcome"].item() == Outcome.HIT
+
+    threat = dict(state, threat_centres=state["threat_centres"].clone(),
+                  threat_radii=state["threat_radii"].clone())
+    threat["threat_centres"][0, 0] = p + torch.tensor([30.0, 40.0])
+    threat["threat_radii"][0, 0] = torch.linalg.vector_norm(threat["threat_centres"][0, 0] - p)
+    assert _ws(threat, params, physics)[0]["outcome"].item() == Outcome.CRASH
+
+    x_lo, x_hi, y_lo, y_hi = params["bounds"].tolist()
+    for bounds in ([x_lo, p[0], y_lo, y_hi], [x_lo, x_hi, p[1], y_hi]):
+        on_border = dict(params, bounds=torch.tensor(bounds, dtype=torch.float32))
+        assert _ws(state, on_border, physics)[0]["outcome"].item() == Outcome.RUNNING, bounds
+    beyond = dict(params, bounds=torch.tensor([x_lo, torch.nextafter(p[0], p[0] - 1).item(),
+                                               y_lo, y_hi], dtype=torch.float32))
+    assert _ws(state, beyond, physics)[0]["outcome"].item() == Outcome.CRASH
