@@ -1,0 +1,500 @@
+"""`Update`'s own mechanics on stand-in objectives: the checks, the optimiser names, the target
+update schedule, TD3's policy delay, gradient clipping, the mini-batch sources, the burst means,
+the state round trip, and the fused-Adam fast path against `torch.optim.Adam` itself.
+
+The objectives here are two-parameter quadratics with hand-known gradients, so every expected
+value below is worked out from the docstrings, not read from the code. The equality of the
+tensor-level objectives with TorchRL's losses is `test_update.py`.
+"""
+from __future__ import annotations
+
+import re
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torchrl.data import Bounded
+from torchrl.modules import MLP, TanhModule, ValueOperator
+from torchrl.objectives import DDPGLoss
+
+import uav_torchrl.trainers.update as update_module
+from uav_torchrl.trainers import TransitionReplay, Update
+from uav_torchrl.trainers.update import _FusedAdamStep, target_pairs
+
+
+class Quadratic:
+    """``loss_value = |c - x|^2`` and, on policy updates, ``loss_actor = |a - x|^2``, with ``x`` the
+    mean of the batch's ``"x"`` and ``a``, ``c`` two ``[2]`` parameters starting at 0; also
+    reports ``x_mean``. Records every call's ``(policy, batch)``."""
+
+    def __init__(self, **attrs) -> None:
+        self.actor = torch.nn.Parameter(torch.zeros(2))
+        self.critic = torch.nn.Parameter(torch.zeros(2))
+        self.calls: list[tuple[bool, object]] = []
+        self.returned: list[dict[str, torch.Tensor]] = []
+        self.__dict__.update(attrs)
+
+    def __call__(self, batch, policy: bool = True):
+        self.calls.append((policy, batch))
+        x = batch["x"].float().mean()
+        loss_value = ((self.critic - x) ** 2).sum()
+        out = {"loss_value": loss_value.detach(), "x_mean": x.detach()}
+        total = loss_value
+        if policy:
+            loss_actor = ((self.actor - x) ** 2).sum()
+            out["loss_actor"] = loss_actor.detach()
+            total = total + loss_actor
+        self.returned.append(out)
+        return total, out
+
+
+class Numbered:
+    """A TorchRL-style buffer: ``sample(n)`` returns the next ``n`` numbers as ``"x"``; records
+    the arguments of each call."""
+
+    def __init__(self, constant: float | None = None) -> None:
+        self.asked: list[tuple] = []
+        self.next = 0
+        self.constant = constant
+
+    def __len__(self) -> int:
+        return 1000
+
+    def sample(self, *args):
+        self.asked.append(args)
+        n = args[0] if args else 3
+        if self.constant is not None:
+            x = torch.full((n,), self.constant)
+        else:
+            x = torch.arange(self.next, self.next + n, dtype=torch.float32)
+            self.next += n
+        return TensorDict({"x": x}, [n])
+
+
+def sgd(obj: Quadratic, lr: float = 0.1) -> dict[str, torch.optim.Optimizer]:
+    return {"actor": torch.optim.SGD([obj.actor], lr=lr), "critic": torch.optim.SGD([obj.critic], lr=lr)}
+
+
+def make(obj: Quadratic | None = None, optimizers=None, source=None, **kw) -> Update:
+    obj = obj if obj is not None else Quadratic()
+    kw.setdefault("batch_size", 4)
+    return Update(obj, optimizers if optimizers is not None else sgd(obj),
+                  source=source if source is not None else Numbered(), **kw)
+
+
+# ---------------------------------------------------------------- checks and names
+@pytest.mark.parametrize("kwargs, message", [
+    ({"batch_size": 0}, "batch_size must be >= 1 or None, got 0"),
+    ({"batch_size": True}, "batch_size must be >= 1 or None, got True"),
+    ({"target_update_interval": 0}, "target_update_interval must be >= 1, got 0"),
+    ({"target_update_interval": True}, "target_update_interval must be >= 1, got True"),
+    ({"tau": 0.0}, "tau must be in (0, 1], got 0.0"),
+    ({"tau": 1.5}, "tau must be in (0, 1], got 1.5"),
+    ({"policy_delay": 0}, "policy_delay must be an integer >= 1, got 0"),
+    ({"policy_delay": 1.5}, "policy_delay must be an integer >= 1, got 1.5"),
+    ({"policy_delay": True}, "policy_delay must be an integer >= 1, got True"),
+    ({"clip_grad_norm": 0.0}, "clip_grad_norm must be > 0 or None, got 0.0"),
+    ({"clip_grad_norm": -1.0}, "clip_grad_norm must be > 0 or None, got -1.0"),
+])
+def test_bad_settings_are_refused_naming_the_value(kwargs, message):
+    with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
+        make(**kwargs)
+
+
+def test_settings_at_their_bounds_are_accepted():
+    obj = Quadratic()
+    u = make(obj, batch_size=1, tau=1.0, targets=([torch.zeros(2)], [obj.critic.data]),
+             clip_grad_norm=0.5, target_update_interval=1, policy_delay=1)
+    assert (u.batch_size, u.tau, u.clip_grad_norm, u.policy_delay) == (1, 1.0, 0.5, 1)
+    assert make(batch_size=None).batch_size is None
+
+
+def test_optimizers_are_named_by_mapping_key_or_position():
+    obj = Quadratic()
+    a, c = torch.optim.SGD([obj.actor], lr=0.1), torch.optim.SGD([obj.critic], lr=0.1)
+    assert list(make(obj, a).optimizers) == ["0"]
+    assert list(make(obj, [a, c]).optimizers) == ["0", "1"]
+    assert make(obj, {"pi": a, "q": c}).optimizers == {"pi": a, "q": c}
+    assert make(obj, [a, c]).params == [obj.actor, obj.critic]
+    with pytest.raises(ValueError, match=r"^optimizers must be one or more torch optimizers, got \[\]$"):
+        make(obj, [])
+    with pytest.raises(ValueError, match=r"one or more torch optimizers, got \{'pi': 'adam'\}"):
+        make(obj, {"pi": "adam"})
+
+
+# ---------------------------------------------------------------- target networks
+def test_soft_update_follows_every_kth_update():
+    """theta' <- theta' + tau (theta - theta') after updates K, 2K, ... only."""
+    obj = Quadratic()
+    target = torch.full((2,), 4.0)
+    u = make(obj, source=Numbered(constant=3.0), tau=0.25, targets=([target], [obj.critic.data]),
+             target_update_interval=2)
+    want = target.clone()
+    for n in range(1, 6):
+        u.run(1)
+        if n % 2 == 0:
+            want = want + 0.25 * (obj.critic.detach() - want)
+        torch.testing.assert_close(target, want, rtol=0, atol=1e-7)
+        assert u.target_updates == n // 2
+        assert u.updates_done == n
+
+
+def test_without_tau_or_updater_no_target_moves():
+    u = make(source=Numbered(constant=3.0))
+    u.run(3)
+    assert (u.target_updates, u._targets, u.target_updater) == (0, [], None)
+
+
+def test_a_soft_update_needs_the_loss_or_the_targets():
+    with pytest.raises(ValueError, match="^a soft update \\(tau\\) needs the loss module or the targets$"):
+        make(tau=0.1)
+    with pytest.raises(ValueError, match="^tau is set but the loss has no distinct target parameters$"):
+        make(tau=0.1, loss=torch.nn.Module())
+
+
+class CountingUpdater:
+    """Stands in for a TorchRL ``TargetNetUpdater`` (e.g. ``HardUpdate``)."""
+
+    def __init__(self) -> None:
+        self.steps = 0
+        self.loaded = None
+
+    def step(self) -> None:
+        self.steps += 1
+
+    def state_dict(self):
+        return {"steps": self.steps}
+
+    def load_state_dict(self, state) -> None:
+        self.loaded = dict(state)
+
+
+def test_a_target_updater_is_stepped_every_kth_update_and_checkpointed():
+    updater = CountingUpdater()
+    u = make(source=Numbered(constant=1.0), target_updater=updater, target_update_interval=3)
+    u.run(7)
+    assert (updater.steps, u.target_updates) == (2, 2)
+    state = u.state_dict()
+    assert state["target_updater"] == {"steps": 2}
+    fresh = CountingUpdater()
+    v = make(target_updater=fresh, target_update_interval=3)
+    v.load_state_dict(state)
+    assert fresh.loaded == {"steps": 2}
+    assert (v.updates_done, v.target_updates) == (7, 2)
+
+
+# ---------------------------------------------------------------- one update
+@pytest.mark.parametrize("delay", [2, 3])
+def test_policy_delay_steps_the_policy_optimizers_on_every_dth_update_only(delay):
+    obj = Quadratic()
+    u = make(obj, source=Numbered(constant=3.0), policy_delay=delay)
+    for n in range(1, 2 * delay + 1):
+        actor, critic = obj.actor.detach().clone(), obj.critic.detach().clone()
+        u.run(1)
+        policy = n % delay == 0
+        assert obj.calls[-1][0] is policy
+        assert bool((obj.actor != actor).all()) is policy, n
+        assert bool((obj.critic != critic).all()), n
+
+
+def test_optimizers_not_named_as_policy_optimizers_step_every_update():
+    obj = Quadratic()
+    u = make(obj, source=Numbered(constant=3.0), policy_delay=2, policy_optimizers=("critic",))
+    # "critic" is now the delayed one; "actor" steps whenever its loss has a gradient
+    u.run(1)
+    assert bool((obj.critic == 0).all()) and obj.calls[-1][0] is False
+    u.run(1)
+    assert bool((obj.critic != 0).all())
+
+
+def test_with_no_policy_delay_every_update_steps_everything():
+    obj = Quadratic()
+    u = make(obj, source=Numbered(constant=3.0))
+    for _ in range(3):
+        actor = obj.actor.detach().clone()
+        u.run(1)
+        assert obj.calls[-1][0] is True
+        assert bool((obj.actor != actor).all())
+
+
+def test_gradients_are_clipped_to_the_global_norm():
+    """With x = 3 and both parameters at 0 the gradient is -6 per entry, global norm 12; SGD with
+    lr 1 moves each entry by the clipped gradient: 6 unclipped, 6 * 1.5 / 12 = 0.75 clipped."""
+    for clip, step in ((None, 6.0), (1.5, 0.75)):
+        obj = Quadratic()
+        make(obj, sgd(obj, lr=1.0), source=Numbered(constant=3.0), clip_grad_norm=clip).run(1)
+        torch.testing.assert_close(torch.cat([obj.actor.detach(), obj.critic.detach()]),
+                                   torch.full((4,), step), rtol=1e-5, atol=0)
+
+
+def test_gradients_are_cleared_before_a_burst_and_after_each_update():
+    clean, dirty = Quadratic(), Quadratic()
+    dirty.critic.grad = torch.full((2,), 100.0)  # left over from elsewhere
+    for obj in (clean, dirty):
+        make(obj, source=Numbered(constant=3.0)).run(2)
+        assert obj.actor.grad is None and obj.critic.grad is None
+    torch.testing.assert_close(dirty.critic.detach(), clean.critic.detach(), rtol=0, atol=0)
+
+
+def test_run_returns_each_values_mean_over_the_updates_that_computed_it():
+    obj = Quadratic()
+    u = make(obj, source=Numbered(), policy_delay=2)
+    out = u.run(4)  # batches 0..3, 4..7, 8..11, 12..15: means 1.5, 5.5, 9.5, 13.5
+    assert float(out["x_mean"]) == pytest.approx(7.5, rel=1e-6)
+    actor = [r["loss_actor"] for r in obj.returned if "loss_actor" in r]
+    assert len(actor) == 2
+    assert float(out["loss_actor"]) == pytest.approx(float(sum(actor) / 2), rel=1e-6)
+    value = [r["loss_value"] for r in obj.returned]
+    assert float(out["loss_value"]) == pytest.approx(float(sum(value) / 4), rel=1e-6)
+    assert set(out) == {"x_mean", "loss_value", "loss_actor"}
+    assert Update.__call__ is Update.run
+
+
+# ---------------------------------------------------------------- mini-batches
+def test_batches_from_a_torchrl_style_buffer():
+    src = Numbered()
+    make(source=src, batch_size=4).run(2)
+    assert src.asked == [(4,), (4,)]
+    src = Numbered()
+    make(source=src, batch_size=None).run(2)
+    assert src.asked == [(), ()]
+
+
+def test_batches_from_a_torchrl_style_buffer_are_moved_to_the_device():
+    class Where(Quadratic):
+        def __call__(self, batch, policy=True):
+            self.calls.append((policy, batch.device))
+            return (self.critic ** 2).sum() + (self.actor ** 2).sum(), {}
+
+    obj = Where()
+    make(obj, device="meta").run(1)
+    assert obj.calls[-1][1] == torch.device("meta")
+    obj = Where()
+    make(obj).run(1)
+    assert obj.calls[-1][1] is None
+
+
+def _replay(n: int = 10) -> TransitionReplay:
+    rb = TransitionReplay(50)
+    rb.extend(TensorDict({"x": torch.arange(n, dtype=torch.float32),
+                          "y": torch.arange(n, dtype=torch.float32) * 10}, [n]))
+    return rb
+
+
+def test_batches_from_a_transition_replay_are_the_selected_keys_as_tensors():
+    rb = _replay()
+    seen = []
+    obj = Quadratic(wants_tensordict=False, select_keys=lambda keys: seen.append(list(keys)) or ["x"])
+    make(obj, source=rb, batch_size=5).run(3)
+    assert seen == [["x", "y"]]
+    for _, batch in obj.calls:
+        assert type(batch) is dict and list(batch) == ["x"] and batch["x"].shape == (5,)
+
+
+def test_batches_from_a_transition_replay_as_tensordicts_when_wanted():
+    obj = Quadratic()  # no wants_tensordict attribute: TensorDicts, every stored key
+    make(obj, source=_replay(), batch_size=5).run(2)
+    for _, batch in obj.calls:
+        assert isinstance(batch, TensorDict) and batch.batch_size == torch.Size([5])
+        assert set(batch.keys()) == {"x", "y"}
+        torch.testing.assert_close(batch["y"], batch["x"] * 10)  # whole rows
+
+
+# ---------------------------------------------------------------- state
+def _adam_update(obj: Quadratic, **kw) -> Update:
+    opts = {"actor": torch.optim.Adam([obj.actor], lr=0.1), "critic": torch.optim.Adam([obj.critic], lr=0.1)}
+    return make(obj, opts, source=Numbered(), **kw)
+
+
+def test_state_round_trip_restores_counters_and_optimizers():
+    a = Quadratic()
+    u = _adam_update(a, tau=0.5, targets=([torch.zeros(2)], [a.critic.data]))
+    u.run(3)
+    state = u.state_dict()
+    assert set(state) == {"updates_done", "target_updates", "optimizers"}
+    assert set(u.state_dict(optimizers=False)) == {"updates_done", "target_updates"}
+    b = Quadratic()
+    v = _adam_update(b)
+    v.load_state_dict(state)
+    assert (v.updates_done, v.target_updates) == (3, 3)
+    for name in ("actor", "critic"):
+        got, want = v.optimizers[name].state_dict()["state"][0], u.optimizers[name].state_dict()["state"][0]
+        torch.testing.assert_close(got, want, rtol=0, atol=0)
+
+
+def test_a_legacy_state_lists_the_optimizers_in_order():
+    a = Quadratic()
+    u = _adam_update(a)
+    u.run(2)
+    state = u.state_dict()
+    state["optimizers"] = [state["optimizers"]["actor"], state["optimizers"]["critic"]]
+    v = _adam_update(Quadratic())
+    v.load_state_dict(state)
+    torch.testing.assert_close(v.optimizers["critic"].state_dict()["state"][0]["exp_avg"],
+                               u.optimizers["critic"].state_dict()["state"][0]["exp_avg"])
+
+
+def test_a_state_of_other_optimizers_is_refused_naming_both():
+    u = _adam_update(Quadratic())
+    state = u.state_dict()
+    del state["optimizers"]["critic"]
+    with pytest.raises(ValueError, match=re.escape(
+            "the state holds optimizers ['actor'], this update has ['actor', 'critic']")):
+        _adam_update(Quadratic()).load_state_dict(state)
+
+
+# ---------------------------------------------------------------- with a TorchRL loss
+def _ddpg_loss() -> DDPGLoss:
+    torch.manual_seed(0)
+    spec = Bounded(-1.0, 1.0, (2,))
+    actor = TensorDictSequential(
+        TensorDictModule(MLP(in_features=3, out_features=2, num_cells=[8]), ["observation"], ["logits"]),
+        TanhModule(["logits"], ["action"], spec=spec))
+    critic = ValueOperator(MLP(in_features=5, out_features=1, num_cells=[8]), ["observation", "action"])
+    return DDPGLoss(actor, critic, delay_actor=True, delay_value=True)
+
+
+def _loss_opts(loss):
+    return {"actor": torch.optim.SGD(loss.actor_network_params.values(True, True), lr=0.1),
+            "critic": torch.optim.SGD(loss.value_network_params.values(True, True), lr=0.1)}
+
+
+def test_a_soft_update_from_the_loss_tells_the_loss_its_targets_are_updated():
+    loss = _ddpg_loss()
+    assert not any(loss._has_update_associated.values())
+    Update(update_module.make_objective(loss), _loss_opts(loss), source=Numbered(), tau=0.1, loss=loss)
+    assert all(loss._has_update_associated.values())
+
+
+def test_for_loss_marks_the_targets_only_for_its_own_soft_update():
+    loss = _ddpg_loss()
+    Update.for_loss(loss, _loss_opts(loss), source=Numbered())
+    assert not any(loss._has_update_associated.values())  # no tau: nothing updates them
+    loss = _ddpg_loss()
+    Update.for_loss(loss, _loss_opts(loss), source=Numbered(), tau=0.1, targets=target_pairs(loss))
+    assert all(loss._has_update_associated.values())
+    loss = _ddpg_loss()
+    u = Update.for_loss(loss, _loss_opts(loss), source=Numbered(), tau=0.1, actor_logit_penalty=0.2)
+    assert u.objective.logit_penalty == pytest.approx(0.2)
+    assert len(u._targets) == len(target_pairs(loss)[0]) > 0
+
+
+def test_compile_asks_the_compiler_about_the_parameters_device(monkeypatch):
+    seen = []
+    monkeypatch.setattr(update_module, "_compiler_works", lambda device: seen.append(device) or True)
+    compiled = []
+    obj = Quadratic(compile=lambda: compiled.append(True))
+    meta = torch.nn.Parameter(torch.zeros(2, device="meta"))
+    opt = torch.optim.SGD([obj.critic, meta], lr=0.1)  # the first parameter's device decides
+    make(obj, opt)
+    assert (seen, compiled) == ([], [])  # compile is off by default
+    make(obj, opt, compile=True, device="meta")
+    assert seen == [torch.device("cpu")] and compiled == [True]
+    monkeypatch.setattr(update_module, "_compiler_works", lambda device: False)
+    make(obj, opt, compile=True)
+    assert compiled == [True]
+
+
+# ---------------------------------------------------------------- fused Adam
+def _params(seed: int, dtype=torch.float32) -> list[torch.nn.Parameter]:
+    g = torch.Generator().manual_seed(seed)
+    return [torch.nn.Parameter(torch.randn(5, generator=g, dtype=dtype)),
+            torch.nn.Parameter(torch.randn(3, 2, generator=g, dtype=dtype))]
+
+
+def test_fused_adam_step_supports_only_plain_fused_adam():
+    p = _params(0)
+    assert _FusedAdamStep.supports(torch.optim.Adam(p, fused=True))
+    assert not _FusedAdamStep.supports(torch.optim.Adam(p))
+    assert not _FusedAdamStep.supports(torch.optim.AdamW(p, fused=True))
+    assert not _FusedAdamStep.supports(torch.optim.Adam(p, fused=True, decoupled_weight_decay=True))
+    two = torch.optim.Adam([{"params": p[:1]}, {"params": p[1:], "fused": False}], fused=True)
+    assert not _FusedAdamStep.supports(two)
+    diff = torch.optim.Adam(p, fused=True)
+    diff.param_groups[0]["differentiable"] = True
+    assert not _FusedAdamStep.supports(diff)
+
+
+def _grads(params, seed: int) -> None:
+    g = torch.Generator().manual_seed(seed)
+    for p in params:
+        p.grad = torch.randn(p.shape, generator=g, dtype=p.dtype)
+
+
+@pytest.mark.parametrize("kw", [{}, {"amsgrad": True}, {"weight_decay": 0.1, "maximize": True}])
+def test_fused_adam_step_is_bitwise_adam_step(kw):
+    ref, fast = _params(1), _params(1)
+    opt_ref = torch.optim.Adam(ref, lr=0.01, fused=True, **kw)
+    opt_fast = torch.optim.Adam(fast, lr=0.01, fused=True, **kw)
+    stepper = _FusedAdamStep(opt_fast)
+    for i in range(4):
+        _grads(ref, i)
+        _grads(fast, i)
+        opt_ref.step()
+        if i == 1:
+            stepper.refresh()  # the state exists from the first step on
+            assert stepper.groups is not None
+            calls = []
+            opt_fast.step = lambda *a, **k: calls.append(1)  # must not be used from here on
+        stepper.step()
+        for a, b in zip(ref, fast):
+            torch.testing.assert_close(b, a, rtol=0, atol=0)
+    assert calls == []
+
+
+def test_fused_adam_step_falls_back_to_adam_step():
+    # before the optimiser has state: refresh leaves it to opt.step (which creates the state)
+    ref, fast = _params(2), _params(2)
+    opt_ref, opt_fast = torch.optim.Adam(ref, fused=True), torch.optim.Adam(fast, fused=True)
+    stepper = _FusedAdamStep(opt_fast)
+    assert stepper.groups is None
+    stepper.refresh()
+    assert stepper.groups is None
+    _grads(ref, 0)
+    _grads(fast, 0)
+    opt_ref.step()
+    stepper.step()
+    for a, b in zip(ref, fast):
+        torch.testing.assert_close(b, a, rtol=0, atol=0)
+    # a missing gradient: opt.step, which leaves that parameter alone
+    stepper.refresh()
+    _grads(ref, 1)
+    _grads(fast, 1)
+    ref[0].grad = fast[0].grad = None
+    before = fast[0].detach().clone()
+    opt_ref.step()
+    stepper.step()
+    torch.testing.assert_close(fast[0], before, rtol=0, atol=0)
+    torch.testing.assert_close(fast[1], ref[1], rtol=0, atol=0)
+    # step hooks registered: opt.step, so that they run
+    hooked = []
+    opt_fast.register_step_post_hook(lambda *a: hooked.append(1))
+    stepper.refresh()
+    assert stepper.groups is None
+    _grads(fast, 2)
+    stepper.step()
+    assert hooked == [1]
+
+
+def test_fused_adam_step_skips_tensors_without_gradients_and_mixed_dtypes():
+    p = _params(3)
+    frozen = torch.zeros(4)  # listed but never trained (e.g. action bounds)
+    opt = torch.optim.Adam(p + [frozen], fused=True)
+    _grads(p, 0)
+    opt.step()
+    stepper = _FusedAdamStep(opt)
+    stepper.refresh()
+    assert stepper.groups is not None and len(stepper.groups[0][1]) == 2
+    # float32 and float64 in one group: one fused call cannot take both
+    mixed = [torch.nn.Parameter(torch.ones(3)), torch.nn.Parameter(torch.ones(3, dtype=torch.float64))]
+    opt = torch.optim.Adam(mixed, lr=0.5, fused=True)
+    _grads(mixed, 0)
+    opt.step()
+    stepper = _FusedAdamStep(opt)
+    stepper.refresh()
+    assert stepper.groups is None
+    before = [m.detach().clone() for m in mixed]
+    _grads(mixed, 1)
+    stepper.step()
+    assert all(bool((m != b).all()) for m, b in zip(mixed, before))
