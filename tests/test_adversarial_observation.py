@@ -1,6 +1,8 @@
 """AdversarialObservation (paper Algorithm 2) on stock TorchRL environments only."""
 from __future__ import annotations
 
+import re
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -492,3 +494,234 @@ def test_tensor_path_equals_tensordict_path_bit_for_bit(algo, monkeypatch):
     assert torch.equal(fast[0]["observation"], slow[0]["observation"])
     assert torch.equal(fast[1], slow[1]) and torch.equal(fast[2], slow[2])
     assert (fast[2] < fast[1]).any()  # some world was attacked
+
+
+# ------------------------------------------------- arguments, keys and paths, exactly
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(sigma=0), "sigma must be > 0, got 0"),
+    (dict(num_candidates=True), "num_candidates must be an integer >= 1, got True"),
+    (dict(num_candidates=2.5), "num_candidates must be an integer >= 1, got 2.5"),
+    (dict(attack_from=True), "attack_from must be an integer >= 0, got True"),
+    (dict(attack_from=1.5), "attack_from must be an integer >= 0, got 1.5"),
+    (dict(attack_until=True), "attack_until must be an integer >= 0 or None, got True"),
+    (dict(attack_until=2.5), "attack_until must be an integer >= 0 or None, got 2.5"),
+    (dict(candidates_per_pass=True), "candidates_per_pass must be an integer >= 1 or None, got True"),
+    (dict(candidates_per_pass=1.5), "candidates_per_pass must be an integer >= 1 or None, got 1.5"),
+    (dict(seed=3, generator=torch.Generator()), "pass either generator or seed, not both (got seed=3)"),
+    (dict(in_keys=[]), "in_keys must name at least one observation key, got []"),
+    (dict(in_keys=["a", "b"], clean_keys=["a_c"]),
+     "clean_keys must match in_keys one to one, got ['a_c'] for ['a', 'b']"),
+])
+def test_bad_arguments_are_refused_with_the_whole_message(kwargs, message):
+    with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
+        make_attack(**kwargs)
+
+
+def test_arguments_at_their_bounds_are_accepted():
+    g = torch.Generator().manual_seed(4)
+    attack = make_attack(num_candidates=1, attack_from=0, attack_until=0, candidates_per_pass=1,
+                         generator=g)
+    assert (attack.num_candidates, attack.attack_from, attack.attack_until,
+            attack.candidates_per_pass, attack.generator) == (1, 0, 0, 1, g)
+
+
+@pytest.mark.parametrize("batch, candidates, per_pass, depth", [
+    (1, 5, None, 5), (128, 5, None, 3), (256, 5, None, 2), (257, 5, None, 1), (1, 1, None, 1),
+    (4096, 5, None, 1), (1, 9, 2, 2), (1, 3, 7, 3),
+])
+def test_candidates_per_pass_keep_a_pass_within_max_rows(batch, candidates, per_pass, depth):
+    """Depth d: the largest d <= N_a with B * 2**d <= MAX_ROWS_PER_PASS candidate rows beside
+    the root's (at least 1), unless ``candidates_per_pass`` sets it (at most N_a)."""
+    assert AdversarialObservation.MAX_ROWS_PER_PASS == 1024
+    attack = make_attack(num_candidates=candidates, candidates_per_pass=per_pass)
+    assert attack._depth(batch) == depth
+
+
+def test_no_world_past_the_attack_point_gives_no_mask():
+    attack = make_attack(attack_from=5)
+    assert attack._attacked_rows(torch.tensor([[1], [4]])) is None
+    assert attack._attacked_rows(torch.tensor([[1], [5]])).squeeze(-1).tolist() == [False, True]
+
+
+def _plain_actor(td):  # a callable with no in_keys: the attack hands it every entry
+    return td.set("action", td["observation"] @ W.T)
+
+
+def _plain_critic(td):
+    return td.set("state_action_value", -((td["action"] - C * td["observation"][..., :1]) ** 2))
+
+
+def test_modules_without_in_keys_read_every_entry():
+    s = TensorDict(observation=torch.randn(6, 3, generator=torch.Generator().manual_seed(5)), batch_size=[6])
+    want = make_attack(seed=7).attack(s)
+    got = AdversarialObservation(_plain_actor, _plain_critic, attack_from=0, seed=7).attack(s)
+    torch.testing.assert_close(got[0]["observation"], want[0]["observation"], rtol=0, atol=0)
+    torch.testing.assert_close(got[2], want[2], rtol=0, atol=0)
+
+
+def test_an_actor_input_that_is_not_attacked_is_passed_as_it_is():
+    """The actor reads the attacked observation and a "goal" entry the attack leaves alone."""
+    actor = TensorDictModule(lambda obs, goal: obs @ W.T + goal, in_keys=["observation", "goal"],
+                             out_keys=["action"])
+    s = torch.randn(6, 3, generator=torch.Generator().manual_seed(6))
+    want = make_attack(seed=8).attack(TensorDict(observation=s, batch_size=[6]))
+    td = TensorDict(observation=s, goal=torch.zeros(6, 1), batch_size=[6])
+    got = AdversarialObservation(actor, closed_form_critic(), attack_from=0, seed=8).attack(td)
+    torch.testing.assert_close(got[0]["observation"], want[0]["observation"], rtol=0, atol=0)
+
+
+def test_two_attacked_keys_take_the_tensordict_path():
+    actor = TensorDictModule(lambda a, b: (a + b) @ W.T, in_keys=["a", "b"], out_keys=["action"])
+    critic = TensorDictModule(lambda a, b, act: -((act - C * (a + b)[..., :1]) ** 2),
+                              in_keys=["a", "b", "action"], out_keys=["state_action_value"])
+    attack = AdversarialObservation(actor, critic, in_keys=["a", "b"], attack_from=0, seed=9)
+    g = torch.Generator().manual_seed(10)
+    td = TensorDict(a=torch.randn(5, 3, generator=g), b=torch.randn(5, 3, generator=g), batch_size=[5])
+    assert attack._tensor_nets() is None
+    best, q_clean, q_best = attack.attack(td)
+    assert set(best) == {"a", "b"} and bool((q_best <= q_clean).all()) and bool((q_best < q_clean).any())
+
+
+def _ddpg_attack():
+    from tests.test_update import agent_for
+
+    agent, _ = agent_for("ddpg")
+    with torch.no_grad():  # the target critic apart from the online one
+        for p in agent.loss.target_value_network_params.values(True, True):
+            p.add_(0.05 * torch.randn(p.shape, generator=torch.Generator().manual_seed(p.numel())))
+    attack = AdversarialObservation(agent.actor, agent.target_critic, sigma=0.5, num_candidates=5)
+    g = torch.Generator().manual_seed(11)
+    return agent, attack, TensorDict({"observation": torch.randn(7, 38, generator=g)}, [7]), \
+        torch.randn(5, 7, 38, generator=g)
+
+
+def _both_paths(attack, td, noise, monkeypatch):
+    fast = attack.attack(td, noise)
+    with monkeypatch.context() as m:
+        m.setattr(attack, "_tensor_nets", lambda: None)
+        slow = attack.attack(td, noise)
+    return fast, slow
+
+
+def test_the_tensor_path_uses_the_target_critic_and_follows_a_new_actor(monkeypatch):
+    import copy as copy_
+
+    agent, attack, td, noise = _ddpg_attack()
+    fast, slow = _both_paths(attack, td, noise, monkeypatch)
+    assert attack._tensor_nets() is not None
+    assert torch.equal(fast[2], slow[2]) and torch.equal(fast[0]["observation"], slow[0]["observation"])
+    other = copy_.deepcopy(agent.actor)
+    with torch.no_grad():
+        for p in other.parameters():
+            p.mul_(-1.0)
+    attack.actor = other  # a new module: the tensor networks are rebuilt for it
+    assert attack.actor is other and not list(attack.parameters())  # used, not registered
+    fast2, slow2 = _both_paths(attack, td, noise, monkeypatch)
+    assert torch.equal(fast2[2], slow2[2]) and not torch.equal(fast2[2], fast[2])
+
+
+def test_the_tensor_networks_are_built_once(monkeypatch):
+    import uav_torchrl.modules.tensor_net as tensor_net
+
+    _, attack, td, noise = _ddpg_attack()
+    built = []
+    real = tensor_net._TensorNet
+    monkeypatch.setattr(tensor_net, "_TensorNet", lambda *a: built.append(1) or real(*a))
+    attack.attack(td, noise)
+    attack.attack(td, noise)
+    assert len(built) == 2  # mu and Q', at the first call only
+
+
+def test_the_clean_copy_is_never_the_attacked_tensor():
+    """Without an attack the clean key holds a copy: an in-place write into the output (a
+    collector's carrier) must not reach the clean values through an alias."""
+    attack = make_attack(enabled=False)
+    td = TensorDict(observation=torch.randn(4, 3), batch_size=[4])
+    attack(td)
+    assert td["observation"].data_ptr() != td["observation_clean"].data_ptr()
+    torch.testing.assert_close(td["observation"], td["observation_clean"], rtol=0, atol=0)
+
+
+def test_a_step_without_the_episode_entry_says_what_to_do():
+    attack = make_attack()
+    with pytest.raises(KeyError, match=re.escape(
+            "AdversarialObservation: no 'episode_index' entry in the step input; step the env "
+            "from the output of its reset() (or a collector)")):
+        attack._step(TensorDict(observation=torch.zeros(2, 3), batch_size=[2]),
+                     TensorDict(observation=torch.zeros(2, 3), batch_size=[2]))
+
+
+def test_a_reset_without_input_or_reset_mask_numbers_every_world():
+    for given in (None, TensorDict({}, batch_size=[3])):
+        attack = make_attack(attack_from=100)
+        out = attack._reset(given, TensorDict(observation=torch.zeros(3, 3), batch_size=[3]))
+        assert out["episode_index"].squeeze(-1).tolist() == [1, 2, 3]
+        assert int(attack.episodes_started) == 3
+
+
+def test_inv_puts_the_clean_observation_back_where_there_is_one():
+    attack = make_attack()
+    td = TensorDict(observation=torch.ones(2, 3), observation_clean=torch.zeros(2, 3), batch_size=[2])
+    torch.testing.assert_close(attack._inv_call(td)["observation"], torch.zeros(2, 3))
+    td = TensorDict(observation=torch.ones(2, 3), batch_size=[2])
+    torch.testing.assert_close(attack._inv_call(td)["observation"], torch.ones(2, 3))
+
+
+def test_observation_spec_keeps_shape_and_dtype_and_adds_the_episode_counter():
+    from torchrl.data import Bounded, Composite, Unbounded
+
+    attack = make_attack()
+    spec = Composite(observation=Bounded(-1.0, 1.0, (4, 3), dtype=torch.float64), shape=(4,))
+    out = attack.transform_observation_spec(spec.clone())
+    assert isinstance(out["observation"], Unbounded)
+    assert (out["observation"].shape, out["observation"].dtype) == (torch.Size([4, 3]), torch.float64)
+    assert out["observation_clean"] == spec["observation"]
+    assert (out["episode_index"].shape, out["episode_index"].dtype) == (torch.Size([4, 1]), torch.int64)
+
+
+def test_noise_is_drawn_in_the_observations_dtype():
+    attack = make_attack(seed=0)
+    z = attack.draw_noise(TensorDict(observation=torch.zeros(2, 3, dtype=torch.float64), batch_size=[2]))
+    assert z["observation"].dtype == torch.float64 and z["observation"].shape == (5, 2, 3)
+
+
+def test_default_clean_key_of_a_nested_key():
+    from uav_torchrl.transforms.adversarial import default_clean_key
+
+    assert default_clean_key("observation") == "observation_clean"
+    assert default_clean_key(("a", "b", "c")) == ("a", "b", "c_clean")
+    assert default_clean_key(["a", "b"]) == ("a", "b_clean")
+
+
+def test_restore_clean_names_the_missing_clean_entry():
+    td = TensorDict(observation=torch.zeros(2, 3), batch_size=[2])
+    with pytest.raises(KeyError, match=re.escape(
+            "clean observation observation_clean not found; was the data collected with "
+            "AdversarialObservation on the env?")):
+        restore_clean_observation(td)
+    with pytest.raises(ValueError, match=re.escape(
+            "perturbed_keys must match in_keys, got ['x', 'y'] for ['observation']")):
+        restore_clean_observation(td, perturbed_keys=["x", "y"])
+
+
+def test_target_critic_of_a_loss_without_targets_says_what_to_enable():
+    class NoTargets(nn.Module):  # a critic but no target parameters of it
+        value_network = ValueOperator(_Q(), in_keys=["observation", "action"])
+
+    with pytest.raises(ValueError, match=re.escape(
+            "cannot find target critic params on NoTargets; pass network_name (the loss needs "
+            "delay_value/delay_qvalue=True)")):
+        target_critic_from_loss(NoTargets())
+
+
+def test_target_critic_rebinds_when_the_target_tensors_are_replaced():
+    actor = Actor(MLP(in_features=3, out_features=1, num_cells=[8]), in_keys=["observation"])
+    critic = ValueOperator(_Q(), in_keys=["observation", "action"])
+    loss = DDPGLoss(actor, critic, delay_actor=True, delay_value=True)
+    target_q = target_critic_from_loss(loss)
+    td = TensorDict(observation=torch.randn(5, 3), action=torch.randn(5, 1), batch_size=[5])
+    target_q(td.clone())  # bound to the current target tensors
+    params = loss.target_value_network_params
+    for key, p in list(params.items(True, True)):
+        params.set(key, torch.zeros_like(p))  # new tensors, not an in-place write
+    torch.testing.assert_close(target_q(td.clone())["state_action_value"], torch.zeros(5, 1))

@@ -388,17 +388,18 @@ class AdversarialObservation(Transform):
     def actor(self) -> TDCallable:
         return self.__dict__["_actor"]
 
-    @actor.setter
-    def actor(self, value: TDCallable) -> None:
-        self.__dict__["_actor"] = value
-
     @property
     def critic(self) -> TDCallable:
         return self.__dict__["_critic"]
 
-    @critic.setter
-    def critic(self, value: TDCallable) -> None:
-        self.__dict__["_critic"] = value
+    def __setattr__(self, name: str, value: Any) -> None:
+        # ``attack.actor = module`` swaps the module the attack queries. It is kept out of
+        # ``nn.Module``'s registry (which would bypass a property setter for a Module value):
+        # the env's state_dict must not hold the agent's weights.
+        if name in ("actor", "critic"):
+            self.__dict__[f"_{name}"] = value
+            return
+        super().__setattr__(name, value)
 
     # ----------------------------------------------------------- activation
     def enable(self) -> None:
