@@ -1,0 +1,170 @@
+"""`UAVWorldEnv`'s refusals and bookkeeping, each message checked whole: scenarios, state
+loading, the deprecated runtime-state calls, disturbances, actions and `set_state` resets."""
+from __future__ import annotations
+
+import math
+import re
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from uav_torchrl.envs import Scenario, UAVWorldEnv
+from uav_torchrl.envs.config import UAVWorldConfig
+from uav_torchrl.envs.deploy import STATE_KEYS, deploy_from_seeds
+
+SMALL = dict(num_threats=3, max_steps=20, compile_step=False)
+
+
+def _exact(message: str) -> str:
+    return f"^{re.escape(message)}$"
+
+
+def _scenario(r: float = 5.0) -> Scenario:
+    return Scenario(threat_centers=[[50.0, 50.0]], threat_radii=[r], start=[0.0, 0.0], target=[0.0, 150.0])
+
+
+def test_scenario_and_scenarios_together_are_refused():
+    with pytest.raises(ValueError, match=_exact(
+            "UAVWorldEnv: pass either scenario= (one layout for every world) or scenarios= "
+            "(one per world), not both")):
+        UAVWorldEnv(batch_size=2, seed=0, scenario=_scenario(), scenarios=[_scenario()] * 2)
+
+
+def test_one_scenario_for_every_world_from_a_mapping():
+    env = UAVWorldEnv(batch_size=3, seed=0, compile_step=False,
+                      scenario=dict(threat_centers=[[50.0, 50.0]], threat_radii=[7.0],
+                                    start=[0.0, 0.0], target=[0.0, 150.0]))
+    assert isinstance(env.scenario, Scenario) and env.num_threats == 1
+    assert env.reset()["state", "threat_radii"].tolist() == [[7.0]] * 3
+
+
+def test_world_states_must_hold_every_key_and_one_row_per_world():
+    worlds = deploy_from_seeds([1, 2], UAVWorldConfig(**SMALL))
+    with pytest.raises(ValueError, match=_exact(
+            "UAVWorldEnv(scenarios=...): the world states lack the keys ['heading', 'steps']")):
+        UAVWorldEnv(batch_size=2, seed=0, scenarios=worlds.exclude("heading", "steps"), **SMALL)
+    with pytest.raises(ValueError, match=_exact(
+            "UAVWorldEnv(scenarios=...): (2,) scenarios for batch_size=3: give exactly one per world")):
+        UAVWorldEnv(batch_size=3, seed=0, scenarios=worlds, **SMALL)
+    env = UAVWorldEnv(batch_size=2, seed=0, scenarios=worlds, **SMALL)
+    assert env.num_threats == 3 and env.num_worlds == 2
+
+
+def test_a_state_of_another_kind_of_env_is_refused_naming_both():
+    random_env = UAVWorldEnv(batch_size=2, seed=0, **SMALL)
+    fixed_env = UAVWorldEnv(batch_size=2, seed=0, scenarios=deploy_from_seeds([1, 2], UAVWorldConfig(**SMALL)),
+                            **SMALL)
+    with pytest.raises(ValueError, match=re.escape(
+            "UAVWorldEnv.load_state_dict: the state is of an env with random deployments, this "
+            "env has fixed ones")):
+        fixed_env.set_extra_state(random_env.get_extra_state())
+    with pytest.raises(ValueError, match=re.escape(
+            "UAVWorldEnv.load_state_dict: the state is of an env with fixed deployments, this "
+            "env has random ones")):
+        random_env.set_extra_state(fixed_env.get_extra_state())
+
+
+def test_a_pool_of_another_batch_size_is_refused_naming_the_entry():
+    env = UAVWorldEnv(batch_size=2, seed=0, **SMALL)
+    state = UAVWorldEnv(batch_size=300, seed=0, **SMALL).get_extra_state()  # chunks of max(B, 256)
+    shape = tuple(state["pool"]["position"].shape)
+    with pytest.raises(ValueError, match=re.escape(
+            f"UAVWorldEnv.load_state_dict: pool entry 'position' of shape {shape}, this env needs "
+            f"{tuple(env.get_extra_state()['pool']['position'].shape)} (same batch size and config)")):
+        env.set_extra_state(state)
+    state = env.get_extra_state()
+    del state["pool"]["heading"]
+    with pytest.raises(ValueError, match="pool entry 'heading' of shape None"):
+        env.set_extra_state(state)
+
+
+def test_a_loaded_state_continues_the_same_worlds():
+    a, b = UAVWorldEnv(batch_size=2, seed=3, **SMALL), UAVWorldEnv(batch_size=2, seed=4, **SMALL)
+    a.reset()
+    b.load_state_dict(a.state_dict())
+    assert (b._pool_drawn, b._calls_until_check) == (a._pool_drawn, a._calls_until_check)
+    ta, tb = a.reset(), b.reset()
+    torch.testing.assert_close(tb["state"].to_dict(), ta["state"].to_dict(), rtol=0, atol=0)
+
+
+def test_the_deprecated_runtime_state_calls_warn_and_still_work():
+    a, b = UAVWorldEnv(batch_size=2, seed=3, **SMALL), UAVWorldEnv(batch_size=2, seed=4, **SMALL)
+    with pytest.warns(DeprecationWarning, match=r"runtime_state\(\) is deprecated"):
+        state = a.runtime_state()
+    assert set(state) == set(a.state_dict())
+    with pytest.warns(DeprecationWarning, match=re.escape("load_runtime_state() is deprecated: use load_state_dict()")):
+        b.load_runtime_state(state)
+    torch.testing.assert_close(b.reset()["state"].to_dict(), a.reset()["state"].to_dict(), rtol=0, atol=0)
+
+
+def test_disturbances_are_held_in_si_units_and_checked():
+    env = UAVWorldEnv(batch_size=1, seed=0, **SMALL)
+    assert not env.disturbed
+    env.set_disturbance(10, 2.5, 5.0)
+    torch.testing.assert_close(env.disturbance, torch.tensor([10.0, 2.5, math.radians(5.0)]))
+    assert env.disturbed
+    env.set_disturbance(0, 0, 1e-3)
+    assert env.disturbed
+    env.set_disturbance(0.0, 0.0, 0.0)
+    assert not env.disturbed
+    for args, name, v in (((-1.0, 0, 0), "sigma_xdot", "-1.0"), ((0, math.nan, 0), "sigma_ydot", "nan"),
+                          ((0, 0, "5"), "sigma_psidot_deg", "'5'")):
+        with pytest.raises(ValueError, match=_exact(f"{name}={v}: expected a finite number >= 0")):
+            env.set_disturbance(*args)
+
+
+def test_bad_actions_are_refused_naming_shape_dtype_or_values():
+    env = UAVWorldEnv(batch_size=2, seed=0, **SMALL)
+    td = env.reset()
+    with pytest.raises(KeyError, match="UAVWorldEnv.step\\(\\): the input tensordict has no 'action' entry"):
+        env.step(td.exclude("action"))
+    with pytest.raises(ValueError, match=_exact("UAVWorldEnv.step(): action of shape (2, 3), expected (2, 2)")):
+        env._read_action(torch.zeros(2, 3))
+    with pytest.raises(ValueError, match=re.escape("action contains non-finite values [inf]")):
+        env._read_action(torch.tensor([[0.5, 0.0], [math.inf, 0.0]]))
+    discrete = UAVWorldEnv(batch_size=2, seed=0, discrete_actions=True, **SMALL)
+    assert discrete._read_action(torch.tensor([[1], [2]])).tolist() == [1, 2]
+    with pytest.raises(TypeError, match=_exact(
+            "UAVWorldEnv.step(): discrete action must be an integer tensor, got torch.float32")):
+        discrete._read_action(torch.zeros(2))
+    with pytest.raises(ValueError, match=_exact("UAVWorldEnv.step(): action of shape (3,), expected (2,)")):
+        discrete._read_action(torch.zeros(3, dtype=torch.int64))
+
+
+def test_a_step_without_state_says_where_the_tensordict_should_come_from():
+    env = UAVWorldEnv(batch_size=2, seed=0, **SMALL)
+    td = env.reset().exclude("state").set("action", torch.zeros(2, 2))
+    with pytest.raises(RuntimeError, match=re.escape("the input tensordict has no 'state' entry")):
+        env._step(td)
+    with pytest.raises(RuntimeError, match=re.escape("the input tensordict has no 'state' entry")):
+        env.step_and_maybe_reset(td)
+
+
+def test_set_state_restarts_every_world_from_the_given_state():
+    env = UAVWorldEnv(batch_size=2, seed=0, output_reward_terms=True, **SMALL)
+    td = env.reset()
+    for _ in range(3):
+        _, td = env.step_and_maybe_reset(td.set("action", torch.tensor([[0.2, 0.3]] * 2)))
+    again = env.reset(td.clone(), set_state=True)
+    torch.testing.assert_close(again["state"].to_dict(), td["state"].select(*STATE_KEYS).to_dict(), rtol=0, atol=0)
+    torch.testing.assert_close(again["observation"], td["observation"], rtol=0, atol=0)
+    assert not again["done"].any() and not again["terminated"].any() and not again["truncated"].any()
+    assert again["reward_terms"].shape == (2, 4) and not again["reward_terms"].any()
+    assert again["state", "position"].data_ptr() != td["state", "position"].data_ptr()
+    with pytest.raises(ValueError, match=re.escape("needs a tensordict with the 'state' entry")):
+        env.reset(TensorDict({}, batch_size=[2]), set_state=True)
+    with pytest.raises(ValueError, match=re.escape(
+            "the state lacks ['heading'] or does not fit 2 worlds of 3 threats")):
+        env.reset(TensorDict({"state": td["state"].exclude("heading")}, batch_size=[2]), set_state=True)
+    small = UAVWorldEnv(batch_size=2, seed=0, num_threats=2, max_steps=20, compile_step=False)
+    with pytest.raises(ValueError, match=re.escape("the state lacks [] or does not fit 2 worlds of 2 threats")):
+        small.reset(TensorDict({"state": td["state"]}, batch_size=[2]), set_state=True)
+
+
+def test_fixed_worlds_are_not_shared_with_the_outputs():
+    worlds = deploy_from_seeds([1, 2], UAVWorldConfig(**SMALL))
+    env = UAVWorldEnv(batch_size=2, seed=0, scenarios=worlds, **SMALL)
+    td = env.reset()
+    td["state", "position"].add_(1000.0)  # an in-place write by a user of the output
+    torch.testing.assert_close(env.reset()["state", "position"], worlds["position"], rtol=0, atol=0)
