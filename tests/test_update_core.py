@@ -498,3 +498,156 @@ def test_fused_adam_step_skips_tensors_without_gradients_and_mixed_dtypes():
     _grads(mixed, 1)
     stepper.step()
     assert all(bool((m != b).all()) for m, b in zip(mixed, before))
+
+
+# ---------------------------------------------------------------- objectives' own checks
+def _batch(n: int = 6, terminated: bool = True) -> TensorDict:
+    g = torch.Generator().manual_seed(n)
+    done = torch.rand(n, 1, generator=g) < 0.3
+    td = TensorDict({"observation": torch.randn(n, 3, generator=g),
+                     "action": torch.rand(n, 2, generator=g) * 2 - 1,
+                     ("next", "observation"): torch.randn(n, 3, generator=g),
+                     ("next", "reward"): torch.randn(n, 1, generator=g),
+                     ("next", "done"): done}, [n])
+    if terminated:
+        td["next", "terminated"] = done.clone()
+    return td
+
+
+def test_a_tensor_objective_refuses_what_it_cannot_fuse_naming_it():
+    from torchrl.objectives import ValueEstimators
+
+    from uav_torchrl.modules.tensor_net import _Unsupported
+    from uav_torchrl.trainers import DDPGObjective
+
+    def refused(loss, message):
+        with pytest.raises(_Unsupported, match=f"^{re.escape(message)}$"):
+            DDPGObjective(loss)
+
+    loss = _ddpg_loss()
+    loss.reduction = "sum"
+    refused(loss, "reduction='sum'")
+    loss = _ddpg_loss()
+    loss.loss_function = "cosine"
+    refused(loss, "loss_function 'cosine'")
+    loss = _ddpg_loss()
+    loss.make_value_estimator(ValueEstimators.TDLambda)
+    refused(loss, "value estimator TDLambdaEstimator (only plain TD(0) is fused)")
+    loss = _ddpg_loss()
+    loss.value_estimator.average_rewards = True
+    refused(loss, "value estimator TD0Estimator (only plain TD(0) is fused)")
+    two = TensorDictModule(lambda o, g: o[..., :2], ["observation", "goal"], ["action"])
+    refused(DDPGLoss(two, _ddpg_loss().value_network, delay_actor=True, delay_value=True),
+            "actor in_keys ['observation', 'goal']")
+    swapped = ValueOperator(MLP(in_features=5, out_features=1, num_cells=[8]), ["action", "observation"])
+    refused(DDPGLoss(_ddpg_loss().actor_network, swapped, delay_actor=True, delay_value=True),
+            "critic in_keys ['action', 'observation']")
+
+
+def test_an_l1_critic_loss_is_fused_as_l1():
+    from uav_torchrl.trainers import DDPGObjective
+
+    loss = _ddpg_loss()
+    loss.loss_function = "l1"
+    batch = _batch()
+    _, fast = DDPGObjective(loss)(batch)
+    stock = loss(batch.clone())
+    assert float(fast["loss_value"]) == pytest.approx(float(stock["loss_value"]), rel=1e-5)
+
+
+def test_without_terminated_the_objective_reads_done():
+    from uav_torchrl.trainers import DDPGObjective
+
+    obj = DDPGObjective(_ddpg_loss())
+    stored = ["observation", "action", ("next", "observation"), ("next", "reward"), ("next", "done")]
+    assert obj.select_keys(stored)[-1] == ("next", "done")
+    assert obj.select_keys(stored + [("next", "terminated")])[-1] == ("next", "terminated")
+    with pytest.raises(KeyError, match=re.escape(
+            "the replay stores ['observation', 'action'], the objective needs "
+            "[('next', 'observation'), ('next', 'reward'), ('next', 'done')]")):
+        obj.select_keys(["observation", "action"])
+    with_term, without = _batch(terminated=True), _batch(terminated=False)
+    a, b = obj(with_term)[1]["loss_value"], obj(without)[1]["loss_value"]
+    torch.testing.assert_close(a, b, rtol=0, atol=0)
+
+
+def test_compile_puts_the_whole_loss_under_one_static_graph(monkeypatch):
+    seen = {}
+    monkeypatch.setattr(update_module.torch, "compile", lambda fn, **kw: seen.update(kw, fn=fn) or fn)
+    obj = update_module.make_objective(_ddpg_loss())
+    obj.compile()
+    assert seen == {"fn": obj._loss, "fullgraph": True, "dynamic": False} and obj.compiled
+
+
+def test_a_failing_compile_warns_once_with_the_first_line_and_runs_eagerly(monkeypatch, caplog):
+    import logging
+
+    long = "x" * 300
+
+    def broken(fn, **kw):
+        def call(*args):
+            raise RuntimeError(f"{long}\nsecond line")
+        return call
+
+    monkeypatch.setattr(update_module.torch, "compile", broken)
+    obj = update_module.make_objective(_ddpg_loss())
+    obj.compile()
+    batch = _batch()
+    with caplog.at_level(logging.WARNING, logger=update_module.__name__):
+        total, out = obj(batch)
+        obj(batch)
+    assert caplog.messages == [f"Update: torch.compile of the DDPGObjective failed (RuntimeError: "
+                               f"{long[:200]}); running eagerly"]
+    assert obj.compiled is False and "_compiled_loss" not in obj.__dict__
+    want, _ = update_module.make_objective(_ddpg_loss())(batch)
+    torch.testing.assert_close(total, want, rtol=0, atol=0)
+
+
+class _Parts(torch.nn.Module):
+    """A custom loss module: two loss terms and an entry that is not a loss."""
+
+    def __init__(self, names=("loss_actor", "loss_value")) -> None:
+        super().__init__()
+        self.w = torch.nn.Parameter(torch.ones(()))
+        self.names = names
+
+    def forward(self, td):
+        out = {"other": self.w * 0}
+        out.update({name: self.w * (i + 2) for i, name in enumerate(self.names)})
+        return TensorDict(out, [])
+
+
+def test_a_generic_objective_sums_the_loss_entries_and_leaves_the_policy_ones_out():
+    from uav_torchrl.trainers import LossModuleObjective
+
+    obj = LossModuleObjective(_Parts())
+    assert obj.metric_names == ()
+    total, out = obj(TensorDict({}, []))  # policy update by default
+    assert float(total) == 5.0 and set(out) == {"loss_actor", "loss_value"}
+    assert obj.metric_names == ("loss_actor", "loss_value")
+    total, out = obj(TensorDict({}, []), False)
+    assert float(total) == 3.0 and set(out) == {"loss_value"}
+    total, out = LossModuleObjective(_Parts(), policy_loss_keys=("loss_value",))(TensorDict({}, []), False)
+    assert float(total) == 2.0 and set(out) == {"loss_actor"}
+    with pytest.raises(RuntimeError, match=re.escape("the loss module returned no 'loss*' entry: ['other']")):
+        LossModuleObjective(_Parts(names=()))(TensorDict({}, []))
+
+
+def test_a_generic_objective_computes_only_the_critic_of_ddpg_and_td3_off_policy_updates():
+    from torchrl.objectives import TD3Loss
+
+    from uav_torchrl.trainers import LossModuleObjective
+
+    ddpg = _ddpg_loss()
+    batch = _batch()
+    total, out = LossModuleObjective(ddpg)(batch.clone(), False)
+    assert set(out) == {"loss_value"}
+    torch.testing.assert_close(total, ddpg.loss_value(batch.clone())[0])
+    torch.manual_seed(1)
+    spec = Bounded(-1.0, 1.0, (2,))
+    td3 = TD3Loss(ddpg.actor_network, ddpg.value_network, action_spec=spec)
+    torch.manual_seed(2)
+    total, out = LossModuleObjective(td3)(batch.clone(), False)
+    assert set(out) == {"loss_qvalue"}
+    torch.manual_seed(2)
+    torch.testing.assert_close(total, td3.value_loss(batch.clone())[0])
