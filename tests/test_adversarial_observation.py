@@ -725,3 +725,35 @@ def test_target_critic_rebinds_when_the_target_tensors_are_replaced():
     for key, p in list(params.items(True, True)):
         params.set(key, torch.zeros_like(p))  # new tensors, not an in-place write
     torch.testing.assert_close(target_q(td.clone())["state_action_value"], torch.zeros(5, 1))
+
+
+def test_the_tensor_networks_follow_replaced_target_tensors(monkeypatch):
+    """New target tensors (not an in-place write) are seen by the tensor path at once."""
+    agent, attack, td, noise = _ddpg_attack()
+    before = attack.attack(td, noise)
+    params = agent.loss.target_value_network_params
+    g = torch.Generator().manual_seed(12)
+    for key, p in list(params.items(True, True)):
+        params.set(key, torch.randn(p.shape, generator=g))
+    fast, slow = _both_paths(attack, td, noise, monkeypatch)
+    assert torch.equal(fast[2], slow[2]) and not torch.equal(fast[2], before[2])
+
+
+def test_a_critic_without_in_keys_takes_the_tensordict_path():
+    s = TensorDict(observation=torch.randn(6, 3, generator=torch.Generator().manual_seed(13)), batch_size=[6])
+    attack = AdversarialObservation(linear_actor(), _plain_critic, attack_from=0, seed=7)
+    assert attack._tensor_nets() is None
+    got, want = attack.attack(s), make_attack(seed=7).attack(s)
+    torch.testing.assert_close(got[2], want[2], rtol=0, atol=0)
+
+
+def test_an_actor_the_tensor_path_refuses_takes_the_tensordict_path():
+    class OwnForward(TensorDictModule):  # its own forward: not evaluable on plain tensors
+        def forward(self, td, *args, **kwargs):
+            return super().forward(td, *args, **kwargs)
+
+    actor = OwnForward(lambda obs: obs @ W.T, in_keys=["observation"], out_keys=["action"])
+    attack = AdversarialObservation(actor, closed_form_critic(), attack_from=0, seed=7)
+    s = TensorDict(observation=torch.randn(6, 3, generator=torch.Generator().manual_seed(14)), batch_size=[6])
+    assert attack._tensor_nets() is None
+    torch.testing.assert_close(attack.attack(s)[2], make_attack(seed=7).attack(s)[2], rtol=0, atol=0)
