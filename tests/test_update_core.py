@@ -651,3 +651,55 @@ def test_a_generic_objective_computes_only_the_critic_of_ddpg_and_td3_off_policy
     assert set(out) == {"loss_qvalue"}
     torch.manual_seed(2)
     torch.testing.assert_close(total, td3.value_loss(batch.clone())[0])
+
+
+def test_the_remaining_guards_and_defaults():
+    from torch.optim import optimizer as optimizer_module
+
+    from uav_torchrl.modules.tensor_net import _Unsupported
+    from uav_torchrl.trainers import DDPGObjective
+
+    assert make().batch_size == 4 and Update(Quadratic(), sgd(Quadratic()), source=Numbered()).batch_size == 256
+    # a DDPG critic-only call computes the critic's loss alone
+    total, out = DDPGObjective(_ddpg_loss())(_batch(), False)
+    assert set(out) == {"loss_value"} and torch.equal(total.detach(), out["loss_value"])
+    # an actor that does not write the loss's action key
+    loss = _ddpg_loss()
+    other = TensorDictSequential(loss.actor_network.module[0], TanhModule(["logits"], ["act"], spec=Bounded(-1.0, 1.0, (2,))))
+    with pytest.raises(_Unsupported, match=re.escape("actor out_keys ['logits', 'act'] lack 'action'")):
+        DDPGObjective(DDPGLoss(other, loss.value_network, delay_actor=True, delay_value=True))
+    # the logit penalty needs one TanhModule, and a fused objective
+    plain = TensorDictModule(MLP(in_features=3, out_features=2, num_cells=[8]), ["observation"], ["action"])
+    with pytest.raises(ValueError, match=re.escape(
+            "actor_logit_penalty=0.1 needs an actor squashed by one TanhModule, got TensorDictModule")):
+        update_module.make_objective(DDPGLoss(plain, loss.value_network, delay_actor=True, delay_value=True),
+                                     actor_logit_penalty=0.1)
+    with pytest.raises(ValueError, match=re.escape(
+            "actor_logit_penalty=0.1 is supported by the DDPG / TD3 objectives only, not _Parts")):
+        update_module.make_objective(_Parts(), actor_logit_penalty=0.1)
+    # a global optimiser hook of either kind sends the fused path back to opt.step
+    opt = torch.optim.Adam(_params(5), fused=True)
+    assert not update_module._step_hooks(opt)
+    for register in (optimizer_module.register_optimizer_step_pre_hook,
+                     optimizer_module.register_optimizer_step_post_hook):
+        handle = register(lambda *a, **k: None)
+        try:
+            assert update_module._step_hooks(opt)
+        finally:
+            handle.remove()
+
+
+def test_a_target_updater_without_state_and_a_state_without_updater_state():
+    class Stateless:
+        def step(self) -> None:
+            pass
+
+    u = make(target_updater=Stateless())
+    u.run(1)
+    assert "target_updater" not in u.state_dict()
+    v = make(target_updater=CountingUpdater())
+    v.load_state_dict(u.state_dict())  # nothing saved for it: the updater is left as it is
+    assert v.target_updater.loaded is None and v.updates_done == 1
+    w = make()
+    w.load_state_dict({"updates_done": 2, "target_updates": 0, "target_updater": {"steps": 1}})
+    assert w.updates_done == 2
