@@ -168,3 +168,52 @@ def test_fixed_worlds_are_not_shared_with_the_outputs():
     td = env.reset()
     td["state", "position"].add_(1000.0)  # an in-place write by a user of the output
     torch.testing.assert_close(env.reset()["state", "position"], worlds["position"], rtol=0, atol=0)
+
+
+def test_set_state_outputs_the_resets_keys_and_dtypes_and_needs_a_tensordict():
+    env = UAVWorldEnv(batch_size=2, seed=0, **SMALL)
+    td = env.reset()
+    again = env.reset(td.clone(), set_state=True)
+    assert set(again.keys(True, True)) == set(td.keys(True, True))
+    for key in ("done", "terminated", "truncated"):
+        assert again[key].dtype == torch.bool and again[key].shape == (2, 1), key
+    with pytest.raises(ValueError, match=_exact(
+            "UAVWorldEnv.reset(set_state=True) needs a tensordict with the 'state' entry of a "
+            "previous reset or step")):
+        env._reset(None, set_state=True)
+
+
+def test_the_pool_never_hands_out_a_world_twice():
+    """B = C = 256 worlds reset at every call: the refill must keep ahead of the cursor (a
+    reused pool row would repeat a start position exactly)."""
+    env = UAVWorldEnv(batch_size=256, seed=5, **SMALL)
+    starts = [env.reset()["state", "position"] for _ in range(14)]
+    starts = torch.cat(starts)
+    assert torch.unique(starts, dim=0).shape[0] == starts.shape[0] == 14 * 256
+
+
+def test_fixed_worlds_from_mappings_and_their_border_ranges():
+    config = UAVWorldConfig(**SMALL)
+    x_hi = config.x_range[1]
+    near = dict(threat_centers=[], threat_radii=[], start=[x_hi - 20.0, 0.0],
+                target=[0.0, 100.0], start_heading=0.0)  # facing the east border, 20 m away
+    env = UAVWorldEnv(batch_size=2, seed=0, scenarios=[near, near], **SMALL)
+    assert env.reset()["state", "position"].tolist() == [[x_hi - 20.0, 0.0]] * 2
+    # the pool's first LiDAR reading sees the border (the ray nearest ahead: 20 m / cos)
+    assert env._fixed["ranges"].amin(-1).tolist() == pytest.approx([20.0, 20.0], abs=0.1)
+    empty = deploy_from_seeds([1], config)[:0]
+    with pytest.raises(ValueError, match=_exact(
+            "UAVWorldEnv(scenarios=...): (0,) scenarios for batch_size=2: give exactly one per world")):
+        UAVWorldEnv(batch_size=2, seed=0, scenarios=empty, **SMALL)
+
+
+def test_the_deprecation_warnings_point_at_the_caller():
+    env = UAVWorldEnv(batch_size=1, seed=0, **SMALL)
+    with pytest.warns(DeprecationWarning) as record:
+        state = env.runtime_state()
+        env.load_runtime_state(state)
+    assert [w.filename for w in record] == [__file__, __file__]
+    assert [str(w.message) for w in record] == [
+        "UAVWorldEnv.runtime_state() is deprecated: the worlds live in the tensordict ('state'); "
+        "checkpoint env.state_dict() and the last tensordict",
+        "UAVWorldEnv.load_runtime_state() is deprecated: use load_state_dict()"]
