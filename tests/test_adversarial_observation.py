@@ -1,15 +1,17 @@
 """AdversarialObservation (paper Algorithm 2) on stock TorchRL environments only."""
 from __future__ import annotations
 
+import copy
 import re
 
 import pytest
 import torch
+from _messages import exact
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.collectors import Collector
-from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.data import Bounded, Composite, LazyTensorStorage, ReplayBuffer, Unbounded
 from torchrl.envs import (
     Compose,
     GymEnv,
@@ -23,6 +25,8 @@ from torchrl.envs.utils import ExplorationType, check_env_specs
 from torchrl.modules import MLP, Actor, ValueOperator
 from torchrl.objectives import DDPGLoss, SoftUpdate
 
+import uav_torchrl.modules.tensor_net as tensor_net
+from uav_torchrl.transforms.adversarial import default_clean_key
 from uav_torchrl.transforms import (
     AdversarialObservation,
     restore_clean_observation,
@@ -513,7 +517,7 @@ def test_tensor_path_equals_tensordict_path_bit_for_bit(algo, monkeypatch):
      "clean_keys must match in_keys one to one, got ['a_c'] for ['a', 'b']"),
 ])
 def test_bad_arguments_are_refused_with_the_whole_message(kwargs, message):
-    with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
+    with pytest.raises(ValueError, match=exact(message)):
         make_attack(**kwargs)
 
 
@@ -604,13 +608,11 @@ def _both_paths(attack, td, noise, monkeypatch):
 
 
 def test_the_tensor_path_uses_the_target_critic_and_follows_a_new_actor(monkeypatch):
-    import copy as copy_
-
     agent, attack, td, noise = _ddpg_attack()
     fast, slow = _both_paths(attack, td, noise, monkeypatch)
     assert attack._tensor_nets() is not None
     assert torch.equal(fast[2], slow[2]) and torch.equal(fast[0]["observation"], slow[0]["observation"])
-    other = copy_.deepcopy(agent.actor)
+    other = copy.deepcopy(agent.actor)
     with torch.no_grad():
         for p in other.parameters():
             p.mul_(-1.0)
@@ -621,8 +623,6 @@ def test_the_tensor_path_uses_the_target_critic_and_follows_a_new_actor(monkeypa
 
 
 def test_the_tensor_networks_are_built_once(monkeypatch):
-    import uav_torchrl.modules.tensor_net as tensor_net
-
     _, attack, td, noise = _ddpg_attack()
     built = []
     real = tensor_net._TensorNet
@@ -668,8 +668,6 @@ def test_inv_puts_the_clean_observation_back_where_there_is_one():
 
 
 def test_observation_spec_keeps_shape_and_dtype_and_adds_the_episode_counter():
-    from torchrl.data import Bounded, Composite, Unbounded
-
     attack = make_attack()
     spec = Composite(observation=Bounded(-1.0, 1.0, (4, 3), dtype=torch.float64), shape=(4,))
     out = attack.transform_observation_spec(spec.clone())
@@ -686,8 +684,6 @@ def test_noise_is_drawn_in_the_observations_dtype():
 
 
 def test_default_clean_key_of_a_nested_key():
-    from uav_torchrl.transforms.adversarial import default_clean_key
-
     assert default_clean_key("observation") == "observation_clean"
     assert default_clean_key(("a", "b", "c")) == ("a", "b", "c_clean")
     assert default_clean_key(["a", "b"]) == ("a", "b_clean")

@@ -6,15 +6,11 @@ The expected messages are written out by hand here, not built from the code's ow
 from __future__ import annotations
 
 import math
-import re
 
 import pytest
+from _messages import exact
 
 from uav_torchrl.envs import Scenario, UAVWorldConfig, threats_for_density
-
-
-def _exact(msg: str) -> str:
-    return "^" + re.escape(msg) + "$"
 
 
 REFUSED = [
@@ -76,7 +72,7 @@ REFUSED = [
 
 @pytest.mark.parametrize("overrides, message", REFUSED, ids=[m.split(":")[0] for _, m in REFUSED])
 def test_invalid_value_gets_its_exact_message(overrides, message):
-    with pytest.raises(ValueError, match=_exact("UAVWorldConfig." + message)):
+    with pytest.raises(ValueError, match=exact("UAVWorldConfig." + message)):
         UAVWorldConfig(**overrides)
 
 
@@ -117,13 +113,13 @@ WRONG_TYPE = [
 
 @pytest.mark.parametrize("overrides, message", WRONG_TYPE, ids=[m.split(":")[0] for _, m in WRONG_TYPE])
 def test_wrong_type_gets_its_exact_message(overrides, message):
-    with pytest.raises(TypeError, match=_exact("UAVWorldConfig." + message)):
+    with pytest.raises(TypeError, match=exact("UAVWorldConfig." + message)):
         UAVWorldConfig(**overrides)
 
 
 def test_unknown_field_lists_the_allowed_ones():
     allowed = sorted(f for f in UAVWorldConfig.__dataclass_fields__)
-    with pytest.raises(TypeError, match=_exact(f"unknown UAVWorldConfig field(s) ['bogus', 'zz']; "
+    with pytest.raises(TypeError, match=exact(f"unknown UAVWorldConfig field(s) ['bogus', 'zz']; "
                                                f"allowed: {allowed}")):
         UAVWorldConfig.from_overrides({"bogus": 1}, zz=2)
 
@@ -132,10 +128,10 @@ def test_threats_for_density_bounds_by_hand():
     # n = -area ln(1 - d) / (pi E[r^2]), E[r^2] = 1/3 for r ~ U(0, 1): 1e4 * 0.105361 / 1.047198
     assert threats_for_density(0.1, 1e4, (0.0, 1.0)) == 1006
     for bad in (0.0, 1.0):
-        with pytest.raises(ValueError, match=_exact(f"threat_density={bad!r}: a covered fraction "
+        with pytest.raises(ValueError, match=exact(f"threat_density={bad!r}: a covered fraction "
                                                     "must lie in (0, 1)")):
             threats_for_density(bad, 1e4, (10.0, 20.0))
-    with pytest.raises(ValueError, match=_exact("threat_radius_range=(0.0, 0.0): radii must be > 0 "
+    with pytest.raises(ValueError, match=exact("threat_radius_range=(0.0, 0.0): radii must be > 0 "
                                                 "to reach a density")):
         threats_for_density(0.1, 1e4, (0.0, 0.0))
 
@@ -170,7 +166,7 @@ SCENARIO_REFUSED = [
 @pytest.mark.parametrize("change, message", SCENARIO_REFUSED,
                          ids=[m.split(" ")[0] for _, m in SCENARIO_REFUSED])
 def test_invalid_scenario_gets_its_exact_message(change, message):
-    with pytest.raises(ValueError, match=_exact(message)):
+    with pytest.raises(ValueError, match=exact(message)):
         Scenario(**{**_OK, **change}).validate(UAVWorldConfig())
 
 

@@ -7,6 +7,7 @@ import re
 
 import pytest
 import torch
+from _messages import exact
 from tensordict import TensorDict
 
 from uav_torchrl.envs import Scenario, UAVWorldEnv
@@ -16,16 +17,12 @@ from uav_torchrl.envs.deploy import STATE_KEYS, deploy_from_seeds
 SMALL = dict(num_threats=3, max_steps=20, compile_step=False)
 
 
-def _exact(message: str) -> str:
-    return f"^{re.escape(message)}$"
-
-
 def _scenario(r: float = 5.0) -> Scenario:
     return Scenario(threat_centers=[[50.0, 50.0]], threat_radii=[r], start=[0.0, 0.0], target=[0.0, 150.0])
 
 
 def test_scenario_and_scenarios_together_are_refused():
-    with pytest.raises(ValueError, match=_exact(
+    with pytest.raises(ValueError, match=exact(
             "UAVWorldEnv: pass either scenario= (one layout for every world) or scenarios= "
             "(one per world), not both")):
         UAVWorldEnv(batch_size=2, seed=0, scenario=_scenario(), scenarios=[_scenario()] * 2)
@@ -41,10 +38,10 @@ def test_one_scenario_for_every_world_from_a_mapping():
 
 def test_world_states_must_hold_every_key_and_one_row_per_world():
     worlds = deploy_from_seeds([1, 2], UAVWorldConfig(**SMALL))
-    with pytest.raises(ValueError, match=_exact(
+    with pytest.raises(ValueError, match=exact(
             "UAVWorldEnv(scenarios=...): the world states lack the keys ['heading', 'steps']")):
         UAVWorldEnv(batch_size=2, seed=0, scenarios=worlds.exclude("heading", "steps"), **SMALL)
-    with pytest.raises(ValueError, match=_exact(
+    with pytest.raises(ValueError, match=exact(
             "UAVWorldEnv(scenarios=...): (2,) scenarios for batch_size=3: give exactly one per world")):
         UAVWorldEnv(batch_size=3, seed=0, scenarios=worlds, **SMALL)
     env = UAVWorldEnv(batch_size=2, seed=0, scenarios=worlds, **SMALL)
@@ -110,7 +107,7 @@ def test_disturbances_are_held_in_si_units_and_checked():
     assert not env.disturbed
     for args, name, v in (((-1.0, 0, 0), "sigma_xdot", "-1.0"), ((0, math.nan, 0), "sigma_ydot", "nan"),
                           ((0, 0, "5"), "sigma_psidot_deg", "'5'")):
-        with pytest.raises(ValueError, match=_exact(f"{name}={v}: expected a finite number >= 0")):
+        with pytest.raises(ValueError, match=exact(f"{name}={v}: expected a finite number >= 0")):
             env.set_disturbance(*args)
 
 
@@ -119,16 +116,16 @@ def test_bad_actions_are_refused_naming_shape_dtype_or_values():
     td = env.reset()
     with pytest.raises(KeyError, match="UAVWorldEnv.step\\(\\): the input tensordict has no 'action' entry"):
         env.step(td.exclude("action"))
-    with pytest.raises(ValueError, match=_exact("UAVWorldEnv.step(): action of shape (2, 3), expected (2, 2)")):
+    with pytest.raises(ValueError, match=exact("UAVWorldEnv.step(): action of shape (2, 3), expected (2, 2)")):
         env._read_action(torch.zeros(2, 3))
     with pytest.raises(ValueError, match=re.escape("action contains non-finite values [inf]")):
         env._read_action(torch.tensor([[0.5, 0.0], [math.inf, 0.0]]))
     discrete = UAVWorldEnv(batch_size=2, seed=0, discrete_actions=True, **SMALL)
     assert discrete._read_action(torch.tensor([[1], [2]])).tolist() == [1, 2]
-    with pytest.raises(TypeError, match=_exact(
+    with pytest.raises(TypeError, match=exact(
             "UAVWorldEnv.step(): discrete action must be an integer tensor, got torch.float32")):
         discrete._read_action(torch.zeros(2))
-    with pytest.raises(ValueError, match=_exact("UAVWorldEnv.step(): action of shape (3,), expected (2,)")):
+    with pytest.raises(ValueError, match=exact("UAVWorldEnv.step(): action of shape (3,), expected (2,)")):
         discrete._read_action(torch.zeros(3, dtype=torch.int64))
 
 
@@ -141,17 +138,35 @@ def test_a_step_without_state_says_where_the_tensordict_should_come_from():
         env.step_and_maybe_reset(td)
 
 
-def test_set_state_restarts_every_world_from_the_given_state():
-    env = UAVWorldEnv(batch_size=2, seed=0, output_reward_terms=True, **SMALL)
+def _stepped(env):
     td = env.reset()
     for _ in range(3):
         _, td = env.step_and_maybe_reset(td.set("action", torch.tensor([[0.2, 0.3]] * 2)))
+    return td
+
+
+def test_set_state_restarts_every_world_from_the_given_state():
+    env = UAVWorldEnv(batch_size=2, seed=0, output_reward_terms=True, **SMALL)
+    td = _stepped(env)
     again = env.reset(td.clone(), set_state=True)
     torch.testing.assert_close(again["state"].to_dict(), td["state"].select(*STATE_KEYS).to_dict(), rtol=0, atol=0)
     torch.testing.assert_close(again["observation"], td["observation"], rtol=0, atol=0)
-    assert not again["done"].any() and not again["terminated"].any() and not again["truncated"].any()
+    # a reset's entries (the input's "action" is carried through by TorchRL's reset)
+    assert set(again.exclude("action").keys(True, True)) == set(env.reset().keys(True, True))
+    for key in ("done", "terminated", "truncated"):
+        assert again[key].dtype == torch.bool and again[key].shape == (2, 1), key
+        assert not again[key].any(), key
     assert again["reward_terms"].shape == (2, 4) and not again["reward_terms"].any()
     assert again["state", "position"].data_ptr() != td["state", "position"].data_ptr()
+
+
+def test_set_state_refuses_input_without_a_state_that_fits():
+    env = UAVWorldEnv(batch_size=2, seed=0, **SMALL)
+    td = _stepped(env)
+    with pytest.raises(ValueError, match=exact(
+            "UAVWorldEnv.reset(set_state=True) needs a tensordict with the 'state' entry of a "
+            "previous reset or step")):
+        env._reset(None, set_state=True)
     with pytest.raises(ValueError, match=re.escape("needs a tensordict with the 'state' entry")):
         env.reset(TensorDict({}, batch_size=[2]), set_state=True)
     with pytest.raises(ValueError, match=re.escape(
@@ -168,19 +183,6 @@ def test_fixed_worlds_are_not_shared_with_the_outputs():
     td = env.reset()
     td["state", "position"].add_(1000.0)  # an in-place write by a user of the output
     torch.testing.assert_close(env.reset()["state", "position"], worlds["position"], rtol=0, atol=0)
-
-
-def test_set_state_outputs_the_resets_keys_and_dtypes_and_needs_a_tensordict():
-    env = UAVWorldEnv(batch_size=2, seed=0, **SMALL)
-    td = env.reset()
-    again = env.reset(td.clone(), set_state=True)
-    assert set(again.keys(True, True)) == set(td.keys(True, True))
-    for key in ("done", "terminated", "truncated"):
-        assert again[key].dtype == torch.bool and again[key].shape == (2, 1), key
-    with pytest.raises(ValueError, match=_exact(
-            "UAVWorldEnv.reset(set_state=True) needs a tensordict with the 'state' entry of a "
-            "previous reset or step")):
-        env._reset(None, set_state=True)
 
 
 def test_the_pool_never_hands_out_a_world_twice():
@@ -202,7 +204,7 @@ def test_fixed_worlds_from_mappings_and_their_border_ranges():
     # the pool's first LiDAR reading sees the border (the ray nearest ahead: 20 m / cos)
     assert env._fixed["ranges"].amin(-1).tolist() == pytest.approx([20.0, 20.0], abs=0.1)
     empty = deploy_from_seeds([1], config)[:0]
-    with pytest.raises(ValueError, match=_exact(
+    with pytest.raises(ValueError, match=exact(
             "UAVWorldEnv(scenarios=...): (0,) scenarios for batch_size=2: give exactly one per world")):
         UAVWorldEnv(batch_size=2, seed=0, scenarios=empty, **SMALL)
 

@@ -2,12 +2,12 @@
 themselves on a TensorDict, bit for bit."""
 from __future__ import annotations
 
-import re
-
 import pytest
 import torch
+from _messages import exact
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
+from torchrl.data import Bounded
 from torchrl.modules import MLP, SafeModule, TanhModule
 
 from uav_torchrl.modules.tensor_net import _TensorNet, _Unsupported
@@ -42,11 +42,9 @@ def test_a_nested_tanh_output_key_finds_its_bounds():
 
 
 def test_modules_with_their_own_forward_or_checks_are_refused_by_name():
-    from torchrl.data import Bounded
-
     safe = SafeModule(MLP(in_features=2, out_features=2, num_cells=[4]), ["x"], ["y"],
                       spec=Bounded(-1.0, 1.0, (2,)), safe=True)  # it projects onto its spec
-    with pytest.raises(_Unsupported, match=f"^{re.escape('cannot evaluate SafeModule on plain tensors')}$"):
+    with pytest.raises(_Unsupported, match=exact('cannot evaluate SafeModule on plain tensors')):
         _TensorNet(safe, None, "y")
 
     class Custom(TensorDictModule):

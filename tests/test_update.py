@@ -27,15 +27,15 @@ KEYS = ["observation", "action", ("next", "observation"), ("next", "reward"),
         ("next", "done"), ("next", "terminated"), ("next", "truncated")]
 
 
-def transitions(n: int, discrete: bool = False, seed: int = 0) -> TensorDict:
+def transitions(n: int, discrete: bool = False, seed: int = 0, obs_dim: int = 38) -> TensorDict:
     g = torch.Generator().manual_seed(seed)
     terminated = torch.rand(n, 1, generator=g) < 0.1
     truncated = ~terminated & (torch.rand(n, 1, generator=g) < 0.1)  # done without termination
     action = (torch.randint(0, 3, (n,), generator=g) if discrete
               else torch.rand(n, 2, generator=g) * torch.tensor([1.0, 2.0]) - torch.tensor([0.0, 1.0]))
     return TensorDict({
-        "observation": torch.randn(n, 38, generator=g), "action": action,
-        ("next", "observation"): torch.randn(n, 38, generator=g),
+        "observation": torch.randn(n, obs_dim, generator=g), "action": action,
+        ("next", "observation"): torch.randn(n, obs_dim, generator=g),
         ("next", "reward"): torch.randn(n, 1, generator=g),
         ("next", "done"): terminated | truncated, ("next", "terminated"): terminated,
         ("next", "truncated"): truncated,

@@ -8,18 +8,23 @@ tensor-level objectives with TorchRL's losses is `test_update.py`.
 """
 from __future__ import annotations
 
+import logging
 import re
 
 import pytest
 import torch
+from _messages import exact
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch.optim import optimizer as optimizer_module
 from torchrl.data import Bounded
 from torchrl.modules import MLP, TanhModule, ValueOperator
-from torchrl.objectives import DDPGLoss
+from torchrl.objectives import DDPGLoss, TD3Loss, ValueEstimators
 
 import uav_torchrl.trainers.update as update_module
-from uav_torchrl.trainers import TransitionReplay, Update
+from tests.test_update import transitions
+from uav_torchrl.modules.tensor_net import _Unsupported
+from uav_torchrl.trainers import DDPGObjective, LossModuleObjective, TransitionReplay, Update
 from uav_torchrl.trainers.update import _FusedAdamStep, target_pairs
 
 
@@ -98,7 +103,7 @@ def make(obj: Quadratic | None = None, optimizers=None, source=None, **kw) -> Up
     ({"clip_grad_norm": -1.0}, "clip_grad_norm must be > 0 or None, got -1.0"),
 ])
 def test_bad_settings_are_refused_naming_the_value(kwargs, message):
-    with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
+    with pytest.raises(ValueError, match=exact(message)):
         make(**kwargs)
 
 
@@ -502,26 +507,16 @@ def test_fused_adam_step_skips_tensors_without_gradients_and_mixed_dtypes():
 
 # ---------------------------------------------------------------- objectives' own checks
 def _batch(n: int = 6, terminated: bool = True) -> TensorDict:
-    g = torch.Generator().manual_seed(n)
-    done = torch.rand(n, 1, generator=g) < 0.3
-    td = TensorDict({"observation": torch.randn(n, 3, generator=g),
-                     "action": torch.rand(n, 2, generator=g) * 2 - 1,
-                     ("next", "observation"): torch.randn(n, 3, generator=g),
-                     ("next", "reward"): torch.randn(n, 1, generator=g),
-                     ("next", "done"): done}, [n])
-    if terminated:
-        td["next", "terminated"] = done.clone()
-    return td
+    """``transitions`` of the 3-observation loss, with ``terminated`` equal to ``done`` (kept or
+    left out)."""
+    td = transitions(n, seed=n, obs_dim=3)
+    td["next", "terminated"] = td["next", "done"].clone()
+    return td if terminated else td.exclude(("next", "terminated"))
 
 
 def test_a_tensor_objective_refuses_what_it_cannot_fuse_naming_it():
-    from torchrl.objectives import ValueEstimators
-
-    from uav_torchrl.modules.tensor_net import _Unsupported
-    from uav_torchrl.trainers import DDPGObjective
-
     def refused(loss, message):
-        with pytest.raises(_Unsupported, match=f"^{re.escape(message)}$"):
+        with pytest.raises(_Unsupported, match=exact(message)):
             DDPGObjective(loss)
 
     loss = _ddpg_loss()
@@ -545,8 +540,6 @@ def test_a_tensor_objective_refuses_what_it_cannot_fuse_naming_it():
 
 
 def test_an_l1_critic_loss_is_fused_as_l1():
-    from uav_torchrl.trainers import DDPGObjective
-
     loss = _ddpg_loss()
     loss.loss_function = "l1"
     batch = _batch()
@@ -556,8 +549,6 @@ def test_an_l1_critic_loss_is_fused_as_l1():
 
 
 def test_without_terminated_the_objective_reads_done():
-    from uav_torchrl.trainers import DDPGObjective
-
     obj = DDPGObjective(_ddpg_loss())
     stored = ["observation", "action", ("next", "observation"), ("next", "reward"), ("next", "done")]
     assert obj.select_keys(stored)[-1] == ("next", "done")
@@ -580,8 +571,6 @@ def test_compile_puts_the_whole_loss_under_one_static_graph(monkeypatch):
 
 
 def test_a_failing_compile_warns_once_with_the_first_line_and_runs_eagerly(monkeypatch, caplog):
-    import logging
-
     long = "x" * 300
 
     def broken(fn, **kw):
@@ -618,8 +607,6 @@ class _Parts(torch.nn.Module):
 
 
 def test_a_generic_objective_sums_the_loss_entries_and_leaves_the_policy_ones_out():
-    from uav_torchrl.trainers import LossModuleObjective
-
     obj = LossModuleObjective(_Parts())
     assert obj.metric_names == ()
     total, out = obj(TensorDict({}, []))  # policy update by default
@@ -634,10 +621,6 @@ def test_a_generic_objective_sums_the_loss_entries_and_leaves_the_policy_ones_ou
 
 
 def test_a_generic_objective_computes_only_the_critic_of_ddpg_and_td3_off_policy_updates():
-    from torchrl.objectives import TD3Loss
-
-    from uav_torchrl.trainers import LossModuleObjective
-
     ddpg = _ddpg_loss()
     batch = _batch()
     total, out = LossModuleObjective(ddpg)(batch.clone(), False)
@@ -653,31 +636,36 @@ def test_a_generic_objective_computes_only_the_critic_of_ddpg_and_td3_off_policy
     torch.testing.assert_close(total, td3.value_loss(batch.clone())[0])
 
 
-def test_the_remaining_guards_and_defaults():
-    from torch.optim import optimizer as optimizer_module
+def test_the_default_mini_batch_is_256():
+    assert Update(Quadratic(), sgd(Quadratic()), source=Numbered()).batch_size == 256
 
-    from uav_torchrl.modules.tensor_net import _Unsupported
-    from uav_torchrl.trainers import DDPGObjective
 
-    assert make().batch_size == 4 and Update(Quadratic(), sgd(Quadratic()), source=Numbered()).batch_size == 256
-    # a DDPG critic-only call computes the critic's loss alone
+def test_a_ddpg_critic_only_call_computes_the_critic_loss_alone():
     total, out = DDPGObjective(_ddpg_loss())(_batch(), False)
     assert set(out) == {"loss_value"} and torch.equal(total.detach(), out["loss_value"])
-    # an actor that does not write the loss's action key
+
+
+def test_an_actor_that_does_not_write_the_losss_action_is_refused():
     loss = _ddpg_loss()
-    other = TensorDictSequential(loss.actor_network.module[0], TanhModule(["logits"], ["act"], spec=Bounded(-1.0, 1.0, (2,))))
+    other = TensorDictSequential(loss.actor_network.module[0],
+                                 TanhModule(["logits"], ["act"], spec=Bounded(-1.0, 1.0, (2,))))
     with pytest.raises(_Unsupported, match=re.escape("actor out_keys ['logits', 'act'] lack 'action'")):
         DDPGObjective(DDPGLoss(other, loss.value_network, delay_actor=True, delay_value=True))
-    # the logit penalty needs one TanhModule, and a fused objective
+
+
+def test_the_logit_penalty_needs_one_tanh_module_and_a_fused_objective():
+    critic = _ddpg_loss().value_network
     plain = TensorDictModule(MLP(in_features=3, out_features=2, num_cells=[8]), ["observation"], ["action"])
     with pytest.raises(ValueError, match=re.escape(
             "actor_logit_penalty=0.1 needs an actor squashed by one TanhModule, got TensorDictModule")):
-        update_module.make_objective(DDPGLoss(plain, loss.value_network, delay_actor=True, delay_value=True),
+        update_module.make_objective(DDPGLoss(plain, critic, delay_actor=True, delay_value=True),
                                      actor_logit_penalty=0.1)
     with pytest.raises(ValueError, match=re.escape(
             "actor_logit_penalty=0.1 is supported by the DDPG / TD3 objectives only, not _Parts")):
         update_module.make_objective(_Parts(), actor_logit_penalty=0.1)
-    # a global optimiser hook of either kind sends the fused path back to opt.step
+
+
+def test_a_global_optimiser_hook_of_either_kind_sends_fused_adam_to_opt_step():
     opt = torch.optim.Adam(_params(5), fused=True)
     assert not update_module._step_hooks(opt)
     for register in (optimizer_module.register_optimizer_step_pre_hook,
