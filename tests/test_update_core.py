@@ -691,3 +691,67 @@ def test_a_target_updater_without_state_and_a_state_without_updater_state():
     w = make()
     w.load_state_dict({"updates_done": 2, "target_updates": 0, "target_updater": {"steps": 1}})
     assert w.updates_done == 2
+
+
+def _td3_loss(action_key="action", obs_key="observation", noise: float = 0.2) -> TD3Loss:
+    """TD3 on a 3-observation, 2-action task in [-1, 1]^2, with the smoothing noise ``noise``
+    (clipped at the same value), its action read from ``action_key``."""
+    torch.manual_seed(0)
+    spec = Bounded(-1.0, 1.0, (2,))
+    actor = TensorDictSequential(
+        TensorDictModule(MLP(in_features=3, out_features=2, num_cells=[8]), [obs_key], ["logits"]),
+        TanhModule(["logits"], [action_key], spec=spec))
+    critic = ValueOperator(MLP(in_features=5, out_features=1, num_cells=[8]), [obs_key, action_key],
+                           ["state_action_value"])
+    loss = TD3Loss(actor, critic, action_spec=spec, policy_noise=noise, noise_clip=noise)
+    if action_key != "action":
+        loss.set_keys(action=action_key)
+    return loss
+
+
+def _td3_value_losses(loss: TD3Loss, batch: TensorDict, seed: int = 5):
+    """(fused, TorchRL) critic losses of ``batch``, the smoothing noise drawn from ``seed``."""
+    fused = update_module.make_objective(loss)
+    assert isinstance(fused, update_module.TD3Objective)
+    torch.manual_seed(seed)
+    ours = fused(batch.clone(), False)[0]
+    torch.manual_seed(seed)
+    return ours, loss.value_loss(batch.clone())[0]
+
+
+def test_td3_fuses_a_renamed_action_key_given_plain_or_as_a_one_element_tuple():
+    batch = _batch()
+    batch.rename_key_("action", "act")
+    for key in ("act", ("act",)):
+        ours, theirs = _td3_value_losses(_td3_loss(action_key=key), batch)
+        torch.testing.assert_close(ours, theirs)
+
+
+def test_td3_clips_the_smoothed_target_action_to_both_bounds():
+    """A smoothing noise of 1.5 pushes mu'(s') + eps past +1 and past -1 in some rows: the
+    target must be TorchRL's, which clamps both ends."""
+    loss = _td3_loss(noise=1.5)
+    batch = _batch(32)
+    torch.manual_seed(5)
+    eps = (torch.randn_like(batch["action"]) * 1.5).clamp(-1.5, 1.5)
+    with torch.no_grad():
+        raw = loss.actor_network(batch["next"].clone())["action"] + eps
+    assert bool((raw > 1).any()) and bool((raw < -1).any())
+    ours, theirs = _td3_value_losses(loss, batch)
+    torch.testing.assert_close(ours, theirs)
+
+
+def test_a_nested_network_input_key_is_refused_naming_it_and_the_generic_objective_runs_it():
+    nested = ("agent", "observation")
+    loss = _td3_loss(obs_key=nested)
+    with pytest.raises(_Unsupported, match=exact("nested network input key ('agent', 'observation')")):
+        update_module.TD3Objective(loss)
+    objective = update_module.make_objective(loss)
+    assert isinstance(objective, LossModuleObjective)
+    batch = _batch()
+    batch[nested] = batch.pop("observation")
+    batch["next", *nested] = batch.pop(("next", "observation"))
+    torch.manual_seed(5)
+    total, out = objective(batch.clone(), False)
+    torch.manual_seed(5)
+    torch.testing.assert_close(total, loss.value_loss(batch.clone())[0])

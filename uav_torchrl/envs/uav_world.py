@@ -297,7 +297,9 @@ class UAVWorldEnv(EnvBase):
         self._calls_until_check = _POOL_CHUNKS - 2
         consumed = int(self._pool_cursor)
         size = _POOL_CHUNKS * self._chunk
-        while self._pool_drawn + self._chunk <= consumed + size:
+        for _ in range(_POOL_CHUNKS):  # the cursor never passes the drawn count: <= all chunks
+            if self._pool_drawn + self._chunk > consumed + size:
+                break
             start = self._pool_drawn % size
             for key, value in self._draw_chunk(self._chunk).items():
                 self._pool[key][start:start + self._chunk] = value
@@ -407,7 +409,26 @@ class UAVWorldEnv(EnvBase):
         noise = torch.randn((self.num_worlds, 3), generator=self.noise_rng, device=self.device)
         out = self._step_fn(dict(state.items()), action, noise, self.disturbance,
                             self._param_tensors)
+        partial = tensordict.get("_step", None)
+        if partial is not None:
+            out = self._skipped_kept(partial.reshape(self.batch_size), out, tensordict)
         return self._tensordict(out)
+
+    @staticmethod
+    def _skipped_kept(stepped: torch.Tensor, out: dict, tensordict: TensorDictBase) -> dict:
+        """TorchRL's partial steps (``"_step"`` [B] bool, e.g. from ``ConditionalSkip`` or a
+        rollout past a done world): the worlds not stepped keep the input's entries, state
+        included, with a zero reward, as ``EnvBase._skip_tensordict`` gives a skipped env. All
+        worlds are computed and the noise is drawn for all, so the stepped ones are bit for bit
+        those of a full step."""
+        def keep(new: torch.Tensor, old: torch.Tensor | None) -> torch.Tensor:
+            mask = stepped.view(-1, *([1] * (new.ndim - 1)))
+            return torch.where(mask, new, torch.zeros_like(new) if old is None else old)
+
+        state = tensordict.get("state")
+        return {key: ({k: keep(v, state.get(k)) for k, v in new.items()} if key == "state"
+                      else keep(new, tensordict.get(key, None)))
+                for key, new in out.items()}
 
     def _step_and_maybe_reset(self, tensordict: TensorDictBase
                               ) -> tuple[TensorDictBase, TensorDictBase]:

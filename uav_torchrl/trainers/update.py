@@ -41,7 +41,7 @@ from typing import Any
 import torch
 import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase
-from tensordict.utils import NestedKey
+from tensordict.utils import NestedKey, unravel_key
 from torchrl.modules import TanhModule, TanhNormal
 from torchrl.objectives import DDPGLoss, SACLoss, TD3Loss
 from torchrl.objectives.utils import TargetNetUpdater
@@ -68,10 +68,9 @@ log = logging.getLogger(__name__)
 
 
 def _arg(key: NestedKey) -> str:
-    if isinstance(key, tuple):
-        if len(key) != 1:
-            raise _Unsupported(f"nested network input key {key!r}")
-        key = key[0]
+    """The keyword a network input ``key`` (unravelled: ``("obs",)`` is ``"obs"``) is passed as."""
+    if not isinstance(key, str):
+        raise _Unsupported(f"nested network input key {key!r}")
     return key
 
 
@@ -159,15 +158,15 @@ class _FastObjective:
         if len(actor.in_keys) != 1:
             raise _Unsupported(f"actor in_keys {actor.in_keys}")
         self.obs_key = actor.in_keys[0]
-        self.action_key = getattr(loss.tensor_keys, "action", "action")
+        self.action_key = unravel_key(getattr(loss.tensor_keys, "action", "action"))
+        self._obs, self._act = _arg(self.obs_key), _arg(self.action_key)
         if list(critic.in_keys) != [self.obs_key, self.action_key]:
             raise _Unsupported(f"critic in_keys {critic.in_keys}")
         keys = loss.tensor_keys
         self.reward_key = ("next", keys.reward)
         self.terminated_key = ("next", keys.terminated)
         self.done_key = ("next", keys.done)
-        self.next_obs_key = ("next", self.obs_key) if isinstance(self.obs_key, str) else ("next", *self.obs_key)
-        self._obs, self._act = _arg(self.obs_key), _arg(self.action_key)
+        self.next_obs_key = ("next", self.obs_key)
         self.value_key = keys.state_action_value
         if actor_writes_action and self.action_key not in actor.out_keys:
             raise _Unsupported(f"actor out_keys {actor.out_keys} lack {self.action_key!r}")
