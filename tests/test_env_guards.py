@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import re
+import sys
 
 import pytest
 import torch
@@ -12,9 +13,13 @@ from tensordict import TensorDict
 
 from uav_torchrl.envs import Scenario, UAVWorldEnv
 from uav_torchrl.envs.config import UAVWorldConfig
-from uav_torchrl.envs.deploy import STATE_KEYS, deploy_from_seeds
+from uav_torchrl.envs.deploy import STATE_KEYS, deploy_from_seeds, deploy_random
+from uav_torchrl.envs.world_step import sense
 
 SMALL = dict(num_threats=3, max_steps=20, compile_step=False)
+NO_STATE = ("UAVWorldEnv.step(): the input tensordict has no 'state' entry (a step before reset, "
+            "or a tensordict not from reset() or step()): step the tensordict that reset() or "
+            "the previous step returned")
 
 
 def _scenario(r: float = 5.0) -> Scenario:
@@ -114,7 +119,8 @@ def test_disturbances_are_held_in_si_units_and_checked():
 def test_bad_actions_are_refused_naming_shape_dtype_or_values():
     env = UAVWorldEnv(batch_size=2, seed=0, **SMALL)
     td = env.reset()
-    with pytest.raises(KeyError, match="UAVWorldEnv.step\\(\\): the input tensordict has no 'action' entry"):
+    # str() of a KeyError is the repr of its message
+    with pytest.raises(KeyError, match=exact(repr("UAVWorldEnv.step(): the input tensordict has no 'action' entry"))):
         env.step(td.exclude("action"))
     with pytest.raises(ValueError, match=exact("UAVWorldEnv.step(): action of shape (2, 3), expected (2, 2)")):
         env._read_action(torch.zeros(2, 3))
@@ -132,9 +138,9 @@ def test_bad_actions_are_refused_naming_shape_dtype_or_values():
 def test_a_step_without_state_says_where_the_tensordict_should_come_from():
     env = UAVWorldEnv(batch_size=2, seed=0, **SMALL)
     td = env.reset().exclude("state").set("action", torch.zeros(2, 2))
-    with pytest.raises(RuntimeError, match=re.escape("the input tensordict has no 'state' entry")):
+    with pytest.raises(RuntimeError, match=exact(NO_STATE)):
         env._step(td)
-    with pytest.raises(RuntimeError, match=re.escape("the input tensordict has no 'state' entry")):
+    with pytest.raises(RuntimeError, match=exact(NO_STATE)):
         env.step_and_maybe_reset(td)
 
 
@@ -194,6 +200,25 @@ def test_the_pool_never_hands_out_a_world_twice():
     assert torch.unique(starts, dim=0).shape[0] == starts.shape[0] == 14 * 256
 
 
+def test_the_pool_serves_the_deployment_stream_in_draw_order_with_its_border_ranges():
+    """100 worlds reset 30 times take 3000 deployments, through 12 chunks of C = 256 and
+    several refills: they are the env's deployment generator's draws in order, chunk after
+    chunk (a refill that overwrote a chunk not yet served would break the order), each served
+    with the LiDAR reading of its start, the border included (``sense_border`` is on)."""
+    env = UAVWorldEnv(batch_size=100, seed=7, **SMALL)
+    served = [env.reset() for _ in range(30)]
+    g = torch.Generator().manual_seed(7)
+    draws = [deploy_random(256, env.config, g, "cpu") for _ in range(12)]
+    for key in STATE_KEYS:
+        if key in draws[0].keys():
+            got = torch.cat([td["state", key] for td in served])
+            assert torch.equal(got, torch.cat([d[key] for d in draws])[:3000]), key
+    state = {k: torch.cat([td["state", k] for td in served]) for k in STATE_KEYS}
+    ranges = torch.cat([td["ranges"] for td in served])
+    assert torch.equal(ranges, sense(state, env.params, True))
+    assert not torch.equal(ranges, sense(state, env.params, False))  # some start sees the border
+
+
 def test_fixed_worlds_from_mappings_and_their_border_ranges():
     config = UAVWorldConfig(**SMALL)
     x_hi = config.x_range[1]
@@ -214,7 +239,8 @@ def test_the_deprecation_warnings_point_at_the_caller():
     with pytest.warns(DeprecationWarning) as record:
         state = env.runtime_state()
         env.load_runtime_state(state)
-    assert [w.filename for w in record] == [__file__, __file__]
+    if "mutmut" not in sys.modules:  # its trampoline is one more frame between us and the call
+        assert [w.filename for w in record] == [__file__, __file__]
     assert [str(w.message) for w in record] == [
         "UAVWorldEnv.runtime_state() is deprecated: the worlds live in the tensordict ('state'); "
         "checkpoint env.state_dict() and the last tensordict",
