@@ -72,9 +72,16 @@ def test_env_variable_turns_compilation_off(monkeypatch):
 def test_failing_compiler_falls_back_to_eager_with_a_warning(compile_on, monkeypatch, caplog):
     monkeypatch.setattr(uav_world, "compiler_available", lambda *a, **k: True)
 
+    tried = []
+    # the log keeps the first line, and at most 200 characters of it
+    long = "inductor: no working C++ toolchain " + "x" * 300
+    why = {"place_worlds": long + "\nsecond line", "reset_worlds": "short\nsecond line",
+           "step_and_reset_worlds": ""}
+
     def broken_compile(fn, **kwargs):
         def run(*args, **kwargs):
-            raise RuntimeError("inductor: no working C++ toolchain")
+            tried.append(fn.__name__)
+            raise RuntimeError(why[fn.__name__])
         return run
 
     monkeypatch.setattr(torch, "compile", broken_compile)
@@ -83,6 +90,39 @@ def test_failing_compiler_falls_back_to_eager_with_a_warning(compile_on, monkeyp
     with caplog.at_level(logging.WARNING, logger="uav_torchrl.envs.uav_world"):
         got = _fly(env, steps=5)
     assert not env.compiled
-    assert "no working C++ toolchain" in caplog.text and "running eagerly" in caplog.text
+    # each pure function tried once (the pool's first draw when the env is built, the first
+    # reset, the first step), eager after that
+    assert tried == ["place_worlds", "reset_worlds", "step_and_reset_worlds"]
+    assert [r.getMessage() for r in caplog.records] == [
+        f"UAVWorldEnv: torch.compile of the {name} failed (RuntimeError: {first}); running eagerly"
+        for name, first in (("deployment", long[:200]), ("reset", "short"),
+                            ("step with auto-reset", ""))]
     ref = _fly(UAVWorldEnv(batch_size=3, seed=1, compile_step=False), steps=5)
     assert (got == ref).all()
+
+
+def test_compiler_available_asks_about_the_device_and_says_why_not_once(monkeypatch, caplog):
+    """``warn=True`` logs the reason once per reason, except for the env variable's own switch."""
+    reasons = {"cpu": None, "cuda": "triton is not installed", "meta": "UAV_TORCHRL_COMPILE=0"}
+    asked = []
+
+    def check(device_type):
+        asked.append(device_type)
+        return reasons[device_type]
+
+    monkeypatch.setattr(uav_world, "_compiler_check", check)
+    uav_world._warn_once.cache_clear()
+    try:
+        with caplog.at_level(logging.WARNING, logger="uav_torchrl.envs.uav_world"):
+            assert uav_world.compiler_available() is True
+            assert uav_world.compiler_available("cuda") is False
+            assert caplog.records == []  # no warn: silent
+            assert uav_world.compiler_available(torch.device("cuda", 0), warn=True) is False
+            assert uav_world.compiler_available("cuda", warn=True) is False
+            assert uav_world.compiler_available("meta", warn=True) is False
+            assert uav_world.compiler_available("cpu", warn=True) is True
+    finally:
+        uav_world._warn_once.cache_clear()
+    assert asked == ["cpu", "cuda", "cuda", "cuda", "meta", "cpu"]
+    assert [r.getMessage() for r in caplog.records] == [
+        "UAVWorldEnv: torch.compile is off (triton is not installed); stepping eagerly"]

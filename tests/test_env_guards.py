@@ -245,3 +245,32 @@ def test_the_deprecation_warnings_point_at_the_caller():
         "UAVWorldEnv.runtime_state() is deprecated: the worlds live in the tensordict ('state'); "
         "checkpoint env.state_dict() and the last tensordict",
         "UAVWorldEnv.load_runtime_state() is deprecated: use load_state_dict()"]
+
+
+def test_the_params_of_an_off_centre_world_by_hand():
+    """A world [0, 400] x [-100, 300] with 5 rays over +-90 deg and a front of +-45 deg: rays
+    at -90, -45, 0, 45, 90 deg, the two at exactly +-45 deg in the front (closed), and
+    positions normalised about the world's centre (200, 100) by its half sizes (200, 200)."""
+    env = UAVWorldEnv(batch_size=1, seed=0, x_range=(0.0, 400.0), y_range=(-100.0, 300.0),
+                      num_rays=5, sensor_half_angle_deg=90.0, front_half_angle_deg=45.0,
+                      border_margin=10.0, **SMALL)
+    p, c = env.params, env.config
+    q = math.pi / 4
+    assert p["ray_offsets"].tolist() == pytest.approx([-2 * q, -q, 0.0, q, 2 * q], abs=1e-7)
+    assert p["front_rays"].tolist() == [False, True, True, True, False]
+    assert p["obs_offset"].tolist() == [200.0, 100.0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 200.0, 100.0]
+    assert p["obs_scale"].tolist() == pytest.approx(
+        [200.0, 200.0, c.v_max, c.v_max, math.pi, c.phi_max] + [c.sensor_range] * 5 + [200.0, 200.0])
+    td = env.reset()
+    (x, y), (tx, ty) = td["state", "position"][0].tolist(), td["state", "target"][0].tolist()
+    obs = td["observation"][0]
+    assert obs[[0, 1, 11, 12]].tolist() == pytest.approx(
+        [(x - 200) / 200, (y - 100) / 200, (tx - 200) / 200, (ty - 100) / 200], abs=1e-6)
+
+
+def test_one_ray_looks_straight_ahead_and_two_look_to_either_side():
+    one = UAVWorldEnv(batch_size=1, seed=0, num_rays=1, **SMALL).params
+    assert one["ray_offsets"].tolist() == [0.0] and one["front_rays"].tolist() == [True]
+    two = UAVWorldEnv(batch_size=1, seed=0, num_rays=2, **SMALL).params
+    assert two["ray_offsets"].tolist() == pytest.approx([-math.pi / 4, math.pi / 4])
+    assert two["front_rays"].tolist() == [False, False]

@@ -117,3 +117,31 @@ def test_demo_writes_pictures(tmp_path, capsys) -> None:
     env_d = UAVWorldEnv(batch_size=5, seed=0, discrete_actions=True)
     td = heuristic_policy(env_d)(env_d.reset())
     assert env_d.action_spec.is_in(td["action"])
+
+
+def test_render_draws_world_0_by_default_and_refuses_what_has_no_state() -> None:
+    env = UAVWorldEnv(batch_size=2, seed=0)
+    td = env.reset()
+    first = env.render(td, show_info=False)
+    assert np.array_equal(first, env.render(td, 0, show_info=False))
+    assert not np.array_equal(first, env.render(td, 1, show_info=False))
+    for bad, name in (({"state": td["state"]}, "dict"), (td.exclude("state"), "TensorDict")):
+        with pytest.raises(TypeError) as err:
+            env.render(bad)
+        assert str(err.value) == (
+            "UAVWorldEnv.render(tensordict, index=0): pass the tensordict returned by reset() "
+            f"(or step()['next']), whose 'state' is drawn; got {name}")
+
+
+def test_render_without_ranges_senses_the_world_again_border_included() -> None:
+    """``output_kinematics=False`` leaves ``ranges`` out: the frame senses the drawn world
+    itself, and must draw what the env sensed (here the east border, 20 m ahead)."""
+    scenario = Scenario(threat_centers=[], threat_radii=[], start=[130.0, 0.0], target=[0.0, 150.0],
+                        start_heading=0.0)
+    with_ranges = UAVWorldEnv(scenario=scenario, seed=0)
+    without = UAVWorldEnv(scenario=scenario, seed=0, output_kinematics=False)
+    td, bare = with_ranges.reset(), without.reset()
+    assert "ranges" not in bare.keys() and float(td["ranges"].min()) < 25.0
+    frame = with_ranges.render(td, show_info=False)
+    assert _red_pixels(frame) > 50  # the border is in range: red beams
+    assert np.array_equal(without.render(bare, show_info=False), frame)

@@ -21,6 +21,7 @@ from uav_torchrl.envs.deploy import (STATE_KEYS, deploy_random, place_worlds, pl
 from uav_torchrl.envs.transition import (Outputs, outputs, reset_worlds, step_and_reset_worlds,
                                          step_worlds)
 from uav_torchrl.envs.world_step import Outcome, sense
+from uav_torchrl.errors import first_line
 
 __all__ = ["UAVWorldEnv", "compiler_available"]
 
@@ -537,9 +538,9 @@ class _MaybeCompiled:
         try:
             return self._fn(*args)
         except Exception as err:  # noqa: BLE001 - any compiler failure: warn, go on eagerly
-            log.warning("UAVWorldEnv: torch.compile of the %s failed (%s: %s); running eagerly",
-                        self.name, type(err).__name__, str(err).splitlines()[0][:200])
-            self.compiled, self._fn = False, self.eager
+            log.warning("UAVWorldEnv: torch.compile of the %s failed (%s); running eagerly",
+                        self.name, first_line(err))
+            self.compiled = False
             return self.eager(*args)
 
 

@@ -46,6 +46,7 @@ from torchrl.modules import TanhModule, TanhNormal
 from torchrl.objectives import DDPGLoss, SACLoss, TD3Loss
 from torchrl.objectives.utils import TargetNetUpdater
 
+from uav_torchrl.errors import first_line
 from uav_torchrl.modules.tensor_net import _TensorNet, _tensor_steps, _Unsupported  # noqa: F401
 from uav_torchrl.trainers.replay import TransitionReplay
 
@@ -124,8 +125,8 @@ class _FastObjective:
             try:
                 return compiled(*args)
             except Exception as err:  # noqa: BLE001 - any compiler failure: warn, go eager
-                log.warning("Update: torch.compile of the %s failed (%s: %s); running eagerly",
-                            type(self).__name__, type(err).__name__, str(err).splitlines()[0][:200])
+                log.warning("Update: torch.compile of the %s failed (%s); running eagerly",
+                            type(self).__name__, first_line(err))
                 self.__dict__.pop("_compiled_loss", None)
                 self.compiled = False
                 return self._loss(*args)
