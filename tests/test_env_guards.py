@@ -47,8 +47,13 @@ def test_world_states_must_hold_every_key_and_one_row_per_world():
             "UAVWorldEnv(scenarios=...): the world states lack the keys ['heading', 'steps']")):
         UAVWorldEnv(batch_size=2, seed=0, scenarios=worlds.exclude("heading", "steps"), **SMALL)
     with pytest.raises(ValueError, match=exact(
-            "UAVWorldEnv(scenarios=...): (2,) scenarios for batch_size=3: give exactly one per world")):
+            "UAVWorldEnv(scenarios=...): 2 scenarios for batch_size=3: give exactly one per world")):
         UAVWorldEnv(batch_size=3, seed=0, scenarios=worlds, **SMALL)
+    for batch, shape in ((worlds[0], "()"), (worlds.unsqueeze(0), "(1, 2)")):
+        with pytest.raises(ValueError, match=exact(
+                f"UAVWorldEnv(scenarios=...): world states of batch size {shape} for batch_size=2: "
+                "give exactly one per world")):
+            UAVWorldEnv(batch_size=2, seed=0, scenarios=batch, **SMALL)
     env = UAVWorldEnv(batch_size=2, seed=0, scenarios=worlds, **SMALL)
     assert env.num_threats == 3 and env.num_worlds == 2
 
@@ -230,7 +235,7 @@ def test_fixed_worlds_from_mappings_and_their_border_ranges():
     assert env._fixed["ranges"].amin(-1).tolist() == pytest.approx([20.0, 20.0], abs=0.1)
     empty = deploy_from_seeds([1], config)[:0]
     with pytest.raises(ValueError, match=exact(
-            "UAVWorldEnv(scenarios=...): (0,) scenarios for batch_size=2: give exactly one per world")):
+            "UAVWorldEnv(scenarios=...): 0 scenarios for batch_size=2: give exactly one per world")):
         UAVWorldEnv(batch_size=2, seed=0, scenarios=empty, **SMALL)
 
 

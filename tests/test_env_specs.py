@@ -35,7 +35,9 @@ def test_check_env_specs(discrete, b):
 
 
 @pytest.mark.parametrize("kw", [dict(sigma_xdot=10.0, sigma_ydot=10.0, sigma_psidot_deg=5.0),
-                                dict(scenario=_SCENARIO), dict(threat_density=0.4, num_rays=12)])
+                                dict(scenario=_SCENARIO), dict(threat_density=0.4, num_rays=12),
+                                dict(num_threats=5, output_threats=True, output_front_distance=True,
+                                     output_reward_terms=True)])
 def test_check_env_specs_variants(kw):
     check_env_specs(UAVWorldEnv(batch_size=3, seed=0, **kw), seed=1)
 
@@ -64,6 +66,22 @@ def test_output_keys_shapes_and_observation_layout():
     torch.testing.assert_close(obs[:, OBS_LAYOUT["y_target"]], nxt["target"][:, 1] / 200.0)
     for key in ("heading", "roll", "speed", "ranges", "outcome"):
         assert env.observation_spec[key].is_in(nxt[key]), key
+
+
+def test_the_optional_outputs_are_specified_with_their_shapes_and_bounds():
+    env = UAVWorldEnv(batch_size=2, seed=0, num_threats=5, output_threats=True,
+                      output_front_distance=True, output_reward_terms=True)
+    spec = env.observation_spec
+    shapes = {"threat_centres": (2, 5, 2), "threat_velocities": (2, 5, 2), "threat_radii": (2, 5),
+              "front_distance": (2, 1), "reward_terms": (2, 4)}
+    assert {k: tuple(spec[k].shape) for k in shapes} == shapes
+    front = spec["front_distance"].space
+    assert (front.low.unique().tolist(), front.high.unique().tolist()) == ([0.0], [env.config.sensor_range])
+    td = env.reset()
+    td["action"] = torch.tensor([[0.3, 0.2], [0.7, -0.4]])
+    nxt = env.step(td)["next"]
+    for key, shape in shapes.items():
+        assert nxt[key].shape == shape and spec[key].is_in(nxt[key]), key
 
 
 KINEMATIC_KEYS = ("position", "velocity", "heading", "roll", "speed", "ranges", "target")

@@ -200,8 +200,10 @@ class UAVWorldEnv(EnvBase):
         if missing:
             raise ValueError(f"UAVWorldEnv(scenarios=...): the world states lack the keys {missing}")
         if tuple(state.batch_size) != (b,):
-            raise ValueError(f"UAVWorldEnv(scenarios=...): {tuple(state.batch_size)[:1] or 'no'} "
-                             f"scenarios for batch_size={b}: give exactly one per world")
+            got = (f"{state.batch_size[0]} scenarios" if state.batch_dims == 1
+                   else f"world states of batch size {tuple(state.batch_size)}")
+            raise ValueError(f"UAVWorldEnv(scenarios=...): {got} for batch_size={b}: give "
+                             "exactly one per world")
         state = state.select(*STATE_KEYS).to(self.device).clone()
         pool = dict(state.items())
         pool["ranges"] = sense(state, self.params, self.config.sense_border)
