@@ -76,7 +76,7 @@ def test_failing_compiler_falls_back_to_eager_with_a_warning(compile_on, monkeyp
     # the log keeps the first line, and at most 200 characters of it
     long = "inductor: no working C++ toolchain " + "x" * 300
     why = {"place_worlds": long + "\nsecond line", "reset_worlds": "short\nsecond line",
-           "step_and_reset_worlds": ""}
+           "step_and_reset_worlds": "", "step_worlds": "one line"}
 
     def broken_compile(fn, **kwargs):
         def run(*args, **kwargs):
@@ -89,14 +89,17 @@ def test_failing_compiler_falls_back_to_eager_with_a_warning(compile_on, monkeyp
     assert env.compiled
     with caplog.at_level(logging.WARNING, logger="uav_torchrl.envs.uav_world"):
         got = _fly(env, steps=5)
+        td = env.reset()
+        for _ in range(2):  # the plain step has its own compiled function
+            td = env.step(td.set("action", torch.zeros(3, 2)))["next"]
     assert not env.compiled
     # each pure function tried once (the pool's first draw when the env is built, the first
-    # reset, the first step), eager after that
-    assert tried == ["place_worlds", "reset_worlds", "step_and_reset_worlds"]
+    # reset, the first step with auto-reset, the first plain step), eager after that
+    assert tried == ["place_worlds", "reset_worlds", "step_and_reset_worlds", "step_worlds"]
     assert [r.getMessage() for r in caplog.records] == [
         f"UAVWorldEnv: torch.compile of the {name} failed (RuntimeError: {first}); running eagerly"
         for name, first in (("deployment", long[:200]), ("reset", "short"),
-                            ("step with auto-reset", ""))]
+                            ("step with auto-reset", ""), ("step", "one line"))]
     ref = _fly(UAVWorldEnv(batch_size=3, seed=1, compile_step=False), steps=5)
     assert (got == ref).all()
 
@@ -126,3 +129,30 @@ def test_compiler_available_asks_about_the_device_and_says_why_not_once(monkeypa
     assert asked == ["cpu", "cuda", "cuda", "cuda", "meta", "cpu"]
     assert [r.getMessage() for r in caplog.records] == [
         "UAVWorldEnv: torch.compile is off (triton is not installed); stepping eagerly"]
+
+
+def test_a_working_compiler_keeps_the_compiled_path_with_the_static_arguments(compile_on, monkeypatch):
+    """A stand-in compiler that returns the function itself: every compiled call must get the
+    config's static arguments, or it would fail and fall back to eager."""
+    monkeypatch.setattr(uav_world, "compiler_available", lambda *a, **k: True)
+    monkeypatch.setattr(torch, "compile", lambda fn, **kwargs: fn)
+    env = UAVWorldEnv(batch_size=3, seed=1, compile_step=True)
+    got = _fly(env, steps=5)
+    td = env.reset()
+    env.step(td.set("action", torch.zeros(3, 2)))
+    assert env.compiled and all(f.compiled for f in (env._step_fn, env._reset_fn, env._step_reset_fn,
+                                                      env._place_fn))
+    ref = _fly(UAVWorldEnv(batch_size=3, seed=1, compile_step=False), steps=5)
+    assert (got == ref).all()
+
+
+def test_an_env_asked_to_compile_without_a_compiler_says_why_and_steps_eagerly(monkeypatch, caplog):
+    monkeypatch.setattr(uav_world, "_compiler_check", lambda device_type: "no C++ compiler on PATH")
+    uav_world._warn_once.cache_clear()
+    try:
+        with caplog.at_level(logging.WARNING, logger="uav_torchrl.envs.uav_world"):
+            env = UAVWorldEnv(batch_size=2, seed=0, compile_step=True)
+    finally:
+        uav_world._warn_once.cache_clear()
+    assert not env.compiled
+    assert caplog.messages == ["UAVWorldEnv: torch.compile is off (no C++ compiler on PATH); stepping eagerly"]

@@ -279,3 +279,18 @@ def test_one_ray_looks_straight_ahead_and_two_look_to_either_side():
     two = UAVWorldEnv(batch_size=1, seed=0, num_rays=2, **SMALL).params
     assert two["ray_offsets"].tolist() == pytest.approx([-math.pi / 4, math.pi / 4])
     assert two["front_rays"].tolist() == [False, False]
+
+
+def test_set_seed_none_is_seed_0_and_a_seeded_env_repeats_itself():
+    def first(env):
+        td = env.reset()
+        td["action"] = torch.full((2, 2), 0.5)
+        return td["state", "position"], env.step(td)["next", "state", "position"]
+
+    zero = first(UAVWorldEnv(batch_size=2, seed=0, sigma_xdot=5.0, **SMALL))
+    env = UAVWorldEnv(batch_size=2, seed=3, sigma_xdot=5.0, **SMALL)
+    assert env.set_seed(None) is None
+    assert all(torch.equal(a, b) for a, b in zip(first(env), zero))
+    env.set_seed(1)
+    one = first(env)
+    assert not torch.equal(one[0], zero[0])

@@ -37,7 +37,8 @@ def test_check_env_specs(discrete, b):
 @pytest.mark.parametrize("kw", [dict(sigma_xdot=10.0, sigma_ydot=10.0, sigma_psidot_deg=5.0),
                                 dict(scenario=_SCENARIO), dict(threat_density=0.4, num_rays=12),
                                 dict(num_threats=5, output_threats=True, output_front_distance=True,
-                                     output_reward_terms=True)])
+                                     output_reward_terms=True),
+                                dict(observation_encoding="relative")])
 def test_check_env_specs_variants(kw):
     check_env_specs(UAVWorldEnv(batch_size=3, seed=0, **kw), seed=1)
 
@@ -66,6 +67,10 @@ def test_output_keys_shapes_and_observation_layout():
     torch.testing.assert_close(obs[:, OBS_LAYOUT["y_target"]], nxt["target"][:, 1] / 200.0)
     for key in ("heading", "roll", "speed", "ranges", "outcome"):
         assert env.observation_spec[key].is_in(nxt[key]), key
+
+
+def test_one_world_by_default():
+    assert UAVWorldEnv(seed=0).batch_size == (1,)
 
 
 def test_the_optional_outputs_are_specified_with_their_shapes_and_bounds():

@@ -266,6 +266,8 @@ class UAVWorldEnv(EnvBase):
 
     # -- randomness and the deployment pool ---------------------------------------------------
     def _set_seed(self, seed: int | None) -> None:
+        """Reseed both generators and redraw the pool. ``set_seed(None)`` is seed 0 (TorchRL
+        passes None through; the constructor draws a random seed for ``seed=None`` itself)."""
         seed = int(seed) if seed is not None else 0
         self.deploy_rng.manual_seed(seed)
         # a fixed odd offset keeps the noise stream apart from the deployment stream
