@@ -294,3 +294,8 @@ def test_set_seed_none_is_seed_0_and_a_seeded_env_repeats_itself():
     env.set_seed(1)
     one = first(env)
     assert not torch.equal(one[0], zero[0])
+
+
+def test_an_env_built_without_a_seed_draws_its_own():
+    a, b = (UAVWorldEnv(batch_size=2, **SMALL).reset()["state", "position"] for _ in range(2))
+    assert not torch.equal(a, b)
