@@ -69,6 +69,23 @@ def test_output_keys_shapes_and_observation_layout():
         assert env.observation_spec[key].is_in(nxt[key]), key
 
 
+def test_the_bounded_specs_by_hand():
+    env = UAVWorldEnv(batch_size=2, seed=0)
+    c, spec = env.config, env.observation_spec
+
+    def bounds(key):
+        space = spec[key].space
+        return space.low.unique().tolist(), space.high.unique().tolist()
+
+    assert bounds("heading") == ([pytest.approx(-math.pi)], [pytest.approx(math.pi)])
+    assert bounds("roll") == ([pytest.approx(-c.roll_limit)], [pytest.approx(c.roll_limit)])
+    assert bounds("speed") == ([0.0], [c.v_max])
+    assert bounds("ranges") == ([0.0], [c.sensor_range])
+    for key in ("done", "terminated", "truncated"):
+        done = env.full_done_spec[key]
+        assert done.space.n == 2 and done.dtype == torch.bool and done.shape == (2, 1), key
+
+
 def test_one_world_by_default():
     assert UAVWorldEnv(seed=0).batch_size == (1,)
 
