@@ -32,7 +32,7 @@ class NextInput(Transform):
     """
 
     def __init__(self) -> None:
-        super().__init__(in_keys=[], out_keys=[])
+        super().__init__()
         self._last: tuple[TensorDictBase, TensorDictBase] | None = None
         self._last_reset: TensorDictBase | None = None
 
@@ -54,17 +54,17 @@ class NextInput(Transform):
         env = self.parent
         root, nxt = self._last
         full = root.exclude("collector").set("next", nxt)  # set replaces the root's "next"
-        out = step_mdp(full, keep_other=True, exclude_action=False, exclude_reward=True,
-                       exclude_done=False, reward_keys=env.reward_keys, done_keys=env.done_keys,
-                       action_keys=env.action_keys)
+        # EnvBase._step_mdp's flags that differ from step_mdp's defaults (which keep every
+        # other entry, done flags included, and drop the rewards): keep the action, and drop
+        # the env's own reward keys
+        out = step_mdp(full, exclude_action=False, reward_keys=env.reward_keys)
         done = nxt.get("done")
         if self._last_reset is not None and bool(done.any()):
             reset = self._last_reset.exclude(*env.reset_keys)
             if bool(done.all()):  # as torchrl.envs.utils._update_during_reset: a plain update
                 out.update(reset)
             else:  # entries the reset does not write are zeroed in the reset rows (pad=0)
-                out = out.where(~done.reshape(out.batch_size), other=reset, pad=0,
-                                update_batch_size=True)
+                out = out.where(~done.reshape(out.batch_size), other=reset, pad=0)
         return out.clone()
 
     @staticmethod
