@@ -214,10 +214,11 @@ def test_the_pool_serves_the_deployment_stream_in_draw_order_with_its_border_ran
     served = [env.reset() for _ in range(30)]
     g = torch.Generator().manual_seed(7)
     draws = [deploy_random(256, env.config, g, "cpu") for _ in range(12)]
-    for key in STATE_KEYS:
-        if key in draws[0].keys():
-            got = torch.cat([td["state", key] for td in served])
-            assert torch.equal(got, torch.cat([d[key] for d in draws])[:3000]), key
+    compared = [key for key in STATE_KEYS if key in draws[0].keys()]
+    assert {"position", "heading", "target", "threat_centres", "threat_radii"} <= set(compared)
+    for key in compared:
+        got = torch.cat([td["state", key] for td in served])
+        assert torch.equal(got, torch.cat([d[key] for d in draws])[:3000]), key
     state = {k: torch.cat([td["state", k] for td in served]) for k in STATE_KEYS}
     ranges = torch.cat([td["ranges"] for td in served])
     assert torch.equal(ranges, sense(state, env.params, True))
