@@ -26,12 +26,12 @@ from torchrl.modules import MLP, Actor, ValueOperator
 from torchrl.objectives import DDPGLoss, SoftUpdate
 
 import uav_torchrl.modules.tensor_net as tensor_net
-from uav_torchrl.transforms.adversarial import default_clean_key
 from uav_torchrl.transforms import (
     AdversarialObservation,
     restore_clean_observation,
     target_critic_from_loss,
 )
+from uav_torchrl.transforms.adversarial import default_clean_key
 
 W = torch.tensor([[0.7, -1.3, 0.4]])  # linear actor a = W s, obs dim 3 -> action dim 1
 C = 0.25  # closed-form critic Q(s, a) = -(a - c(s))^2 with c(s) = C * s_0

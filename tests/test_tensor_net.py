@@ -51,7 +51,7 @@ def test_modules_with_their_own_forward_or_checks_are_refused_by_name():
         def forward(self, td, *args, **kwargs):
             return super().forward(td, *args, **kwargs)
 
-    with pytest.raises(_Unsupported, match="^cannot evaluate Custom on plain tensors$"):
+    with pytest.raises(_Unsupported, match=exact("cannot evaluate Custom on plain tensors")):
         _TensorNet(Custom(lambda x: x, ["x"], ["y"]), None, "y")
     unsafe = SafeModule(MLP(in_features=2, out_features=2, num_cells=[4]), ["x"], ["y"], safe=False)
     _same_as_module(unsafe, "y", x=torch.randn(3, 2))

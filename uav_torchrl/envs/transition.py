@@ -17,7 +17,8 @@ import torch
 
 from uav_torchrl.envs.world_step import Outcome, front_distance, observe, world_step
 
-__all__ = ["Outputs", "outputs", "step_worlds", "reset_worlds", "step_and_reset_worlds"]
+__all__ = ["Outputs", "outputs", "step_worlds", "reset_worlds", "step_and_reset_worlds",
+           "keep_unstepped"]
 
 Tensors = dict[str, torch.Tensor]
 
@@ -156,10 +157,26 @@ def step_and_reset_worlds(state: Tensors, action: torch.Tensor, noise: torch.Ten
     done = nxt["done"].squeeze(-1)
     fresh, cursor = reset_worlds(done, cursor, pool, params, dt=dt, opt=opt, by_world=by_world)
 
-    def merge(new: torch.Tensor, old: torch.Tensor) -> torch.Tensor:
-        return torch.where(done.view(-1, *([1] * (old.ndim - 1))), new, old)
-
-    root = {k: ({kk: merge(vv, nxt[k][kk]) for kk, vv in v.items()} if isinstance(v, dict)
-                else v if k in ("done", "terminated", "truncated") else merge(v, nxt[k]))
+    root = {k: ({kk: _where_rows(done, vv, nxt[k][kk]) for kk, vv in v.items()}
+                if isinstance(v, dict) else v if k in ("done", "terminated", "truncated")
+                else _where_rows(done, v, nxt[k]))
             for k, v in fresh.items()}
     return nxt, root, cursor
+
+
+def keep_unstepped(stepped: torch.Tensor, out: Tensors, before) -> Tensors:
+    """TorchRL's partial steps: ``out`` (a :func:`step_worlds` result) where ``stepped`` [B] is
+    True; elsewhere the entry of ``before`` (the step's input, ``state`` included) or zero
+    where it has none (the reward), as ``EnvBase._skip_tensordict`` gives a skipped env."""
+    def keep(new: torch.Tensor, old: torch.Tensor | None) -> torch.Tensor:
+        return _where_rows(stepped, new, torch.zeros_like(new) if old is None else old)
+
+    state = before.get("state")
+    return {key: ({k: keep(v, state.get(k)) for k, v in new.items()} if key == "state"
+                  else keep(new, before.get(key, None)))
+            for key, new in out.items()}
+
+
+def _where_rows(mask: torch.Tensor, new: torch.Tensor, old: torch.Tensor) -> torch.Tensor:
+    """``new`` in the worlds of ``mask`` [B], ``old`` in the others (any trailing shape)."""
+    return torch.where(mask.view(-1, *([1] * (new.ndim - 1))), new, old)

@@ -18,8 +18,8 @@ from torchrl.envs import EnvBase
 from uav_torchrl.envs.config import Scenario, UAVWorldConfig
 from uav_torchrl.envs.deploy import (STATE_KEYS, deploy_random, place_worlds, placement_constants,
                                      stack_scenarios)
-from uav_torchrl.envs.transition import (Outputs, outputs, reset_worlds, step_and_reset_worlds,
-                                         step_worlds)
+from uav_torchrl.envs.transition import (Outputs, keep_unstepped, outputs, reset_worlds,
+                                         step_and_reset_worlds, step_worlds)
 from uav_torchrl.envs.world_step import Outcome, sense
 from uav_torchrl.errors import first_line
 
@@ -416,24 +416,8 @@ class UAVWorldEnv(EnvBase):
                             self._param_tensors)
         partial = tensordict.get("_step", None)
         if partial is not None:
-            out = self._skipped_kept(partial.reshape(self.batch_size), out, tensordict)
+            out = keep_unstepped(partial.reshape(self.batch_size), out, tensordict)
         return self._tensordict(out)
-
-    @staticmethod
-    def _skipped_kept(stepped: torch.Tensor, out: dict, tensordict: TensorDictBase) -> dict:
-        """TorchRL's partial steps (``"_step"`` [B] bool, e.g. from ``ConditionalSkip`` or a
-        rollout past a done world): the worlds not stepped keep the input's entries, state
-        included, with a zero reward, as ``EnvBase._skip_tensordict`` gives a skipped env. All
-        worlds are computed and the noise is drawn for all, so the stepped ones are bit for bit
-        those of a full step."""
-        def keep(new: torch.Tensor, old: torch.Tensor | None) -> torch.Tensor:
-            mask = stepped.view(-1, *([1] * (new.ndim - 1)))
-            return torch.where(mask, new, torch.zeros_like(new) if old is None else old)
-
-        state = tensordict.get("state")
-        return {key: ({k: keep(v, state.get(k)) for k, v in new.items()} if key == "state"
-                      else keep(new, tensordict.get(key, None)))
-                for key, new in out.items()}
 
     def _step_and_maybe_reset(self, tensordict: TensorDictBase
                               ) -> tuple[TensorDictBase, TensorDictBase]:
