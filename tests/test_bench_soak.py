@@ -51,8 +51,10 @@ def test_env_soak_passes_a_clean_run_and_flags_an_injected_leak():
     kept = []
     leaky = _soak(on_step=lambda k, td: kept.append(torch.ones(1 << 16)))  # 256 KiB a step
     assert leaky["leak"] and not leaky["ok"]
-    # ~140 steps between the windows' medians, 0.25 MiB each
-    assert leaky["growth_mib"] == pytest.approx(35.0, rel=0.3)
+    # ~140 steps between the windows' medians, 0.25 MiB each: 35 MiB. Less shows when earlier
+    # tests in the process left freed heap for the allocator to reuse (23 MiB measured after
+    # test_evaluate), never more.
+    assert 0.5 * 35.0 <= leaky["growth_mib"] <= 1.3 * 35.0
 
 
 def test_env_soak_counts_non_finite_observations_and_rewards():

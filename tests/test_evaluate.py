@@ -334,6 +334,28 @@ def test_results_have_the_issue_schema_and_a_rerun_is_a_no_op(policy_root, tmp_p
 
 
 @pytest.mark.slow
+def test_the_report_names_each_runs_learning_world_and_follows_its_config(policy_root, tmp_path):
+    """Table 1's training rows say which world each run learnt in (its config.yaml), and an
+    edited config.yaml makes the finished evaluation stale."""
+    root = tmp_path / "root"
+    shutil.copytree(policy_root, root)
+    cfg = _eval_cfg(root, f"out_dir={tmp_path / 'out'}", "parts=[table1]", "heuristic=false")
+    evaluate(cfg)
+    report = (tmp_path / "out/REPORT.md").read_text()
+    assert "Learning world clean (the paper's protocol); exploiting stage disturbed" in report
+    config = root / "runs/ddpg/seed0/config.yaml"
+    text = config.read_text()
+    assert "sigma_xdot: 0.0" in text
+    config.write_text(text.replace("sigma_xdot: 0.0", "sigma_xdot: 15.0"))
+    res = evaluate(cfg)
+    assert not res.skipped
+    report = (tmp_path / "out/REPORT.md").read_text()
+    assert "**Learning world disturbed**" in report and "dqn: clean; ddpg: σ = 15 / 0 / 0°." in report
+    worlds = json.loads((tmp_path / "out/details.json").read_text())["training_worlds"]
+    assert worlds["ddpg"]["0"] == {"learning": [15.0, 0.0, 0.0], "exploiting": [10.0, 10.0, 5.0]}
+
+
+@pytest.mark.slow
 def test_a_missing_experiment_leaves_its_rows_out(policy_root, tmp_path):
     cfg = _eval_cfg(policy_root, f"out_dir={tmp_path}", "parts=[sweeps]", "~experiments.dqn")
     r = evaluate(cfg).results

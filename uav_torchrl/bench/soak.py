@@ -163,7 +163,6 @@ def soak_env(world_steps: int, batch_size: int, world_config, *, sample_every: i
     bar = _bar(steps, f"soak env B={batch_size}", "step", progress)
     with torch.no_grad():
         td = env.reset()
-        t0 = time.perf_counter()
         for k in range(1, steps + 1):
             td.set("action", env.action_spec.rand())
             out, td = env.step_and_maybe_reset(td)

@@ -19,7 +19,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-import torch
 from tensordict import TensorDictBase
 
 from uav_torchrl.envs import UAVWorldConfig, UAVWorldEnv

@@ -32,6 +32,7 @@ from uav_torchrl.envs import UAVWorldConfig
 from uav_torchrl.evaluate.agents import (HEURISTIC, EvalAgent, discover_agents, file_digest,
                                          heuristic_agent)
 from uav_torchrl.evaluate.units import Unit, fixed_scenario, run_unit
+from uav_torchrl.pipeline.learning_world import run_disturbances
 
 __all__ = ["evaluate", "EvaluationResult", "PARTS", "SWEEPS"]
 
@@ -166,8 +167,8 @@ def _evaluation_key(cfg: DictConfig, agents: list[EvalAgent]) -> str:
     for a in agents:
         critic = a.critic_path
         files.append([a.name, a.seed, a.digest, file_digest(critic) if critic else None,
-                      file_digest(a.run_dir / "metrics.csv")
-                      if a.run_dir and (a.run_dir / "metrics.csv").is_file() else None])
+                      *(file_digest(a.run_dir / f) if a.run_dir and (a.run_dir / f).is_file()
+                        else None for f in ("metrics.csv", "config.yaml"))])
     conf = OmegaConf.to_container(cfg, resolve=True)
     for k in ("force", "threads", "report"):
         conf.pop(k, None)
@@ -255,6 +256,7 @@ def evaluate(cfg: DictConfig, overrides: list[str] = ()) -> EvaluationResult:
         if a.run_dir is not None:
             m = read_training_metrics(a.run_dir, int(cfg.table1.learning_window))
             if m is not None:
+                m["learning_sigma"], m["exploit_sigma"] = run_disturbances(a.run_dir / "config.yaml")
                 training.setdefault(a.name, {})[a.seed] = m
             else:
                 log.warning("%s seed %d: no metrics.csv in %s; Table 1's training rows are absent",

@@ -18,11 +18,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from uav_torchrl.evaluate import paper
 from uav_torchrl.evaluate.agents import HEURISTIC, EvalAgent
 from uav_torchrl.evaluate.stats import friedman_p, iqm_interval, min_friedman_p, nemenyi
+from uav_torchrl.pipeline.learning_world import worlds_line
 
 __all__ = ["write_report", "git_commit", "FRIEDMAN_SETS"]
 
@@ -109,7 +110,11 @@ def write_report(cfg: DictConfig, out_dir: Path, agents: list[EvalAgent],
     results: dict[str, Any] = {"table1": {}, "table2": {}, "sweeps": {}, "friedman": {},
                                "attacked": {}, "seeds": seeds, "commit": commit}
     details: dict[str, Any] = {"table1": {}, "fresh": {}, "table2": {}, "sweeps": {},
-                               "iqm": {}, "nemenyi": {}, "attacked": {}}
+                               "iqm": {}, "nemenyi": {}, "attacked": {}, "training_worlds": {}}
+    for n, per_seed in training.items():
+        details["training_worlds"][n] = {
+            s: {"learning": list(m["learning_sigma"]), "exploiting": list(m["exploit_sigma"])}
+            for s, m in per_seed.items() if "learning_sigma" in m}
 
     # -- Table 1 ------------------------------------------------------------------------
     for n in names:
@@ -334,6 +339,12 @@ def _markdown(cfg, results, details, figures, overrides) -> str:
         "seed has no interval. Paired worlds: world i of every evaluation is deployed from seed "
         f"{cfg.world_seed} + i alone, so every agent flies the very same worlds; disturbances "
         f"are seeded with {cfg.noise_seed}.\n")
+    worlds = {n: w for n, w in details.get("training_worlds", {}).items() if w}
+    if worlds:
+        add("Training runs (the learning and exploiting rows of Table 1, read from each run's "
+            "`config.yaml`): " + worlds_line(
+                {n: {int(s): tuple(v["learning"]) for s, v in w.items()} for n, w in worlds.items()},
+                [tuple(v["exploiting"]) for w in worlds.values() for v in w.values()]) + "\n")
     add("The hand-written reactive controller (`uav_torchrl.demo.heuristic_policy`, reading "
         "only the observation) is the row `heuristic`: the baseline a learner must beat.\n")
 

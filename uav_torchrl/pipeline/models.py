@@ -6,7 +6,6 @@ TD3Loss and SACLoss) and the :class:`~uav_torchrl.pipeline.schema.NetworkConf`.
 
 from __future__ import annotations
 
-import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.data import TensorSpec

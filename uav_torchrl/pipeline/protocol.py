@@ -27,15 +27,11 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from uav_torchrl.envs import UAVWorldConfig
 from uav_torchrl.evaluate.paper import TABLE1
 from uav_torchrl.pipeline.ablation import episodes_to_reach
 from uav_torchrl.pipeline.export import CRITIC_FILE, critic_companion
 from uav_torchrl.pipeline.figures import rolling_rate
-from uav_torchrl.pipeline.schema import TrainerConf
-
-_SIGMAS = ("sigma_xdot", "sigma_ydot", "sigma_psidot_deg")
-_WORLD, _TRAINER = UAVWorldConfig(), TrainerConf()
+from uav_torchrl.pipeline.learning_world import run_disturbances, worlds_line
 
 ARTIFACTS = ("metrics.csv", "config.yaml", "summary.json", "reflight.json", "learning_curves.png")
 OUTCOMES = ("hit", "crash", "lost")
@@ -110,42 +106,13 @@ def load(dest: Path) -> dict[str, list[SeedResult]]:
             rows = list(csv.DictReader(fh))
         learning = [r for r in rows if r["stage"] == "learning"]
         reflight = json.loads((d / "reflight.json").read_text()) if (d / "reflight.json").exists() else {}
-        learning_sigma, exploit_sigma = _disturbances(d / "config.yaml")
+        learning_sigma, exploit_sigma = run_disturbances(d / "config.yaml")
         found.setdefault(d.parent.name, []).append(SeedResult(
             d.parent.name, int(d.name.removeprefix("seed")), int(summary["episodes"]),
             summary["learning"], summary["exploiting"], reflight,
             [r["outcome"] for r in learning], [float(r["ret"]) for r in learning],
             bool(summary.get("completed")), learning_sigma, exploit_sigma))
     return dict(sorted(found.items(), key=lambda kv: ORDER.index(kv[0]) if kv[0] in ORDER else 99))
-
-
-def _disturbances(config: Path) -> tuple[tuple[float, ...], tuple[float, ...]]:
-    """The learning world's and the exploiting stage's (sigma_x, sigma_y, sigma_psi) of a run
-    (keys absent from its config take the schema's defaults)."""
-    cfg = (yaml.safe_load(config.read_text()) if config.exists() else None) or {}
-    world = (cfg.get("env") or {}).get("world") or {}
-    trainer = cfg.get("trainer") or {}
-    learn = tuple(float(world.get(k, getattr(_WORLD, k))) for k in _SIGMAS)
-    exploit = tuple(float(trainer.get(f"exploit_{k}", getattr(_TRAINER, f"exploit_{k}")))
-                    for k in _SIGMAS)
-    return learn, exploit
-
-
-def _sigmas(s: tuple[float, ...]) -> str:
-    return f"σ = {s[0]:g} / {s[1]:g} / {s[2]:g}°"
-
-
-def worlds_line(results: dict[str, list[SeedResult]]) -> str:
-    """One sentence: the learning world (clean, or disturbed per experiment) and the exploiting one."""
-    learn = {name: sorted({r.learning_sigma for r in seeds}) for name, seeds in results.items()}
-    exploit = sorted({r.exploit_sigma for seeds in results.values() for r in seeds})
-    exploiting = "exploiting stage disturbed, " + ", ".join(_sigmas(e) for e in exploit)
-    if all(s == [(0.0, 0.0, 0.0)] for s in learn.values()):
-        return f"Learning world clean (the paper's protocol); {exploiting}."
-    parts = [f"{name}: " + ", ".join("clean" if not any(s) else _sigmas(s) for s in sig)
-             for name, sig in learn.items()]
-    return ("**Learning world disturbed** (not the paper's protocol; learning-stage rates are "
-            f"measured in it): {'; '.join(parts)}. The {exploiting}.")
 
 
 def _pct(x) -> str:
@@ -248,7 +215,8 @@ def main(argv: list[str] | None = None):
         "Written by `python -m uav_torchrl.pipeline.protocol report`. Learning-stage rates: the last "
         "500 learning episodes; exploiting-stage: all exploiting episodes; re-flown: the exported "
         "policy on 500 fresh worlds (seed 10000), clean and disturbed (σ = 10 / 10 / 5°). "
-        + worlds_line(results) + "\n\n" + text + "\n")
+        + worlds_line({n: {r.seed: r.learning_sigma for r in seeds} for n, seeds in results.items()},
+                      [r.exploit_sigma for seeds in results.values() for r in seeds]) + "\n\n" + text + "\n")
     plot(results, out_dir)
     print(text)
     return text

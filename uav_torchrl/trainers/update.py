@@ -47,7 +47,7 @@ from torchrl.objectives import DDPGLoss, SACLoss, TD3Loss
 from torchrl.objectives.utils import TargetNetUpdater
 
 from uav_torchrl.errors import first_line
-from uav_torchrl.modules.tensor_net import _TensorNet, _tensor_steps, _Unsupported  # noqa: F401
+from uav_torchrl.modules.tensor_net import _TensorNet, _Unsupported
 from uav_torchrl.trainers.replay import TransitionReplay
 
 __all__ = [
