@@ -163,6 +163,21 @@ def test_iqm_interval_over_seeds():
         pytest.approx((0.7, 0.7, 0.7))
 
 
+def test_iqm_interval_is_the_same_for_the_same_seed_and_leaves_numpys_global_state_alone():
+    """rliable 1.2 resamples from the global np.random whatever random_state it is given: the
+    interval must still follow ``seed`` alone, so a regenerated report repeats its numbers."""
+    import numpy as np
+
+    scores = np.random.RandomState(1).rand(3, 6)
+    np.random.seed(123)
+    state = np.random.get_state()
+    first = stats.iqm_interval(scores, reps=300, confidence=0.95)
+    assert np.random.get_state()[1].tolist() == state[1].tolist()
+    np.random.rand(7)  # another global state before the second call
+    assert stats.iqm_interval(scores, reps=300, confidence=0.95) == first
+    assert stats.iqm_interval(scores, reps=300, confidence=0.95, seed=1) != first
+
+
 # -- Table 1 from the training runs ------------------------------------------------------------
 def test_table1_reads_the_last_learning_window_and_every_exploiting_episode(tmp_path):
     rows = ["episode,stage,outcome,ret,length,path_length,flight_time,epsilon,world"]

@@ -90,10 +90,17 @@ def iqm_interval(scores: np.ndarray, *, reps: int, confidence: float, seed: int 
     if scores.size == 0 or not np.isfinite(scores).all():
         return (math.nan, math.nan, math.nan)
     logging.getLogger("absl").setLevel(logging.WARNING)  # rliable logs every estimate
-    with warnings.catch_warnings():
-        # rliable hands arch a RandomState, which arch deprecates (still the documented API)
-        warnings.filterwarnings("ignore", "random_state is deprecated", FutureWarning)
-        point, ci = rly.get_interval_estimates(
-            {"x": scores}, lambda s: np.array([metrics.aggregate_iqm(s)]), reps=reps,
-            confidence_interval_size=confidence, random_state=np.random.RandomState(seed))
+    # rliable 1.2's StratifiedBootstrap.update_indices draws its resamples from the global
+    # np.random, not from the random_state it is given: seed that, and put it back after.
+    global_state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        with warnings.catch_warnings():
+            # rliable hands arch a RandomState, which arch deprecates (still the documented API)
+            warnings.filterwarnings("ignore", "random_state is deprecated", FutureWarning)
+            point, ci = rly.get_interval_estimates(
+                {"x": scores}, lambda s: np.array([metrics.aggregate_iqm(s)]), reps=reps,
+                confidence_interval_size=confidence, random_state=np.random.RandomState(seed))
+    finally:
+        np.random.set_state(global_state)
     return float(point["x"][0]), float(ci["x"][0, 0]), float(ci["x"][1, 0])
