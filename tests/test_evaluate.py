@@ -190,6 +190,7 @@ def test_table1_reads_the_last_learning_window_and_every_exploiting_episode(tmp_
                              "episodes": 5}
     assert m["exploiting"]["lost"] == pytest.approx(1 / 3) and m["exploiting"]["episodes"] == 3
     assert m["learning_episodes"] == 10
+    assert m["learning_sigma"] == (0.0, 0.0, 0.0)  # no config.yaml: the schema's clean world
 
 
 # -- the cache ---------------------------------------------------------------------------------

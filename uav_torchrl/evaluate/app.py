@@ -178,7 +178,9 @@ def _evaluation_key(cfg: DictConfig, agents: list[EvalAgent]) -> str:
 
 def read_training_metrics(run_dir: Path, window: int) -> dict[str, dict[str, float]] | None:
     """Table 1 rates of one run from its ``metrics.csv``: the last ``window`` learning episodes
-    and every exploiting episode (``None`` without the file; a stage with no episode is NaN)."""
+    and every exploiting episode (``None`` without the file; a stage with no episode is NaN),
+    and the disturbances it learnt and exploited in (``learning_sigma``, ``exploit_sigma``,
+    from its ``config.yaml``)."""
     path = run_dir / "metrics.csv"
     if not path.is_file():
         return None
@@ -197,6 +199,7 @@ def read_training_metrics(run_dir: Path, window: int) -> dict[str, dict[str, flo
                       for k in ("hit", "crash", "lost")} | {"episodes": n}
     out["curve"] = curve
     out["learning_episodes"] = len(stages["learning"])
+    out["learning_sigma"], out["exploit_sigma"] = run_disturbances(run_dir / "config.yaml")
     return out
 
 
@@ -256,7 +259,6 @@ def evaluate(cfg: DictConfig, overrides: list[str] = ()) -> EvaluationResult:
         if a.run_dir is not None:
             m = read_training_metrics(a.run_dir, int(cfg.table1.learning_window))
             if m is not None:
-                m["learning_sigma"], m["exploit_sigma"] = run_disturbances(a.run_dir / "config.yaml")
                 training.setdefault(a.name, {})[a.seed] = m
             else:
                 log.warning("%s seed %d: no metrics.csv in %s; Table 1's training rows are absent",

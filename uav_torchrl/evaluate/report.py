@@ -114,7 +114,7 @@ def write_report(cfg: DictConfig, out_dir: Path, agents: list[EvalAgent],
     for n, per_seed in training.items():
         details["training_worlds"][n] = {
             s: {"learning": list(m["learning_sigma"]), "exploiting": list(m["exploit_sigma"])}
-            for s, m in per_seed.items() if "learning_sigma" in m}
+            for s, m in per_seed.items()}
 
     # -- Table 1 ------------------------------------------------------------------------
     for n in names:
@@ -339,11 +339,11 @@ def _markdown(cfg, results, details, figures, overrides) -> str:
         "seed has no interval. Paired worlds: world i of every evaluation is deployed from seed "
         f"{cfg.world_seed} + i alone, so every agent flies the very same worlds; disturbances "
         f"are seeded with {cfg.noise_seed}.\n")
-    worlds = {n: w for n, w in details.get("training_worlds", {}).items() if w}
+    worlds = details["training_worlds"]
     if worlds:
         add("Training runs (the learning and exploiting rows of Table 1, read from each run's "
             "`config.yaml`): " + worlds_line(
-                {n: {int(s): tuple(v["learning"]) for s, v in w.items()} for n, w in worlds.items()},
+                {n: {s: tuple(v["learning"]) for s, v in w.items()} for n, w in worlds.items()},
                 [tuple(v["exploiting"]) for w in worlds.values() for v in w.values()]) + "\n")
     add("The hand-written reactive controller (`uav_torchrl.demo.heuristic_policy`, reading "
         "only the observation) is the row `heuristic`: the baseline a learner must beat.\n")

@@ -57,9 +57,8 @@ def worlds_line(learning: Mapping[str, Mapping[int, Sigmas]], exploiting: Iterab
     an experiment whose seeds learnt in different worlds is listed seed by seed and named.
     """
     exploit = sorted(set(map(tuple, exploiting)))
-    stage = ("exploiting stage " + ", ".join(
-        "clean" if not any(e) else "disturbed, " + format_sigmas(e) for e in exploit)
-        if exploit else "")
+    stage = ("exploiting stage " + ", ".join(("disturbed, " if any(e) else "") + format_sigmas(e)
+                                             for e in exploit) if exploit else "")
     if all(tuple(s) == CLEAN for seeds in learning.values() for s in seeds.values()):
         return "Learning world clean (the paper's protocol)" + (f"; {stage}." if stage else ".")
     parts, mixed = [], []
