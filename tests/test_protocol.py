@@ -101,3 +101,79 @@ def test_report_says_which_runs_learnt_in_a_disturbed_world(tmp_path):
     head = (tmp_path / "noisy/learning/protocol.md").read_text().split("\n\n")[1]
     assert "Learning world disturbed" in head
     assert "robust_ddpg: σ = 15 / 15 / 7.5°" in head and "td3: clean" in head
+
+
+def _with_validation(run, wall_s, best, last):
+    summary = json.loads((run / "summary.json").read_text())
+    row = {"frames": 1000, "wall_s": 30.0}
+    summary.update(wall_clock_s=wall_s, validation={
+        "worlds": 200, "seed": 200000,
+        "best": {**row, "clean_hit": best[0], "disturbed_hit": best[1]},
+        "last": {**row, "frames": 2000, "clean_hit": last[0], "disturbed_hit": last[1]}})
+    (run / "summary.json").write_text(json.dumps(summary))
+    for name in ("eval.csv", "eval_curve.png", "best.pt"):
+        (run / name).write_bytes(name.encode())
+    return run
+
+
+def test_runs_that_evaluated_bring_their_evaluations_and_best_policy(tmp_path):
+    run = _with_validation(_run(tmp_path / "r", "td3", 1, ["hit"] * 10), 120.0, (0.95, 0.9),
+                           (0.93, 0.85))
+    collect([run], tmp_path / "ref")
+    assert (tmp_path / "ref/policies/td3/seed1.best.pt").read_bytes() == b"best.pt"
+    for name in ("eval.csv", "eval_curve.png"):
+        assert (tmp_path / "ref/runs/td3/seed1" / name).read_bytes() == name.encode()
+    main(["report", "--dest", str(tmp_path / "ref")])
+    text = (tmp_path / "ref/learning/protocol.md").read_text()
+    assert "| td3 | 1 | 2.0 | 2000 | 95.0 / 90.0 | 30 | 93.0 / 85.0 |" in text
+    # a run without a best policy, collected again, leaves none behind
+    (run / "best.pt").unlink()
+    collect([run], tmp_path / "ref")
+    assert not (tmp_path / "ref/policies/td3/seed1.best.pt").exists()
+
+
+def test_a_report_without_evaluations_has_no_validation_section(tmp_path):
+    collect([_run(tmp_path / "r", "ddpg", 0, ["hit"] * 10)], tmp_path / "ref")
+    main(["report", "--dest", str(tmp_path / "ref")])
+    assert "Evaluation during training" not in (tmp_path / "ref/learning/protocol.md").read_text()
+
+
+def test_compare_gives_both_collections_and_welchs_test(tmp_path):
+    for dest, hits in (("a", (0.90, 0.92, 0.94)), ("b", (0.80, 0.82, 0.84))):
+        runs = []
+        for seed, h in enumerate(hits):
+            run = _run(tmp_path / f"r{dest}", "td3", seed, ["hit"] * 10)
+            (run / "reflight.json").write_text(json.dumps({"clean": {"hit": h},
+                                                           "disturbed": {"hit": h - 0.1}}))
+            runs.append(run)
+        collect(runs, tmp_path / dest)
+    main(["report", "--dest", str(tmp_path / "a"), "--compare", str(tmp_path / "b")])
+    text = (tmp_path / "a/learning/protocol.md").read_text()
+    from scipy.stats import ttest_ind
+
+    p = ttest_ind([0.90, 0.92, 0.94], [0.80, 0.82, 0.84], equal_var=False).pvalue
+    assert f"| td3 | clean | 92.0 ± 2.0 (3) | 82.0 ± 2.0 (3) | +10.0 | {p:.2f} |" in text
+    assert "| td3 | disturbed | 82.0 ± 2.0 (3) | 72.0 ± 2.0 (3) | +10.0 |" in text
+
+
+def test_gather_reflies_collects_and_reports_a_sweep(tmp_path, monkeypatch):
+    flown = []
+
+    def fake_reflight(policy, *, num_worlds, seed):
+        flown.append((policy.parent.name, num_worlds, seed))
+        return {"clean": {"hit": 0.9}, "disturbed": {"hit": 0.7}}
+
+    monkeypatch.setattr("uav_torchrl.pipeline.evaluation.reflight", fake_reflight)
+    sweep = tmp_path / "multirun"
+    done = _run(sweep / "0", "td3", 0, ["hit"] * 10)
+    fresh = _run(sweep / "1", "td3", 1, ["hit"] * 10)
+    for run in (done, fresh):
+        (run / "run.json").write_text("{}")
+    (fresh / "reflight.json").unlink()
+    (sweep / "2" / "not_a_run").mkdir(parents=True)  # a directory without a run is skipped
+    main(["gather", str(sweep), "--dest", str(tmp_path / "ref")])
+    assert flown == [("td3_1", 500, 10_000)]  # only the run without a re-flight
+    assert json.loads((tmp_path / "ref/runs/td3/seed1/reflight.json").read_text())["disturbed"] == {"hit": 0.7}
+    assert (tmp_path / "ref/learning/protocol.md").exists()
+    with pytest.raises(FileNotFoundError, match="no finished runs"):
+        main(["gather", str(sweep / "2"), "--dest", str(tmp_path / "ref")])

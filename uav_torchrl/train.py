@@ -40,12 +40,26 @@ def main(cfg: DictConfig) -> dict:
               f"a checkpoint was written: continue with  python -m uav_torchrl.train "
               f"resume={result.run_dir}", file=sys.stderr)
         sys.exit(128 + int(signal.Signals[result.interrupted]))
+    summary = result.summary
+    if summary.get("stopped"):
+        print(f"stopped early by {_STOPS[summary['stopped']]} after {summary['episodes']} episodes "
+              f"({summary['frames']} frames, {summary['wall_clock_s']:.0f} s)")
     for stage in ("learning", "exploiting"):
-        s = result.summary[stage]
+        s = summary[stage]
         if s["episodes"]:
             print(f"{stage:>10}: hit {s['hit']:.1%}  crash {s['crash']:.1%}  lost {s['lost']:.1%}"
                   f"  ({s['episodes']} episodes)")
-    return result.summary
+    if "validation" in summary:
+        for which in ("last", "best"):
+            r = summary["validation"][which]
+            print(f"{which + ' eval':>10}: clean hit {r['clean_hit']:.1%}  disturbed hit "
+                  f"{r['disturbed_hit']:.1%}  at {r['frames']} frames, {r['wall_s']:.0f} s "
+                  f"({summary['validation']['worlds']} validation worlds)")
+    return summary
+
+
+_STOPS = {"max_wall_s": "trainer.max_wall_s", "stop_at_hit": "trainer.stop_at_hit",
+          "on_eval": "the on_eval callback"}
 
 
 if __name__ == "__main__":

@@ -11,8 +11,15 @@ refused unless ``--partial``.
 
 ``python -m uav_torchrl.pipeline.protocol report --dest outputs/reference`` writes
 ``DEST/learning/protocol.md`` (the rates of Table 1 per experiment and seed, their mean and
-spread over seeds beside the paper's) and one Figure-7 PNG per experiment with a line per
+spread over seeds beside the paper's; for runs that evaluated during training, their
+validation rows and wall time; with ``--compare OTHER_DEST``, the re-flown rates beside
+another collection's with Welch's t-test) and one Figure-7 PNG per experiment with a line per
 seed, plus ``protocol_all.png`` (every experiment's seed-mean curve).
+
+``python -m uav_torchrl.pipeline.protocol gather SWEEP_DIR... --dest DEST`` does all three for
+a finished Hydra sweep: re-flies every run found under the directories that has no
+``reflight.json`` yet (500 fresh worlds, seed 10000, clean and disturbed), collects the runs
+and writes the report.
 """
 
 from __future__ import annotations
@@ -33,7 +40,10 @@ from uav_torchrl.pipeline.export import CRITIC_FILE, critic_companion
 from uav_torchrl.pipeline.figures import rolling_rate
 from uav_torchrl.pipeline.learning_world import run_disturbances, worlds_line
 
-ARTIFACTS = ("metrics.csv", "config.yaml", "summary.json", "reflight.json", "learning_curves.png")
+ARTIFACTS = ("metrics.csv", "config.yaml", "summary.json", "reflight.json", "learning_curves.png",
+             "eval.csv", "eval_curve.png")
+#: The re-flight of :func:`gather` (the worlds the protocol tables name).
+REFLIGHT_WORLDS, REFLIGHT_SEED = 500, 10_000
 OUTCOMES = ("hit", "crash", "lost")
 ORDER = ("dqn", "ddpg", "robust_ddpg", "td3", "robust_td3", "sac")
 
@@ -67,6 +77,11 @@ def collect(runs: list[Path], dest: Path, *, partial: bool = False) -> list[Path
         policy = dest / "policies" / name / f"seed{seed}.pt"
         policy.parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(run / "policy.pt", policy)
+        best = policy.with_name(f"seed{seed}.best.pt")
+        if (run / "best.pt").exists():
+            shutil.copy2(run / "best.pt", best)
+        else:
+            best.unlink(missing_ok=True)
         for copy in (critic_companion(policy), out / CRITIC_FILE):
             if (run / CRITIC_FILE).exists():
                 shutil.copy2(run / CRITIC_FILE, copy)
@@ -91,6 +106,8 @@ class SeedResult:
     #: the exploiting stage (``trainer.exploit_sigma_*``), from the run's config
     learning_sigma: tuple[float, float, float]
     exploit_sigma: tuple[float, float, float]
+    wall_clock_s: float | None = None
+    validation: dict | None = None  #: summary.json's "validation" (runs that evaluated)
 
     @property
     def to70(self) -> int | None:
@@ -111,7 +128,8 @@ def load(dest: Path) -> dict[str, list[SeedResult]]:
             d.parent.name, int(d.name.removeprefix("seed")), int(summary["episodes"]),
             summary["learning"], summary["exploiting"], reflight,
             [r["outcome"] for r in learning], [float(r["ret"]) for r in learning],
-            bool(summary.get("completed")), learning_sigma, exploit_sigma))
+            bool(summary.get("completed")), learning_sigma, exploit_sigma,
+            summary.get("wall_clock_s"), summary.get("validation")))
     return dict(sorted(found.items(), key=lambda kv: ORDER.index(kv[0]) if kv[0] in ORDER else 99))
 
 
@@ -153,6 +171,68 @@ def table(results: dict[str, list[SeedResult]]) -> str:
             f"{_mean_sd([r.reflight.get('clean', {}).get('hit') for r in seeds])} | "
             f"{_mean_sd([r.reflight.get('disturbed', {}).get('hit') for r in seeds])} |")
     return "\n".join(lines)
+
+
+def validation_table(results: dict[str, list[SeedResult]]) -> str:
+    """Markdown: wall time and validation rows of the runs that evaluated during training
+    (empty when none did)."""
+    rows = [r for seeds in results.values() for r in seeds if r.validation]
+    if not rows:
+        return ""
+    lines = ["| experiment | seed | wall (min) | frames | best validation clean / disturbed hit (%) "
+             "| at (s) | last validation clean / disturbed hit (%) |",
+             "|---|---|---:|---:|---|---:|---|"]
+    for r in rows:
+        best, last = r.validation["best"], r.validation["last"]
+        lines.append(f"| {r.experiment} | {r.seed} | {r.wall_clock_s / 60:.1f} | {last['frames']} | "
+                     f"{_pct(best['clean_hit'])} / {_pct(best['disturbed_hit'])} | "
+                     f"{best['wall_s']:.0f} | {_pct(last['clean_hit'])} / "
+                     f"{_pct(last['disturbed_hit'])} |")
+    walls = [r.wall_clock_s for seeds in results.values() for r in seeds if r.wall_clock_s]
+    worlds = rows[0].validation["worlds"]
+    return (f"Evaluation during training ({worlds} validation worlds, seeds from "
+            f"{rows[0].validation['seed']}; best: the highest disturbed hit, which `best.pt` "
+            f"holds). Wall time per run: {min(walls) / 60:.1f}-{max(walls) / 60:.1f} min, "
+            f"{sum(walls) / 60:.0f} min in all.\n\n" + "\n".join(lines))
+
+
+def compare_table(results: dict[str, list[SeedResult]], other: dict[str, list[SeedResult]],
+                  labels: tuple[str, str]) -> str:
+    """Markdown: re-flown clean / disturbed hit of two collections per experiment, mean ± sd over
+    seeds, and Welch's t-test (two-sided p) of each difference."""
+    from scipy.stats import ttest_ind
+
+    lines = [f"| experiment | condition | {labels[0]} | {labels[1]} | difference | Welch p |",
+             "|---|---|---|---|---:|---:|"]
+    for name in [n for n in results if n in other]:
+        for cond in ("clean", "disturbed"):
+            a = [r.reflight[cond]["hit"] for r in results[name] if r.reflight]
+            b = [r.reflight[cond]["hit"] for r in other[name] if r.reflight]
+            if not a or not b:
+                continue
+            p = ttest_ind(a, b, equal_var=False).pvalue if len(a) > 1 and len(b) > 1 else float("nan")
+            diff = 100 * (np.mean(a) - np.mean(b))
+            lines.append(f"| {name} | {cond} | {_mean_sd(a)} ({len(a)}) | {_mean_sd(b)} ({len(b)}) | "
+                         f"{diff:+.1f} | {'–' if np.isnan(p) else f'{p:.2f}'} |")
+    return "\n".join(lines)
+
+
+def gather(sweeps: list[Path], dest: Path, *, partial: bool = False) -> list[Path]:
+    """Re-fly (where not yet done), collect and report every run found under ``sweeps``."""
+    from uav_torchrl.pipeline.evaluation import reflight
+
+    runs = sorted({p.parent for d in sweeps for p in Path(d).rglob("summary.json")
+                   if (p.parent / "run.json").exists()})
+    if not runs:
+        raise FileNotFoundError(f"{', '.join(map(str, sweeps))}: no finished runs (summary.json "
+                                "beside run.json) there")
+    for run in runs:
+        if not (run / "reflight.json").exists() and (run / "policy.pt").exists():
+            res = reflight(run / "policy.pt", num_worlds=REFLIGHT_WORLDS, seed=REFLIGHT_SEED)
+            (run / "reflight.json").write_text(json.dumps(res, indent=2))
+            print(f"{run}: re-flown, clean hit {100 * res['clean']['hit']:.1f} %, disturbed "
+                  f"{100 * res['disturbed']['hit']:.1f} %", flush=True)
+    return collect(runs, dest, partial=partial)
 
 
 def plot(results: dict[str, list[SeedResult]], out_dir: Path, window: int = 500) -> list[Path]:
@@ -198,12 +278,20 @@ def main(argv: list[str] | None = None):
     c.add_argument("--dest", type=Path, default=Path("outputs/reference"))
     c.add_argument("--partial", action="store_true", help="also collect runs that stopped early")
     r = sub.add_parser("report", help="write DEST/learning/protocol.md and its figures")
-    r.add_argument("--dest", type=Path, default=Path("outputs/reference"))
+    g = sub.add_parser("gather", help="re-fly, collect and report the runs of sweep directories")
+    g.add_argument("sweeps", nargs="+", type=Path)
+    g.add_argument("--partial", action="store_true", help="also collect runs that stopped early")
+    for q in (r, g):
+        q.add_argument("--dest", type=Path, default=Path("outputs/reference"))
+        q.add_argument("--compare", type=Path, default=None, metavar="OTHER_DEST",
+                       help="also tabulate the re-flown rates beside this collection's (Welch)")
     args = ap.parse_args(argv)
     if args.cmd == "collect":
         out = collect(args.runs, args.dest, partial=args.partial)
         print("\n".join(map(str, out)))
         return out
+    if args.cmd == "gather":
+        gather(args.sweeps, args.dest, partial=args.partial)
     results = load(args.dest)
     if not results:
         raise SystemExit(f"{args.dest / 'runs'}: no collected runs")
@@ -216,10 +304,19 @@ def main(argv: list[str] | None = None):
         "500 learning episodes; exploiting-stage: all exploiting episodes; re-flown: the exported "
         "policy on 500 fresh worlds (seed 10000), clean and disturbed (σ = 10 / 10 / 5°). "
         + worlds_line({n: {r.seed: r.learning_sigma for r in seeds} for n, seeds in results.items()},
-                      [r.exploit_sigma for seeds in results.values() for r in seeds]) + "\n\n" + text + "\n")
+                      [r.exploit_sigma for seeds in results.values() for r in seeds]) + "\n\n" + text + "\n"
+        + _section(validation_table(results))
+        + (_section(f"Re-flown rates beside `{args.compare}` (mean ± sd over seeds, seeds in "
+                    "brackets; Welch's t-test, two-sided):\n\n"
+                    + compare_table(results, load(args.compare), (str(args.dest), str(args.compare))))
+           if args.compare else ""))
     plot(results, out_dir)
     print(text)
     return text
+
+
+def _section(text: str) -> str:
+    return f"\n{text}\n" if text else ""
 
 
 if __name__ == "__main__":

@@ -17,7 +17,7 @@ import time
 from dataclasses import asdict, dataclass, field
 from datetime import datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import torch
 from omegaconf import DictConfig, OmegaConf
@@ -33,6 +33,7 @@ from uav_torchrl.pipeline.checkpoint import (CorruptFileError, atomic_write_text
                                              read_run_config, reconcile_metrics_csv,
                                              save_checkpoint, text_digest)
 from uav_torchrl.pipeline.episodes import CSV_FIELDS, EpisodeLog
+from uav_torchrl.pipeline.evaluator import EvalLog, EvalRow, ValidationWorlds, plot_eval_curve
 from uav_torchrl.pipeline.export import CRITIC_FILE, export_critic, export_policy
 from uav_torchrl.pipeline.figures import plot_learning_curves
 from uav_torchrl.pipeline.guard import FiniteGuard, NonFiniteError, StopSignals
@@ -117,6 +118,7 @@ class _Pipeline:
     learner: DelayedLearning
     collector: Collector
     carry: NextInput
+    validation: ValidationWorlds | None
 
 
 def _build(cfg: DictConfig) -> _Pipeline:
@@ -150,6 +152,7 @@ def _build(cfg: DictConfig) -> _Pipeline:
         update, mode="episode" if cfg.tricks.delayed_learning else "step",
         min_buffer_size=max(cfg.algo.learning_starts, 1),
         max_updates_per_call=cfg.trainer.max_updates_per_batch, extend_buffer=True,
+        update_ratio=cfg.trainer.utd_ratio,
     )
     # The tricks are wired where TorchRL expects them, so each batch needs one call
     # (learner.on_batch): the attack is an env transform counting its own episodes, the
@@ -162,7 +165,13 @@ def _build(cfg: DictConfig) -> _Pipeline:
         postproc=None if attack is None else attack.restore_clean,
         post_collect_hook=None if explore is None else (lambda batch: explore.step(batch.numel())),
     )
-    return _Pipeline(env, base, agent, attack, buffer, buffer_rng, learner, collector, carry)
+    t = cfg.trainer
+    validation = None
+    if t.eval_every_frames and t.learning_episodes:
+        validation = ValidationWorlds(base.config, num_worlds=t.eval_worlds, seed=t.eval_seed,
+                                      noise_seed=t.eval_noise_seed, device=device)
+    return _Pipeline(env, base, agent, attack, buffer, buffer_rng, learner, collector, carry,
+                     validation)
 
 
 # -- checkpoints -------------------------------------------------------------------------------
@@ -209,9 +218,10 @@ def _restore(p: _Pipeline, state: dict, episodes: EpisodeLog) -> str:
     return state["stage"]
 
 
-def _write_checkpoint(run_dir: Path, p: _Pipeline, episodes: EpisodeLog, stage: str, wall: float) -> None:
-    save_checkpoint(run_dir / "checkpoints", _checkpoint_state(p, episodes, stage, {"wall_clock_s": wall}))
-    episodes.write_csv(run_dir / "metrics.csv")
+def _write_checkpoint(run: _Run, p: _Pipeline) -> None:
+    extra = {"wall_clock_s": run.wall, "evals": run.evals.state_dict()}
+    save_checkpoint(run.run_dir / "checkpoints", _checkpoint_state(p, run.episodes, run.stage, extra))
+    run.episodes.write_csv(run.run_dir / "metrics.csv")
 
 
 # -- outputs -----------------------------------------------------------------------------------
@@ -254,7 +264,8 @@ def _export_policy(path: Path, p: _Pipeline, cfg: DictConfig) -> None:
 
 
 def _write_outputs(run_dir: Path, cfg: DictConfig, p: _Pipeline, episodes: EpisodeLog,
-                   wall: float, completed: bool, interrupted: str | None = None) -> dict:
+                   wall: float, completed: bool, interrupted: str | None = None,
+                   stopped: str | None = None, evals: EvalLog | None = None) -> dict:
     episodes.write_csv(run_dir / "metrics.csv")
     recs = episodes.records
     plot_learning_curves(
@@ -270,6 +281,7 @@ def _write_outputs(run_dir: Path, cfg: DictConfig, p: _Pipeline, episodes: Episo
         "experiment": cfg.experiment_name,
         "completed": completed,
         "interrupted": interrupted,
+        "stopped": stopped,
         "episodes": episodes.episodes,
         "updates": p.learner.updates_done,
         "frames": p.learner.frames_seen,
@@ -278,6 +290,12 @@ def _write_outputs(run_dir: Path, cfg: DictConfig, p: _Pipeline, episodes: Episo
         "learning": _stage_rates(recs, LEARNING, cfg.trainer.rate_window),
         "exploiting": _stage_rates(recs, EXPLOITING, cfg.trainer.rate_window),
     }
+    if evals is not None and evals.rows:
+        summary["validation"] = {"worlds": cfg.trainer.eval_worlds, "seed": cfg.trainer.eval_seed,
+                                 "last": asdict(evals.rows[-1]), "best": asdict(evals.best)}
+        plot_eval_curve(evals.rows, run_dir / "eval_curve.png",
+                        title=f"{cfg.experiment_name}, seed {cfg.seed}: validation worlds "
+                              f"({cfg.trainer.eval_worlds})")
     atomic_write_text(run_dir / "summary.json", json.dumps(summary, indent=2))
     return summary
 
@@ -297,6 +315,10 @@ class _Run:
     start: float = field(default_factory=time.perf_counter)
     next_ckpt: int = 0
     next_snapshot: int = 0
+    next_eval: int = 0  # frames at which the next evaluation is due (0: none)
+    evals: EvalLog = field(default_factory=EvalLog)
+    stopped: str | None = None  # why the run ended early: "max_wall_s", "stop_at_hit", "on_eval"
+    on_eval: Callable[[EvalRow], bool] | None = None
     checked: int = 0  # episodes finished when the guard last found all finite
     metrics: dict = field(default_factory=dict)
     logger: Any = None
@@ -311,6 +333,10 @@ class _Run:
     def plan_next_checkpoint(self) -> None:
         every = self.cfg.trainer.checkpoint_every
         self.next_ckpt = (self.episodes.episodes // every + 1) * every
+
+    def plan_next_eval(self, frames: int) -> None:
+        every = self.cfg.trainer.eval_every_frames
+        self.next_eval = (frames // every + 1) * every if every else 0
 
     def plan_next_snapshot(self) -> None:
         every = self.cfg.trainer.snapshot_every
@@ -346,17 +372,22 @@ def _start(p: _Pipeline, cfg: DictConfig, run_dir: Path, resume_state: dict | No
     if resume_state is not None:
         run.stage = _restore(p, resume_state, run.episodes)
         run.wall_before = resume_state.get("wall_clock_s", 0.0)
+        if resume_state.get("evals") is not None:
+            run.evals.load_state_dict(resume_state["evals"])
         reconcile_metrics_csv(run_dir / "metrics.csv", CSV_FIELDS,
                               [asdict(r) for r in run.episodes.records])
         run.episodes.write_csv(run_dir / "metrics.csv")  # drop rows written after the checkpoint
     else:
         (run_dir / "metrics.csv").unlink(missing_ok=True)
+    if run.evals.rows or (run_dir / "eval.csv").exists():
+        run.evals.write_csv(run_dir / "eval.csv")  # drop rows written after the checkpoint
     if run.stage == EXPLOITING:
         _switch_to_exploiting(p, cfg)
     run.logger = _make_logger(cfg, run_dir)
     run.bar = _progress(cfg, total, run.episodes.episodes)
     run.plan_next_checkpoint()
     run.plan_next_snapshot()
+    run.plan_next_eval(p.learner.frames_seen)
     run.guard = FiniteGuard.for_module(p.agent.loss)
     run.checked = run.episodes.episodes
     run.start = time.perf_counter()
@@ -416,6 +447,44 @@ def _snapshot_if_due(p: _Pipeline, run: _Run) -> None:
     run.plan_next_snapshot()
 
 
+def _evaluate(p: _Pipeline, run: _Run) -> None:
+    """Stage 6c: fly the deterministic policy on the validation worlds; ``eval.csv``, ``best.pt``,
+    the logger; ``trainer.stop_at_hit`` is read here."""
+    rates = p.validation.fly(p.agent.actor)
+    row = EvalRow(frames=p.learner.frames_seen, updates=p.learner.updates_done,
+                  episodes=run.episodes.episodes, wall_s=run.wall, **rates)
+    if run.evals.add(row):
+        _export_policy(run.run_dir / "best.pt", p, run.cfg)
+    run.evals.write_csv(run.run_dir / "eval.csv")
+    for key, value in rates.items():
+        run.logger.log_scalar(f"eval/{key}", value, step=row.frames)
+    run.plan_next_eval(row.frames)
+    if run.bar is not None:
+        run.bar.write(f"eval at {row.frames} frames ({row.wall_s:.0f} s): hit clean "
+                      f"{100 * row.clean_hit:.1f} % disturbed {100 * row.disturbed_hit:.1f} %")
+    stop_at = run.cfg.trainer.stop_at_hit
+    if stop_at is not None and row.disturbed_hit >= stop_at:
+        run.stopped = "stop_at_hit"
+    elif run.on_eval is not None and run.on_eval(row):
+        run.stopped = "on_eval"
+
+
+def _evaluate_if_due(p: _Pipeline, run: _Run, learning_ends: bool) -> None:
+    if p.validation is None or run.stage != LEARNING:
+        return
+    last = run.evals.rows[-1].frames if run.evals.rows else -1
+    if p.learner.frames_seen >= run.next_eval or (learning_ends and last != p.learner.frames_seen):
+        _evaluate(p, run)
+
+
+def _wall_limit_reached(p: _Pipeline, run: _Run) -> None:
+    """``trainer.max_wall_s``: end the run now, with a last evaluation of the policy."""
+    limit = run.cfg.trainer.max_wall_s
+    if run.stopped is None and limit is not None and run.wall >= limit:
+        _evaluate_if_due(p, run, learning_ends=True)
+        run.stopped = "max_wall_s"
+
+
 def _switch_to_exploiting(p: _Pipeline, cfg: DictConfig) -> None:
     """Stage 7: stop learning and exploring; switch the motion disturbances of Section 4.1 on.
 
@@ -435,18 +504,19 @@ def _checkpoint_if_due(p: _Pipeline, run: _Run, finished: list) -> bool:
     Returns whether the run stops now.
     """
     episodes = run.episodes.episodes
-    if not finished:  # mid-episode: only a signal stops (the checkpoint holds its state)
-        if run.stop.received is not None:
-            _write_checkpoint(run.run_dir, p, run.episodes, run.stage, run.wall)
-            return True
-        return False
-    if episodes >= run.next_ckpt or episodes >= run.stop_at or run.stop.received:
-        _write_checkpoint(run.run_dir, p, run.episodes, run.stage, run.wall)
+    stops = run.stop.received is not None or run.stopped is not None
+    if not finished:  # mid-episode: only a signal or a stop rule stops (the checkpoint holds its state)
+        if stops:
+            _write_checkpoint(run, p)
+        return stops
+    if episodes >= run.next_ckpt or episodes >= run.stop_at or stops:
+        _write_checkpoint(run, p)
         run.plan_next_checkpoint()
-    return episodes >= run.stop_at or run.stop.received is not None
+    return episodes >= run.stop_at or stops
 
 
-def train(cfg: DictConfig | TrainConfig | dict, *, stop_after_episodes: int | None = None) -> RunResult:
+def train(cfg: DictConfig | TrainConfig | dict, *, stop_after_episodes: int | None = None,
+          on_eval: Callable[[EvalRow], bool] | None = None) -> RunResult:
     """Run (or with ``cfg.resume`` continue) one training run; return its directory and summary.
 
     The stages, in order: open the run directory, build the pipeline, restore (or start),
@@ -456,12 +526,18 @@ def train(cfg: DictConfig | TrainConfig | dict, *, stop_after_episodes: int | No
 
     ``stop_after_episodes`` ends the run early after that many episodes in total, with a
     checkpoint, as an interruption would (used to test resuming and to cap time budgets).
+    ``on_eval(row)`` is called with every evaluation's :class:`EvalRow` (``eval.csv``); when it
+    returns ``True`` the run stops cleanly there, as ``trainer.stop_at_hit`` would (summary
+    ``"stopped": "on_eval"``).
     """
+    started = time.perf_counter()  # wall time counts building the pipeline too
     cfg, run_dir, resume_state = _open_run_dir(resolve_config(cfg))
     if cfg.threads is not None:
         torch.set_num_threads(cfg.threads)
     p = _build(cfg)
     run = _start(p, cfg, run_dir, resume_state, stop_after_episodes)
+    run.start = started
+    run.on_eval = on_eval
     run.stop.install()
     try:
         for batch in _collect(p, run):
@@ -469,7 +545,11 @@ def train(cfg: DictConfig | TrainConfig | dict, *, stop_after_episodes: int | No
             finished = _book_keep(p, run, batch)
             if finished:
                 _snapshot_if_due(p, run)
-            if finished and run.stage == LEARNING and run.episodes.episodes >= cfg.trainer.learning_episodes:
+            learning_ends = (bool(finished) and run.stage == LEARNING
+                             and run.episodes.episodes >= cfg.trainer.learning_episodes)
+            _evaluate_if_due(p, run, learning_ends)
+            _wall_limit_reached(p, run)
+            if learning_ends and run.stopped is None:
                 run.stage = EXPLOITING
                 _switch_to_exploiting(p, cfg)
             if _checkpoint_if_due(p, run, finished):
@@ -494,8 +574,13 @@ def _finish(p: _Pipeline, run: _Run) -> RunResult:
     episodes = run.episodes
     del episodes.records[run.total:]
     interrupted = None if run.stop.received is None else run.stop.received.name
+    if run.stopped is not None:
+        log.warning("%s: stopped by trainer.%s after %d episodes, %d frames, %.0f s (best "
+                    "validation row: %s)", run.run_dir, run.stopped, episodes.episodes,
+                    p.learner.frames_seen, run.wall, run.evals.best)
     summary = _write_outputs(run.run_dir, run.cfg, p, episodes, run.wall,
-                             completed=episodes.episodes >= run.total, interrupted=interrupted)
+                             completed=episodes.episodes >= run.total, interrupted=interrupted,
+                             stopped=run.stopped, evals=run.evals)
     return RunResult(run.run_dir, summary, list(episodes.records), interrupted)
 
 

@@ -133,6 +133,49 @@ def train_sb3_sac(out: Path, *, steps: int, seed: int, world: dict[str, Any],
     return summary
 
 
+def sb3_time_to_quality(validation, *, steps: int, eval_every: int, seed: int,
+                        world: dict[str, Any], stop=None) -> list:
+    """Train SB3's SAC with its defaults and fly its deterministic policy on ``validation``
+    (:class:`~uav_torchrl.pipeline.evaluator.ValidationWorlds`) every ``eval_every`` env steps,
+    as a run of ours does; return the rows (:class:`~uav_torchrl.pipeline.evaluator.EvalRow`,
+    ``wall_s`` counted from building the model). ``stop(row) -> bool`` ends training early."""
+    import time
+
+    import gymnasium as gym
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    import uav_torchrl.envs.gym  # noqa: F401  (registers the id)
+    from uav_torchrl.pipeline.evaluator import EvalRow
+
+    sb3 = _sb3()
+    if steps < 1 or eval_every < 1:
+        raise ValueError(f"steps={steps!r}, eval_every={eval_every!r}: expected integers >= 1")
+    torch.set_num_threads(1)
+    start = time.perf_counter()
+    env = gym.make("uav_torchrl/UAVWorld-v0", **world)
+    model = sb3.SAC("MlpPolicy", env, seed=seed, verbose=0)
+    rows: list = []
+
+    class Evaluate(BaseCallback):
+        episodes = 0
+
+        def _on_step(self) -> bool:
+            self.episodes += int(np.sum(self.locals["dones"]))
+            if self.num_timesteps % eval_every and self.num_timesteps != steps:
+                return True
+            m = self.model  # SAC's defaults: gradient_steps updates every train_freq steps
+            updates = (max(self.num_timesteps - m.learning_starts, 0) // m.train_freq.frequency
+                       * m.gradient_steps)
+            row = EvalRow(frames=self.num_timesteps, updates=updates, episodes=self.episodes,
+                          wall_s=time.perf_counter() - start,
+                          **validation.fly(SB3Policy(self.model)))
+            rows.append(row)
+            return not (stop is not None and stop(row))
+
+    model.learn(total_timesteps=steps, callback=Evaluate())
+    return rows
+
+
 def _plain(v):
     if isinstance(v, (int, float, str, bool)) or v is None:
         return v

@@ -179,9 +179,31 @@ class TrainerConf:
     #: every this many learning episodes, export the policy to
     #: ``snapshots/policy_ep<episodes>.pt`` (0: none); the exported ``policy.pt`` is the last
     snapshot_every: int = 0
+    #: collector steps per batch (frames per batch = env.batch_size x this)
     steps_per_batch: int = 1
+    #: show a progress bar (episodes, rolling rates, epsilon)
     progress: bool = True
+    #: cap on the updates made after one collected batch (the rest waits in the backlog)
     max_updates_per_batch: Optional[int] = None
+    #: updates per scheduled step, the update-to-data ratio (1: Algorithm 1's one update per
+    #: step of a finished episode, or per frame without delayed learning; 0.25: one per four)
+    utd_ratio: float = 1.0
+    #: every this many collected frames, and at the end, fly the deterministic policy on the
+    #: validation worlds, clean and disturbed, and append a row to eval.csv (0: never)
+    eval_every_frames: int = 20_000
+    #: validation worlds, deployed from seeds eval_seed + i (one batched env per condition)
+    eval_worlds: int = 200
+    #: first validation world seed; 200000 keeps them apart from the report's worlds (100000 +
+    #: i, conf/evaluate.yaml) and the training stream (the env's generator seeded by `seed`)
+    eval_seed: int = 200_000
+    #: seed of the validation flights' motion disturbances (the same draws at every evaluation)
+    eval_noise_seed: int = 17
+    #: stop the run cleanly (checkpoint, policy.pt, best.pt, summary) after this many seconds
+    #: of wall time (null: no limit)
+    max_wall_s: Optional[float] = None
+    #: stop the run cleanly after an evaluation whose disturbed validation hit rate is at
+    #: least this (a fraction; null: never)
+    stop_at_hit: Optional[float] = None
 
 
 @dataclass

@@ -51,6 +51,13 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "trainer.snapshot_every": _int_at_least(0),
     "trainer.steps_per_batch": _int_at_least(1),
     "trainer.max_updates_per_batch": _optional(_int_at_least(1)),
+    "trainer.utd_ratio": _POSITIVE,
+    "trainer.eval_every_frames": _int_at_least(0),
+    "trainer.eval_worlds": _int_at_least(1),
+    "trainer.eval_seed": ((lambda v: 0 <= v < 2**63), "an integer in [0, 2**63)"),
+    "trainer.eval_noise_seed": ((lambda v: 0 <= v < 2**63), "an integer in [0, 2**63)"),
+    "trainer.max_wall_s": _optional(_POSITIVE),
+    "trainer.stop_at_hit": _optional(((lambda v: 0 < v <= 1), "a hit rate in (0, 1]")),
     "algo.gamma": ((lambda v: 0 <= v <= 1), "a discount in [0, 1]"),
     "algo.actor_lr": _POSITIVE,
     "algo.critic_lr": _POSITIVE,
@@ -78,7 +85,6 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "exploration.ou_sigma": _NON_NEGATIVE,
     "exploration.ou_dt": _POSITIVE,
     "exploration.gaussian_sigma": _NON_NEGATIVE,
-    "exploration.gaussian_sigma": _NON_NEGATIVE,
     "network.hidden": ((lambda v: all(isinstance(h, int) and h >= 1 for h in v)),
                        "a list of layer widths, each an integer >= 1"),
     "experiment_name": ((lambda v: bool(re.fullmatch(r"[^/\\\x00]+", v)) and v not in (".", "..")),
@@ -105,6 +111,14 @@ def validate(cfg: DictConfig) -> None:
     if t.learning_episodes > 0 and a.learning_starts > a.buffer_size:
         raise ConfigError(f"algo.learning_starts={a.learning_starts!r}: expected <= algo.buffer_size="
                          f"{a.buffer_size!r} (learning would never start)")
+    frames_per_batch = cfg.env.batch_size * t.steps_per_batch
+    if 0 < t.eval_every_frames < frames_per_batch:
+        raise ConfigError(f"trainer.eval_every_frames={t.eval_every_frames!r}: expected 0 or >= the "
+                         f"frames of one collected batch (env.batch_size x trainer.steps_per_batch "
+                         f"= {frames_per_batch})")
+    if t.stop_at_hit is not None and t.eval_every_frames == 0:
+        raise ConfigError(f"trainer.stop_at_hit={t.stop_at_hit!r} needs evaluations during training: "
+                         "set trainer.eval_every_frames > 0")
     for key in ("device", "env.device"):
         _check_device(key, OmegaConf.select(cfg, key, default=None))
 

@@ -9,6 +9,7 @@ not here: it is passed in (an :class:`~uav_torchrl.trainers.Update`, or any call
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from fractions import Fraction
 from typing import TYPE_CHECKING, Any, Literal
 
 import torch
@@ -95,6 +96,11 @@ class DelayedLearning(TrainerHookBase):
         extend_buffer: if ``True``, ``replay_buffer.extend(batch.reshape(-1))`` first (a
             :class:`TransitionReplay` gets the batch as it is and flattens only its keys).
         checkpoint_optimizers: include the update's optimizer states in :meth:`state_dict`.
+        update_ratio: updates per scheduled step (the update-to-data ratio): ``1`` is
+            Algorithm 1 (one update per step of a finished episode; per frame in ``"step"``
+            mode); ``0.25`` makes one update per four steps. Fractional credit carries over
+            between calls, so after ``n`` scheduled steps exactly ``floor(n * ratio)`` updates
+            have been scheduled (the ratio is read as a fraction, no float drift).
 
     The original form also takes ``batch_size`` (paper 256), ``tau`` (0.01),
     ``target_update_interval`` (K = 200), ``target_updater``, ``clip_grad_norm``, ``device``
@@ -124,9 +130,13 @@ class DelayedLearning(TrainerHookBase):
         device: torch.device | str | None = None,
         checkpoint_optimizers: bool = True,
         optimizer_intervals: Sequence[int] | None = None,
+        update_ratio: float = 1.0,
     ) -> None:
         if mode not in ("episode", "step"):
             raise ValueError(f"mode must be 'episode' or 'step', got {mode!r}")
+        if isinstance(update_ratio, bool) or not (float(update_ratio) > 0
+                                                  and float(update_ratio) < float("inf")):
+            raise ValueError(f"update_ratio={update_ratio!r}: expected a finite number > 0")
         if max_updates_per_call is not None and max_updates_per_call < 1:
             raise ValueError(
                 f"max_updates_per_call must be >= 1 or None, got {max_updates_per_call}"
@@ -154,6 +164,8 @@ class DelayedLearning(TrainerHookBase):
         self.min_buffer_size = int(min_buffer_size)
         self.extend_buffer = bool(extend_buffer)
         self.checkpoint_optimizers = bool(checkpoint_optimizers)
+        self.update_ratio = float(update_ratio)
+        self._ratio = Fraction(self.update_ratio).limit_denominator(1_000_000)
 
         # counters (python ints: read once per call, never on the per-update hot path)
         self.updates_done = 0
@@ -162,6 +174,7 @@ class DelayedLearning(TrainerHookBase):
         self.episode_steps_done = 0  # summed lengths of finished episodes
         self.pending_updates = 0  # scheduled, not yet performed (backlog)
         self.dropped_updates = 0
+        self.scheduled_steps = 0  # steps (frames in "step" mode) the schedule has counted
         self._running: torch.Tensor | None = None  # per-world steps (fallback only)
         self.last_metrics: dict[str, float] = {}
 
@@ -225,9 +238,15 @@ class DelayedLearning(TrainerHookBase):
         n_episodes, steps = self._finished(batch)
         self.episodes_done += n_episodes
         self.episode_steps_done += steps
-        new = steps if self.mode == "episode" else frames
+        before = self.scheduled_steps
+        self.scheduled_steps += steps if self.mode == "episode" else frames
+        new = self._owed(self.scheduled_steps) - self._owed(before)
         self.pending_updates += new
         return new
+
+    def _owed(self, steps: int) -> int:
+        """Updates owed for ``steps`` scheduled steps: ``floor(steps * ratio)``."""
+        return steps * self._ratio.numerator // self._ratio.denominator
 
     # ------------------------------------------------------------- learning
     def run_updates(self, n: int | None = None) -> dict[str, float]:
@@ -293,7 +312,7 @@ class DelayedLearning(TrainerHookBase):
 
     # --------------------------------------------------------------- state
     _COUNTERS = ("updates_done", "episodes_done", "frames_seen", "episode_steps_done",
-                 "pending_updates", "dropped_updates")
+                 "pending_updates", "dropped_updates", "scheduled_steps")
 
     def state_dict(self) -> dict[str, Any]:
         state: dict[str, Any] = {name: getattr(self, name) for name in self._COUNTERS}
@@ -305,7 +324,13 @@ class DelayedLearning(TrainerHookBase):
 
     def load_state_dict(self, state_dict: Mapping[str, Any]) -> None:
         for name in self._COUNTERS:
-            setattr(self, name, int(state_dict[name]))
+            if name == "scheduled_steps" and name not in state_dict:
+                # written before the ratio existed (ratio 1): every scheduled step was an update
+                value = sum(int(state_dict[k]) for k in ("updates_done", "pending_updates",
+                                                         "dropped_updates"))
+            else:
+                value = int(state_dict[name])
+            setattr(self, name, value)
         running = state_dict.get("running")
         self._running = None if running is None else running.clone()
         self.last_metrics = dict(state_dict.get("last_metrics", {}))
