@@ -9,7 +9,7 @@ def test_bench_train_writes_the_documented_keys(tmp_path, capsys):
     out = tmp_path / "bench.json"
     small = ["env.world.max_steps=30", "env.world.num_threats=4", "algo.batch_size=16",
              "algo.learning_starts=16", "trainer.checkpoint_every=50"]
-    assert main(["train", "--experiments", "robust_ddpg", "ddpg", "--episodes", "2",
+    assert main(["train", "--experiments", "robust_ddpg", "ddpg", "--presets", "default", "--episodes", "2",
                  "--warmup-episodes", "0", "--collect-frames", "10", "--json", str(out),
                  *small]) == 0
     assert "s / 1000 frames" in capsys.readouterr().out

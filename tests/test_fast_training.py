@@ -237,7 +237,11 @@ def test_the_attack_perturbs_every_world_of_a_batch():
         p.collector.shutdown()
     clean, seen = batch["observation_clean"], batch["observation"]
     assert clean.shape[:2] == (16, 4)
-    assert bool((clean != seen).any(-1).all()), "a world flew unattacked"
+    # Algorithm 2 keeps the clean observation where no candidate lowers Q', so a step may go
+    # unperturbed; every world is attacked at some step, and most steps are
+    perturbed = (clean != seen).any(-1)
+    assert bool(perturbed.any(-1).all()), "a world flew unattacked"
+    assert perturbed.float().mean() > 0.75
 
 
 # -- bad input -------------------------------------------------------------------------------

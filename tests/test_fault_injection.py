@@ -26,10 +26,16 @@ from _configs import CONF, ROOT, compose_config, fast_overrides, resume
 
 from uav_torchrl.envs import UAVWorldEnv
 from uav_torchrl.pipeline import load_policy, train
+from uav_torchrl.pipeline.evaluator import read_eval_csv
 from uav_torchrl.trainers import Update
 
 OVERRIDES = ["+experiment=robust_ddpg",
              *fast_overrides(max_steps=25, learning_episodes=6, attack_point=3)]
+#: The fast preset: 4 worlds per step, a quarter update per step, an evaluation every 40 frames.
+FAST_OVERRIDES = ["+experiment=robust_ddpg", "+settings=fast",
+                  *fast_overrides(max_steps=25, learning_episodes=12, attack_point=3,
+                                  checkpoint_every=3),
+                  "env.batch_size=4", "trainer.eval_every_frames=40", "trainer.eval_worlds=4"]
 
 CHILD = textwrap.dedent('''
     import json, os, signal, sys
@@ -90,9 +96,10 @@ CHILD = textwrap.dedent('''
 ''')
 
 
-def _child(run_dir: Path, kind: str, at: float, timeout: float = 90) -> int:
+def _child(run_dir: Path, kind: str, at: float, timeout: float = 90,
+           overrides: list[str] = OVERRIDES) -> int:
     plan = {"run_dir": str(run_dir), "kind": kind, "at": at, "conf": str(CONF),
-            "overrides": [*OVERRIDES, f"output_dir={run_dir}"]}
+            "overrides": [*overrides, f"output_dir={run_dir}"]}
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     child = subprocess.Popen([sys.executable, "-c", CHILD, json.dumps(plan)], env=env,
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -111,8 +118,7 @@ def _child(run_dir: Path, kind: str, at: float, timeout: float = 90) -> int:
     return child.returncode
 
 
-@pytest.fixture(scope="module")
-def reference(tmp_path_factory):
+def _reference(tmp_path_factory, overrides: list[str]):
     """The uninterrupted run, and how many env steps and updates it makes after its first
     checkpoint (the range the kills are drawn from)."""
     run_dir = tmp_path_factory.mktemp("ref") / "run"
@@ -128,11 +134,21 @@ def reference(tmp_path_factory):
 
     UAVWorldEnv._step, Update.step = counted("env_step", env_step), counted("update", update_step)
     try:
-        train(compose_config(*OVERRIDES, f"output_dir={run_dir}"))
+        train(compose_config(*overrides, f"output_dir={run_dir}"))
     finally:
         UAVWorldEnv._step, Update.step = env_step, update_step
     assert counts["env_step"] > 0 and counts["update"] > 0, counts
     return run_dir, counts
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    return _reference(tmp_path_factory, OVERRIDES)
+
+
+@pytest.fixture(scope="module")
+def fast_reference(tmp_path_factory):
+    return _reference(tmp_path_factory, FAST_OVERRIDES)
 
 
 def _policy(run_dir: Path) -> dict:
@@ -164,3 +180,32 @@ def test_sigkill_then_resume_equals_uninterrupted_run(tmp_path, reference, kind)
     ours, ref = _policy(run_dir), _policy(reference)
     assert all(torch.equal(ours[k], ref[k]) for k in ref), where
     assert not list((run_dir / "checkpoints").glob(".*.tmp")), f"{where}: stale temporary files"
+
+
+def _evaluations(run_dir: Path) -> list[dict]:
+    """eval.csv without its wall-clock column (the only one a resume may change)."""
+    return [{k: v for k, v in row.__dict__.items() if k != "wall_s"}
+            for row in read_eval_csv(run_dir / "eval.csv")]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["env_step", "update", "timer"])
+def test_sigkill_then_resume_of_a_fast_run_equals_uninterrupted_run(tmp_path, fast_reference, kind):
+    reference, counts = fast_reference
+    rng = random.Random(f"{SEED}-fast-{kind}")
+    at = {"env_step": rng.randint(1, counts["env_step"]), "update": rng.randint(1, counts["update"]),
+          "timer": rng.uniform(0.0, 1.0)}[kind]
+    where = f"UAV_FAULT_SEED={SEED}: SIGKILL of the fast run at {kind} #{at}"
+    run_dir = tmp_path / "run"
+    code = _child(run_dir, kind, at, overrides=FAST_OVERRIDES)
+    if kind == "timer" and code == 0:
+        pytest.skip(f"{where}: the child finished before the kill")
+    assert code == -signal.SIGKILL, f"{where}: the child exited with {code}"
+    resumed = resume(run_dir)
+    assert resumed.summary["completed"] is True, where
+    assert (run_dir / "metrics.csv").read_text() == (reference / "metrics.csv").read_text(), where
+    assert _evaluations(run_dir) == _evaluations(reference), where
+    for name in ("policy.pt", "best.pt"):
+        ours = load_policy(run_dir / name)[0].state_dict()
+        ref = load_policy(reference / name)[0].state_dict()
+        assert all(torch.equal(ours[k], ref[k]) for k in ref), f"{where}: {name}"

@@ -95,6 +95,7 @@ class EvalLog:
     def __init__(self) -> None:
         self.rows: list[EvalRow] = []
         self.best: EvalRow | None = None
+        self.seconds = 0.0  #: wall-clock spent flying the validation worlds
 
     def add(self, row: EvalRow) -> bool:
         """Append ``row``; return whether it is the new best."""
@@ -106,11 +107,12 @@ class EvalLog:
 
     def state_dict(self) -> dict:
         return {"rows": [asdict(r) for r in self.rows],
-                "best": None if self.best is None else asdict(self.best)}
+                "best": None if self.best is None else asdict(self.best), "seconds": self.seconds}
 
     def load_state_dict(self, state: dict) -> None:
         self.rows = [EvalRow(**r) for r in state["rows"]]
         self.best = None if state["best"] is None else EvalRow(**state["best"])
+        self.seconds = float(state.get("seconds", 0.0))
 
     def write_csv(self, path: Path) -> None:
         """Write every row to ``path`` atomically (temp file + rename)."""

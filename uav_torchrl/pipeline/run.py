@@ -219,9 +219,12 @@ def _restore(p: _Pipeline, state: dict, episodes: EpisodeLog) -> str:
 
 
 def _write_checkpoint(run: _Run, p: _Pipeline) -> None:
-    extra = {"wall_clock_s": run.wall, "evals": run.evals.state_dict()}
+    writing = time.perf_counter()
+    extra = {"wall_clock_s": run.wall, "evals": run.evals.state_dict(),
+             "checkpoint_s": run.checkpoint_s}
     save_checkpoint(run.run_dir / "checkpoints", _checkpoint_state(p, run.episodes, run.stage, extra))
     run.episodes.write_csv(run.run_dir / "metrics.csv")
+    run.checkpoint_s += time.perf_counter() - writing
 
 
 # -- outputs -----------------------------------------------------------------------------------
@@ -265,7 +268,8 @@ def _export_policy(path: Path, p: _Pipeline, cfg: DictConfig) -> None:
 
 def _write_outputs(run_dir: Path, cfg: DictConfig, p: _Pipeline, episodes: EpisodeLog,
                    wall: float, completed: bool, interrupted: str | None = None,
-                   stopped: str | None = None, evals: EvalLog | None = None) -> dict:
+                   stopped: str | None = None, evals: EvalLog | None = None,
+                   checkpoint_s: float = 0.0) -> dict:
     episodes.write_csv(run_dir / "metrics.csv")
     recs = episodes.records
     plot_learning_curves(
@@ -287,11 +291,13 @@ def _write_outputs(run_dir: Path, cfg: DictConfig, p: _Pipeline, episodes: Episo
         "frames": p.learner.frames_seen,
         "wall_clock_s": wall,
         "seconds_per_100_episodes": 100 * wall / max(episodes.episodes, 1),
+        "checkpoint_s": checkpoint_s,
         "learning": _stage_rates(recs, LEARNING, cfg.trainer.rate_window),
         "exploiting": _stage_rates(recs, EXPLOITING, cfg.trainer.rate_window),
     }
     if evals is not None and evals.rows:
         summary["validation"] = {"worlds": cfg.trainer.eval_worlds, "seed": cfg.trainer.eval_seed,
+                                 "evaluations": len(evals.rows), "seconds": evals.seconds,
                                  "last": asdict(evals.rows[-1]), "best": asdict(evals.best)}
         plot_eval_curve(evals.rows, run_dir / "eval_curve.png",
                         title=f"{cfg.experiment_name}, seed {cfg.seed}: validation worlds "
@@ -319,6 +325,7 @@ class _Run:
     evals: EvalLog = field(default_factory=EvalLog)
     stopped: str | None = None  # why the run ended early: "max_wall_s", "stop_at_hit", "on_eval"
     on_eval: Callable[[EvalRow], bool] | None = None
+    checkpoint_s: float = 0.0  # wall-clock spent writing checkpoints (all sessions of the run)
     checked: int = 0  # episodes finished when the guard last found all finite
     metrics: dict = field(default_factory=dict)
     logger: Any = None
@@ -374,6 +381,7 @@ def _start(p: _Pipeline, cfg: DictConfig, run_dir: Path, resume_state: dict | No
         run.wall_before = resume_state.get("wall_clock_s", 0.0)
         if resume_state.get("evals") is not None:
             run.evals.load_state_dict(resume_state["evals"])
+        run.checkpoint_s = resume_state.get("checkpoint_s", 0.0)
         reconcile_metrics_csv(run_dir / "metrics.csv", CSV_FIELDS,
                               [asdict(r) for r in run.episodes.records])
         run.episodes.write_csv(run_dir / "metrics.csv")  # drop rows written after the checkpoint
@@ -450,7 +458,9 @@ def _snapshot_if_due(p: _Pipeline, run: _Run) -> None:
 def _evaluate(p: _Pipeline, run: _Run) -> None:
     """Stage 6c: fly the deterministic policy on the validation worlds; ``eval.csv``, ``best.pt``,
     the logger; ``trainer.stop_at_hit`` is read here."""
+    flying = time.perf_counter()
     rates = p.validation.fly(p.agent.actor)
+    run.evals.seconds += time.perf_counter() - flying
     row = EvalRow(frames=p.learner.frames_seen, updates=p.learner.updates_done,
                   episodes=run.episodes.episodes, wall_s=run.wall, **rates)
     if run.evals.add(row):
@@ -580,7 +590,7 @@ def _finish(p: _Pipeline, run: _Run) -> RunResult:
                     p.learner.frames_seen, run.wall, run.evals.best)
     summary = _write_outputs(run.run_dir, run.cfg, p, episodes, run.wall,
                              completed=episodes.episodes >= run.total, interrupted=interrupted,
-                             stopped=run.stopped, evals=run.evals)
+                             stopped=run.stopped, evals=run.evals, checkpoint_s=run.checkpoint_s)
     return RunResult(run.run_dir, summary, list(episodes.records), interrupted)
 
 
