@@ -302,3 +302,20 @@ def test_levels_and_best_row():
     assert [tie.add(r) for r in rows[2:]] == [True, True]  # same disturbed hit: the higher clean
     assert [tie.add(r) for r in (row(5, 0.99, 0.89),)] == [False]  # a full tie keeps the earlier
     assert tie.best.frames == 4
+
+
+def test_the_exploiting_stage_flies_its_full_count_after_extra_learning_episodes(tmp_path):
+    """With 6 worlds the batch that ends the learning stage may finish more than 12 learning
+    episodes; the exploiting stage still has its 5, in one run and across a resume."""
+    def stages(result):
+        learnt = sum(r.stage == "learning" for r in result.records)
+        return learnt, sum(r.stage == "exploiting" for r in result.records)
+
+    full = train(_cfg(tmp_path / "full", "trainer.exploiting_episodes=5"))
+    learnt, exploited = stages(full)
+    assert learnt >= 12 and exploited == 5 and full.summary["completed"]
+    cut = train(_cfg(tmp_path / "cut", "trainer.exploiting_episodes=5"),
+                stop_after_episodes=learnt + 1)  # a checkpoint in the exploiting stage
+    resumed = resume(cut.run_dir)
+    assert stages(resumed) == (learnt, 5) and resumed.summary["completed"]
+    assert (resumed.run_dir / "metrics.csv").read_text() == (full.run_dir / "metrics.csv").read_text()

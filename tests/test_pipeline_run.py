@@ -77,7 +77,8 @@ def test_exploiting_stage_flies_deterministic_with_disturbances(tmp_path, monkey
     """Exploiting episodes are flown by the exported actor itself (no exploration noise, no
     attack) under the motion disturbances; learning episodes are flown without them."""
     trace = EnvTrace().install(monkeypatch)
-    result = train(_cfg(tmp_path / "run", name="robust_ddpg"))
+    # no validation flights: the trace follows the training env's steps only
+    result = train(_cfg(tmp_path / "run", "trainer.eval_every_frames=0", name="robust_ddpg"))
     rows = _rows(result.run_dir)
     assert all(0.0 < float(r["epsilon"]) < 0.5 for r in rows[:3])
     assert all(float(r["epsilon"]) == 0.0 for r in rows[3:])

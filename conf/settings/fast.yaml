@@ -13,5 +13,5 @@ algo:
   critic_lr: 3.0e-4
 trainer:
   utd_ratio: 0.0625        # one update of 256 transitions per 16 frames (16 samples / frame)
-  eval_every_frames: 20000 # ~16 evaluations over the paper's protocol
+  eval_every_frames: 50000 # 7-12 evaluations over the paper's protocol, ~1 s each
   checkpoint_every: 1000   # episodes; a checkpoint holds the whole replay buffer

@@ -317,6 +317,7 @@ class _Run:
     stage: str
     total: int  # episodes of the protocol
     stop_at: int  # episodes after which this call stops
+    stop_after: int | None = None  # the caller's cap on episodes (stop_after_episodes)
     wall_before: float = 0.0  # wall-clock of earlier sessions (resume)
     start: float = field(default_factory=time.perf_counter)
     next_ckpt: int = 0
@@ -340,6 +341,17 @@ class _Run:
     def plan_next_checkpoint(self) -> None:
         every = self.cfg.trainer.checkpoint_every
         self.next_ckpt = (self.episodes.episodes // every + 1) * every
+
+    def count_exploiting_from(self, learnt: int) -> None:
+        """The protocol's end: ``exploiting_episodes`` after the ``learnt`` learning episodes.
+
+        With ``B > 1`` worlds the batch that ends the learning stage may finish a few more
+        learning episodes than ``trainer.learning_episodes``; the exploiting stage still flies
+        its full count."""
+        self.total = learnt + self.cfg.trainer.exploiting_episodes
+        self.stop_at = self.total if self.stop_after is None else min(self.total, self.stop_after)
+        if self.bar is not None:
+            self.bar.total = self.total
 
     def plan_next_eval(self, frames: int) -> None:
         every = self.cfg.trainer.eval_every_frames
@@ -375,7 +387,8 @@ def _start(p: _Pipeline, cfg: DictConfig, run_dir: Path, resume_state: dict | No
     total = t.learning_episodes + t.exploiting_episodes
     run = _Run(cfg, run_dir, EpisodeLog(t.rate_window),
                stage=LEARNING if t.learning_episodes > 0 else EXPLOITING, total=total,
-               stop_at=total if stop_after_episodes is None else min(total, stop_after_episodes))
+               stop_at=total if stop_after_episodes is None else min(total, stop_after_episodes),
+               stop_after=stop_after_episodes)
     if resume_state is not None:
         run.stage = _restore(p, resume_state, run.episodes)
         run.wall_before = resume_state.get("wall_clock_s", 0.0)
@@ -390,9 +403,10 @@ def _start(p: _Pipeline, cfg: DictConfig, run_dir: Path, resume_state: dict | No
     if run.evals.rows or (run_dir / "eval.csv").exists():
         run.evals.write_csv(run_dir / "eval.csv")  # drop rows written after the checkpoint
     if run.stage == EXPLOITING:
+        run.count_exploiting_from(sum(r.stage == LEARNING for r in run.episodes.records))
         _switch_to_exploiting(p, cfg)
     run.logger = _make_logger(cfg, run_dir)
-    run.bar = _progress(cfg, total, run.episodes.episodes)
+    run.bar = _progress(cfg, run.total, run.episodes.episodes)
     run.plan_next_checkpoint()
     run.plan_next_snapshot()
     run.plan_next_eval(p.learner.frames_seen)
@@ -561,6 +575,7 @@ def train(cfg: DictConfig | TrainConfig | dict, *, stop_after_episodes: int | No
             _wall_limit_reached(p, run)
             if learning_ends and run.stopped is None:
                 run.stage = EXPLOITING
+                run.count_exploiting_from(run.episodes.episodes)
                 _switch_to_exploiting(p, cfg)
             if _checkpoint_if_due(p, run, finished):
                 break
