@@ -305,16 +305,17 @@ def test_levels_and_best_row():
 
 
 def test_the_exploiting_stage_flies_its_full_count_after_extra_learning_episodes(tmp_path):
-    """With 6 worlds the batch that ends the learning stage may finish more than 12 learning
-    episodes; the exploiting stage still has its 5, in one run and across a resume."""
+    """With 16 worlds the batch that ends the learning stage finishes more than its 12 learning
+    episodes (16 here); the exploiting stage still has its 5, in one run and across a resume."""
     def stages(result):
         learnt = sum(r.stage == "learning" for r in result.records)
         return learnt, sum(r.stage == "exploiting" for r in result.records)
 
-    full = train(_cfg(tmp_path / "full", "trainer.exploiting_episodes=5"))
+    extra = ("trainer.exploiting_episodes=5", "env.batch_size=16")
+    full = train(_cfg(tmp_path / "full", *extra))
     learnt, exploited = stages(full)
-    assert learnt >= 12 and exploited == 5 and full.summary["completed"]
-    cut = train(_cfg(tmp_path / "cut", "trainer.exploiting_episodes=5"),
+    assert learnt > 12 and exploited == 5 and full.summary["completed"]
+    cut = train(_cfg(tmp_path / "cut", *extra),
                 stop_after_episodes=learnt + 1)  # a checkpoint in the exploiting stage
     resumed = resume(cut.run_dir)
     assert stages(resumed) == (learnt, 5) and resumed.summary["completed"]
