@@ -4,6 +4,7 @@ defaults:
   - train_schema
   - algo: ddpg
   - _self_
+  - override hydra/help: uav
 
 hydra:
   run:

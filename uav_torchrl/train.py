@@ -15,6 +15,7 @@ from omegaconf import DictConfig
 from uav_torchrl.pipeline import register_configs, train
 from uav_torchrl.pipeline.checkpoint import FileError
 from uav_torchrl.pipeline.guard import NonFiniteError
+from uav_torchrl.pipeline.help import register_help
 from uav_torchrl.pipeline.validation import ConfigError
 
 CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
@@ -23,6 +24,7 @@ if not Path(CONFIG_DIR).is_dir():  # pragma: no cover - only for non-editable in
                       "install from a checkout with `pip install -e .`")
 
 register_configs()
+register_help()
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="config")

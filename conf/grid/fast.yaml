@@ -1,6 +1,6 @@
 # @package _global_
-# The protocol grid with the fast preset: 6 experiments x 3 seeds on the local joblib launcher,
-# 2 runs at a time (pip install -e '.[joblib]'):
+# The protocol grid with the fast preset: 6 experiments x 3 seeds, 2 runs at a time.
+# On the local joblib launcher (pip install -e '.[joblib]'):
 #   python -m uav_torchrl.train -m +grid=fast
 # then re-fly, collect and tabulate every finished run of the sweep in one command:
 #   python -m uav_torchrl.pipeline.protocol gather outputs/multirun/<stamp> --dest outputs/reference/fast

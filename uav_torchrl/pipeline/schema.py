@@ -63,8 +63,11 @@ class EnvConf:
     stacks every entry of every frame.
     """
 
+    #: worlds stepped together per collector step (B)
     batch_size: int = 1
+    #: device of the env (its tensors and the collector's batches)
     device: str = "cpu"
+    #: the world: every field of uav_torchrl.envs.UAVWorldConfig, as env.world.<field>
     world: UAVWorldConfig = field(default_factory=lambda: UAVWorldConfig(
         check_actions=False, observation_encoding="relative", output_kinematics=False))
 
@@ -73,7 +76,9 @@ class EnvConf:
 class NetworkConf:
     """Hidden layers of actor and critic (paper: 38 x 100 x 100 x 2 and 40 x 100 x 100 x 1)."""
 
+    #: widths of the hidden layers, shared by actor and critic
     hidden: List[int] = field(default_factory=lambda: [100, 100])
+    #: activation after each hidden layer
     activation: Activation = Activation.relu
 
 
@@ -90,21 +95,34 @@ class AlgoConf:
     sizes over the protocol did better with 1 M).
     """
 
+    #: the learner: dqn, ddpg, td3 or sac (experiments set it; the tricks compose with any)
     name: Algorithm = Algorithm.ddpg
+    #: discount factor of the TD(0) target (paper 0.9)
     gamma: float = 0.9
+    #: Adam learning rate of the actor (paper 1e-4)
     actor_lr: float = 1e-4
+    #: Adam learning rate of the critic(s) (paper 1e-4)
     critic_lr: float = 1e-4
+    #: Adam's epsilon, every optimiser
     adam_eps: float = 1e-8
+    #: transitions per update's mini-batch (paper 256)
     batch_size: int = 256
+    #: replay capacity in transitions (paper D = 10 k; ours 1 M, see the class docstring)
     buffer_size: int = 1_000_000
+    #: transitions in the buffer before the first update (scheduled updates before are dropped)
     learning_starts: int = 256
+    #: soft target update factor (paper 0.01)
     tau: float = 0.01
+    #: updates between soft target updates (paper K = 200; ours 1)
     target_update_interval: int = 1
+    #: distance of the critic loss: l2, l1 or smooth_l1
     loss_function: str = "l2"
+    #: DDPG / TD3 action noise: ou (the paper's), gaussian or none
     exploration_noise: Noise = Noise.gaussian
     #: DDPG / TD3: lambda of lambda * mean(u^2) added to the actor loss, u the actor's pre-tanh
     #: output (0: none, the paper's actor loss).
     actor_logit_penalty: float = 0.0
+    #: epsilon-greedy branch without the mixed-exploration trick (DQN's exploration)
     epsilon_greedy: bool = False
     #: DDPG / TD3 / SAC: evaluate the update's loss (forward and backward) through torch.compile
     #: where a compiler works (off with UAV_TORCHRL_COMPILE=0, and for DQN); results
@@ -112,13 +130,19 @@ class AlgoConf:
     compile_update: bool = True
     # TD3 only: target policy smoothing and TD3's own *delayed policy update* (another idea
     # than the paper's delayed learning).
+    #: TD3: std of the target policy smoothing noise (action units)
     policy_noise: float = 0.2
+    #: TD3: clip of the target policy smoothing noise
     noise_clip: float = 0.5
+    #: TD3: critic updates per actor and target update
     policy_delay: int = 2
     # SAC only.
+    #: SAC: initial entropy temperature
     alpha_init: float = 1.0
+    #: SAC: Adam learning rate of the temperature
     alpha_lr: float = 3e-4
     # DQN only.
+    #: DQN: double-DQN target
     double_dqn: bool = False
 
 
@@ -126,8 +150,11 @@ class AlgoConf:
 class TricksConf:
     """The paper's three tricks as independent switches (Section 3.2)."""
 
+    #: Algorithm 1: defer the updates of an episode to its end
     delayed_learning: bool = False
+    #: Algorithm 2: perturb observations towards a lower Q' from attack.attack_point on
     adversarial_attack: bool = False
+    #: Algorithm 3: epsilon-greedy over the noisy actor (the exploration schedule below)
     mixed_exploration: bool = False
 
 
@@ -143,8 +170,11 @@ class AttackConf:
     which attacked episodes still hit above 92 % (README "Modelling choices").
     """
 
+    #: first attacked learning episode (paper 4000)
     attack_point: int = 4000
+    #: std of the candidate perturbations, normalised observation units (paper 0.5)
     sigma: float = 0.05
+    #: candidate perturbations per step; the one with the lowest Q' is kept
     num_candidates: int = 5
 
 
@@ -152,12 +182,19 @@ class AttackConf:
 class ExplorationConf:
     """Epsilon schedule eps_t = max(eps_t - eps_lr * eps_grad, eps_min) and OU(mu, theta, sigma)."""
 
+    #: initial epsilon of the greedy branch
     eps_init: float = 0.5
+    #: floor of epsilon
     eps_min: float = 1e-4
+    #: epsilon's step per collected frame is eps_lr * eps_grad
     eps_lr: float = 1e-4
+    #: see eps_lr
     eps_grad: float = 0.4
+    #: OU noise mean
     ou_mu: float = 0.0
+    #: OU noise mean reversion
     ou_theta: float = 0.15
+    #: OU noise scale
     ou_sigma: float = 0.4
     #: OU time step per env step (N <- N + theta (mu - N) dt + sigma sqrt(dt) W).
     ou_dt: float = 1.0
@@ -169,12 +206,19 @@ class ExplorationConf:
 class TrainerConf:
     """Protocol of Experiment I: learning, then exploiting with motion disturbances."""
 
+    #: episodes of the learning stage (paper 5000)
     learning_episodes: int = 5000
+    #: episodes of the exploiting stage, deterministic policy under disturbances (paper 2000)
     exploiting_episodes: int = 2000
+    #: exploiting stage: std of the x-velocity disturbance, m/s (paper 10)
     exploit_sigma_xdot: float = 10.0
+    #: exploiting stage: std of the y-velocity disturbance, m/s (paper 10)
     exploit_sigma_ydot: float = 10.0
+    #: exploiting stage: std of the heading-rate disturbance, deg/s (paper 5)
     exploit_sigma_psidot_deg: float = 5.0
+    #: episodes of the rolling rates and the learning-stage figures (paper 500)
     rate_window: int = 500
+    #: episodes between checkpoints (and at the end and on a signal)
     checkpoint_every: int = 100
     #: every this many learning episodes, export the policy to
     #: ``snapshots/policy_ep<episodes>.pt`` (0: none); the exported ``policy.pt`` is the last
@@ -208,6 +252,7 @@ class TrainerConf:
 
 @dataclass
 class LoggerConf:
+    #: TorchRL logger: csv or tensorboard (logs/ of the run directory)
     backend: LoggerBackend = LoggerBackend.csv
 
 
@@ -215,21 +260,34 @@ class LoggerConf:
 class TrainConfig:
     """Root config of ``python -m uav_torchrl.train``."""
 
+    #: the training world and how many run at once
     env: EnvConf = field(default_factory=EnvConf)
+    #: the learner (conf/algo/*.yaml)
     algo: AlgoConf = field(default_factory=AlgoConf)
+    #: actor and critic layers
     network: NetworkConf = field(default_factory=NetworkConf)
+    #: the paper's three tricks
     tricks: TricksConf = field(default_factory=TricksConf)
+    #: the adversarial attack's settings
     attack: AttackConf = field(default_factory=AttackConf)
+    #: exploration schedules and noise
     exploration: ExplorationConf = field(default_factory=ExplorationConf)
+    #: protocol, evaluation, checkpoints, stops
     trainer: TrainerConf = field(default_factory=TrainerConf)
+    #: where scalars are logged
     logger: LoggerConf = field(default_factory=LoggerConf)
+    #: names the run directory outputs/<experiment_name>/<time> (experiments set it)
     experiment_name: str = "ddpg"
+    #: seeds networks, exploration, the training worlds, the attack and the replay sampling
     seed: int = 0
+    #: device of the networks and the updates
     device: str = "cpu"
     #: torch intra-op threads; the paper's small MLPs run fastest single-threaded on CPU
     #: (several threads per process oversubscribe a small machine). None: torch's default.
     threads: Optional[int] = 1
+    #: a run directory to continue from its last checkpoint (every other key is the run's own)
     resume: Optional[str] = None
+    #: the run directory (null: Hydra's, outputs/<experiment_name>/<time>)
     output_dir: Optional[str] = None
 
 
