@@ -185,8 +185,7 @@ class ParamMoves:
             self.moves[name] = self.moves.get(name, 0) + int(changed)
 
     def __enter__(self) -> "ParamMoves":
-        from torch.optim.optimizer import (register_optimizer_step_post_hook,
-                                           register_optimizer_step_pre_hook)
+        from torch.optim.optimizer import register_optimizer_step_post_hook, register_optimizer_step_pre_hook
 
         self._handles = [register_optimizer_step_pre_hook(self._pre),
                          register_optimizer_step_post_hook(self._post)]

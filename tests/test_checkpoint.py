@@ -15,10 +15,18 @@ import torch
 from tensordict import LazyStackedTensorDict, TensorDict
 
 from uav_torchrl.pipeline import checkpoint as ck
-from uav_torchrl.pipeline.checkpoint import (CorruptFileError, NoGoodCheckpointError, UnsafeFileError,
-                                             check_metrics_csv, from_plain, load_file,
-                                             load_latest_checkpoint, save_checkpoint, save_file,
-                                             to_plain)
+from uav_torchrl.pipeline.checkpoint import (
+    CorruptFileError,
+    NoGoodCheckpointError,
+    UnsafeFileError,
+    check_metrics_csv,
+    from_plain,
+    load_file,
+    load_latest_checkpoint,
+    save_checkpoint,
+    save_file,
+    to_plain,
+)
 from uav_torchrl.pipeline.export import load_policy
 
 

@@ -13,9 +13,18 @@ import pytest
 import torch
 
 from uav_torchrl.envs import Scenario, UAVWorldConfig
-from uav_torchrl.envs.deploy import (STATE_KEYS, _first_true, _state, deploy_from_seeds,
-                                     deploy_random, deploy_scenario, deployment_draws,
-                                     place_worlds, placement_constants, stack_scenarios)
+from uav_torchrl.envs.deploy import (
+    STATE_KEYS,
+    _first_true,
+    _state,
+    deploy_from_seeds,
+    deploy_random,
+    deploy_scenario,
+    deployment_draws,
+    place_worlds,
+    placement_constants,
+    stack_scenarios,
+)
 
 R = 256.0  # half-extent of the hand-made world: u -> -256 + 512 u, exact for u = j / 512
 

@@ -5,8 +5,7 @@ import logging
 import pytest
 import torch
 
-from uav_torchrl.envs import UAVWorldEnv
-from uav_torchrl.envs import uav_world
+from uav_torchrl.envs import UAVWorldEnv, uav_world
 
 
 def _fly(env, steps=40, seed=0):

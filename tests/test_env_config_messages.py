@@ -12,7 +12,6 @@ from _messages import exact
 
 from uav_torchrl.envs import Scenario, UAVWorldConfig, threats_for_density
 
-
 REFUSED = [
     (dict(x_range=(0.0, float("nan"))), "x_range=(0.0, nan): expected two finite numbers (low, high)"),
     (dict(x_range=(0.0, 1.0, 2.0)), "x_range=(0.0, 1.0, 2.0): expected two finite numbers (low, high)"),

@@ -54,7 +54,8 @@ def test_scenario_objects_per_world_and_bad_counts():
                   target=[0.0, 150.0]) for r in (5.0, 10.0)]
     env = UAVWorldEnv(batch_size=2, seed=0, scenarios=s)
     assert env.reset()["state", "threat_radii"].tolist() == [[5.0], [10.0]]
-    with pytest.raises(ValueError, match=re.escape("UAVWorldEnv(scenarios=...): 2 scenarios for batch_size=3: give exactly one per world")):
+    message = "UAVWorldEnv(scenarios=...): 2 scenarios for batch_size=3: give exactly one per world"
+    with pytest.raises(ValueError, match=re.escape(message)):
         UAVWorldEnv(batch_size=3, seed=0, scenarios=s)
     odd = s + [Scenario(threat_centers=[], threat_radii=[], start=[0.0, 0.0], target=[0.0, 150.0])]
     with pytest.raises(ValueError, match=r"threat counts \[1, 1, 0\]"):

@@ -20,8 +20,13 @@ from uav_torchrl.pipeline.evaluation import fly_policy
 pytest.importorskip("rliable", reason="the eval extra is missing: pip install -e '.[eval]'")
 
 from uav_torchrl.evaluate import app, evaluate, stats, units  # noqa: E402
-from uav_torchrl.evaluate.agents import (EvalAgent, discover_agents, heuristic_agent,  # noqa: E402
-                                         observation_heuristic, pattern_regex)
+from uav_torchrl.evaluate.agents import (  # noqa: E402
+    EvalAgent,
+    discover_agents,
+    heuristic_agent,
+    observation_heuristic,
+    pattern_regex,
+)
 
 CONF = Path(__file__).resolve().parent.parent / "conf"
 register_configs()

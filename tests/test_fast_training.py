@@ -11,8 +11,14 @@ import torch
 from _configs import CONF, compose_config, fast_overrides, resume
 
 from uav_torchrl.pipeline import load_policy, train
-from uav_torchrl.pipeline.evaluator import (EVAL_FIELDS, EvalLog, EvalRow, ValidationWorlds,
-                                            first_reaching, read_eval_csv)
+from uav_torchrl.pipeline.evaluator import (
+    EVAL_FIELDS,
+    EvalLog,
+    EvalRow,
+    ValidationWorlds,
+    first_reaching,
+    read_eval_csv,
+)
 from uav_torchrl.pipeline.run import _build, resolve_config
 from uav_torchrl.pipeline.validation import ConfigError
 from uav_torchrl.trainers import DelayedLearning

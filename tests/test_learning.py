@@ -19,7 +19,6 @@ from uav_torchrl.pipeline import load_policy, resolve_config, train
 from uav_torchrl.pipeline.agent import build_agent
 from uav_torchrl.pipeline.evaluation import fly_policy
 
-
 BUDGET = ["trainer.learning_episodes=200", "trainer.exploiting_episodes=0",
           "trainer.progress=false", "trainer.checkpoint_every=1000"]
 FRESH_WORLDS, WORLD_SEED = 100, 10_000

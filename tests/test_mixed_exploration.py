@@ -12,7 +12,6 @@ from torchrl.collectors import Collector
 from torchrl.data import Bounded, Categorical, OneHot, Unbounded
 from torchrl.envs import Compose, GymEnv, InitTracker, SerialEnv, StepCounter, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-
 from torchrl.modules import EGreedyModule
 
 from uav_torchrl.modules import MixedExploration

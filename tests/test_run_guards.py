@@ -218,5 +218,6 @@ def test_signal_to_the_cli_stops_cleanly_and_resumes_exactly(tmp_path, uninterru
     resumed = resume(run_dir)
     assert resumed.summary["completed"] is True and resumed.interrupted is None
     assert _rows(run_dir) == _rows(uninterrupted)
-    pa, pb = load_policy(run_dir / "policy.pt")[0].state_dict(), load_policy(uninterrupted / "policy.pt")[0].state_dict()
+    pa = load_policy(run_dir / "policy.pt")[0].state_dict()
+    pb = load_policy(uninterrupted / "policy.pt")[0].state_dict()
     assert all(torch.equal(pa[k], pb[k]) for k in pa)

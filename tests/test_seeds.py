@@ -1,7 +1,7 @@
 """SeedStack: S DDPG learners as one update on stacked parameters equal S separate updates."""
 import pytest
 import torch
-from test_update import BATCH, K, KEYS, N_ROWS, TAU, all_tensors, transitions
+from test_update import BATCH, KEYS, N_ROWS, TAU, K, all_tensors, transitions
 
 from uav_torchrl.envs import UAVWorldEnv
 from uav_torchrl.pipeline.agent import build_agent

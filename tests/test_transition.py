@@ -15,8 +15,7 @@ import torch
 
 from uav_torchrl.envs import UAVWorldConfig, UAVWorldEnv
 from uav_torchrl.envs.deploy import STATE_KEYS, deploy_random
-from uav_torchrl.envs.transition import (Outputs, outputs, reset_worlds, step_and_reset_worlds,
-                                         step_worlds)
+from uav_torchrl.envs.transition import Outputs, outputs, reset_worlds, step_and_reset_worlds, step_worlds
 from uav_torchrl.envs.world_step import Outcome, front_distance, observe, sense, world_step
 
 B = 4

@@ -286,7 +286,7 @@ def test_sac_actor_of_another_distribution_goes_through_the_loss_module():
     """Only a TanhNormal actor is fused; SAC over another distribution (here a Gaussian
     without squashing) is left to the TorchRL loss itself."""
     from tensordict.nn import NormalParamExtractor, TensorDictModule
-    from torchrl.modules import IndependentNormal, MLP, ProbabilisticActor
+    from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor
     from torchrl.objectives import SACLoss
 
     agent, _ = agent_for("sac")

@@ -6,11 +6,10 @@ import logging
 import pytest
 import torch
 
+from tests.test_update import BATCH, KEYS, N_ROWS, TAU, adam, agent_for, all_tensors, transitions
 from uav_torchrl.envs import uav_world
 from uav_torchrl.trainers import TransitionReplay, Update
 from uav_torchrl.trainers import update as update_module
-
-from tests.test_update import BATCH, KEYS, N_ROWS, TAU, adam, agent_for, all_tensors, transitions
 
 
 @pytest.fixture

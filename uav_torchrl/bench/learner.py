@@ -13,7 +13,8 @@ them with the same ``torch.randint`` call from identically seeded generators):
 Rounds of each variant are interleaved and the median per-update time is reported, with the
 ratio stock / ours. The largest parameter difference to the stock path at the end shows the
 results are equal: to the last bit for DDPG when our update uses the stock's (unfused) Adam,
-to rounding with fused Adam (whose rounding Adam amplifies where a gradient is near zero). ``stock_core_ms`` is the stock loss + backward + Adam on a batch
+to rounding with fused Adam (whose rounding Adam amplifies where a gradient is near zero).
+``stock_core_ms`` is the stock loss + backward + Adam on a batch
 sampled once (no sampling, no soft update). ``ours_S_seeds`` is :class:`~uav_torchrl.trainers.SeedStack`:
 S independent DDPG learners updated as one on stacked parameters (DDPG only).
 

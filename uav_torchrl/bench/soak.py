@@ -142,7 +142,8 @@ def soak_env(world_steps: int, batch_size: int, world_config, *, sample_every: i
     ``world_config`` is a :class:`~uav_torchrl.envs.UAVWorldConfig` (the experiment's, from
     :func:`uav_torchrl.pipeline.run.world_config`). ``on_step(step, tensordict)`` is called
     after every step, before the checks (tests inject a leak or a NaN through it). Returns
-    the RSS samples (``x``: world-steps, ``rss_mib``), :func:`memory_summary`'s figures over world-steps, ``nonfinite`` (entries
+    the RSS samples (``x``: world-steps, ``rss_mib``), :func:`memory_summary`'s figures over
+    world-steps, ``nonfinite`` (entries
     of observations and rewards), ``world_steps_per_s`` (after the first, compiling, step)
     and ``episodes`` (worlds that ended).
     """

@@ -41,7 +41,8 @@ class UAVWorldConfig:
         control step), ``roll_limit_deg``: numerical guard |phi| <= limit (< 90 deg, tan is
         singular at 90 deg), ``min_turn_speed``: speed floor (m/s) used only in g / v of the
         heading rate. ``min_speed``: floor (m/s) on the flight speed itself (a stall speed;
-        0 = the paper's eq. (2), which lets the UAV slow down to a standstill). ``dt``: control period (s), ``substeps``: integration sub-steps per period.
+        0 = the paper's eq. (2), which lets the UAV slow down to a standstill). ``dt``: control
+        period (s), ``substeps``: integration sub-steps per period.
         ``sigma_xdot``, ``sigma_ydot`` (m/s) and ``sigma_psidot_deg`` (deg/s): disturbances of
         eq. (1), drawn once per control period (zero-order hold); the env starts with these and
         ``UAVWorldEnv.set_disturbance`` changes them (the config is never modified).

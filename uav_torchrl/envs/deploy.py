@@ -15,7 +15,8 @@ from tensordict import TensorDict
 from uav_torchrl.envs.config import Scenario, UAVWorldConfig
 from uav_torchrl.envs.dynamics import wrap_angle
 
-__all__ = ["deploy_random", "deployment_draws", "place_worlds", "placement_constants", "deploy_scenario", "deploy_from_seeds", "stack_scenarios", "STATE_KEYS"]
+__all__ = ["deploy_random", "deployment_draws", "place_worlds", "placement_constants", "deploy_scenario",
+           "deploy_from_seeds", "stack_scenarios", "STATE_KEYS"]
 
 #: Keys of the per-world state TensorDict (all shapes after the batch dim ``[B]``).
 STATE_KEYS = (

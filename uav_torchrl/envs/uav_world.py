@@ -16,10 +16,15 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from uav_torchrl.envs.config import Scenario, UAVWorldConfig
-from uav_torchrl.envs.deploy import (STATE_KEYS, deploy_random, place_worlds, placement_constants,
-                                     stack_scenarios)
-from uav_torchrl.envs.transition import (Outputs, keep_unstepped, outputs, reset_worlds,
-                                         step_and_reset_worlds, step_worlds)
+from uav_torchrl.envs.deploy import STATE_KEYS, deploy_random, place_worlds, placement_constants, stack_scenarios
+from uav_torchrl.envs.transition import (
+    Outputs,
+    keep_unstepped,
+    outputs,
+    reset_worlds,
+    step_and_reset_worlds,
+    step_worlds,
+)
 from uav_torchrl.envs.world_step import Outcome, sense
 from uav_torchrl.errors import first_line
 
@@ -164,7 +169,8 @@ class UAVWorldEnv(EnvBase):
         x_mid, y_mid = sum(c.x_range) / 2, sum(c.y_range) / 2
         x_half, y_half = (c.x_range[1] - c.x_range[0]) / 2, (c.y_range[1] - c.y_range[0]) / 2
         offset = [x_mid, y_mid, 0, 0, 0, 0] + [0] * c.num_rays + [x_mid, y_mid]
-        scale = [x_half, y_half, c.v_max, c.v_max, math.pi, c.phi_max] + [c.sensor_range] * c.num_rays + [x_half, y_half]
+        scale = ([x_half, y_half, c.v_max, c.v_max, math.pi, c.phi_max] + [c.sensor_range] * c.num_rays
+                 + [x_half, y_half])
         t = lambda v: torch.as_tensor(v, **kw)  # noqa: E731
         return TensorDict(
             {

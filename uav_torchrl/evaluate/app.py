@@ -29,8 +29,7 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
 from uav_torchrl.envs import UAVWorldConfig
-from uav_torchrl.evaluate.agents import (HEURISTIC, EvalAgent, discover_agents, file_digest,
-                                         heuristic_agent)
+from uav_torchrl.evaluate.agents import HEURISTIC, EvalAgent, discover_agents, file_digest, heuristic_agent
 from uav_torchrl.evaluate.units import Unit, fixed_scenario, run_unit
 from uav_torchrl.pipeline.learning_world import run_disturbances
 

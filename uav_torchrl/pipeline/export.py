@@ -34,8 +34,7 @@ from torchrl.data import TensorSpec
 
 from uav_torchrl.envs import UAVWorldConfig, UAVWorldEnv
 from uav_torchrl.pipeline.checkpoint import CorruptFileError, _first_line, load_raw, save_file, unwrap
-from uav_torchrl.pipeline.models import (ACTION_KEY, OBS_KEY, deterministic_actor, q_critic, q_network,
-                                         stochastic_actor)
+from uav_torchrl.pipeline.models import ACTION_KEY, OBS_KEY, deterministic_actor, q_critic, q_network, stochastic_actor
 from uav_torchrl.pipeline.schema import Algorithm, NetworkConf
 
 __all__ = ["export_policy", "load_policy", "POLICY_FORMAT", "export_critic", "load_critic",
@@ -85,7 +84,8 @@ def export_policy(path: Path, actor: TensorDictModuleBase, *, algorithm: str,
     return save_file(path, payload, kind=POLICY_KIND)
 
 
-def load_policy(path: str | os.PathLike, device: str | torch.device = "cpu") -> tuple[TensorDictModuleBase, UAVWorldConfig]:
+def load_policy(path: str | os.PathLike,
+                device: str | torch.device = "cpu") -> tuple[TensorDictModuleBase, UAVWorldConfig]:
     """Rebuild an exported policy. Returns ``(actor, world_config)``; the actor is greedy
     under ``ExplorationType.DETERMINISTIC`` (SAC: the tanh-Gaussian mode)."""
     path = Path(path)

@@ -159,7 +159,8 @@ def table(results: dict[str, list[SeedResult]]) -> str:
                 + " / ".join(_pct(r.reflight.get(k, {}).get("hit")) for k in ("clean", "disturbed"))
                 + f" | {r.to70 if r.to70 is not None else 'never'} |")
     lines += ["", "Mean ± sd over seeds (hit rates, %), beside the paper's Table 1:", "",
-              "| experiment | seeds | learning hit | paper | exploiting hit | paper | re-flown clean | re-flown disturbed |",
+              "| experiment | seeds | learning hit | paper | exploiting hit | paper | re-flown clean "
+              "| re-flown disturbed |",
               "|---|---:|---|---:|---|---:|---|---|"]
     for name, seeds in results.items():
         paper = ({stage: f"{100 * rates['hit']:.1f}" for stage, rates in TABLE1[name].items()}

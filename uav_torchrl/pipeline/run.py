@@ -28,10 +28,16 @@ from torchrl.envs.utils import ExplorationType
 
 from uav_torchrl.envs import UAVWorldConfig, UAVWorldEnv
 from uav_torchrl.pipeline.agent import Agent, build_agent
-from uav_torchrl.pipeline.checkpoint import (CorruptFileError, atomic_write_text,
-                                             load_latest_checkpoint, read_json,
-                                             read_run_config, reconcile_metrics_csv,
-                                             save_checkpoint, text_digest)
+from uav_torchrl.pipeline.checkpoint import (
+    CorruptFileError,
+    atomic_write_text,
+    load_latest_checkpoint,
+    read_json,
+    read_run_config,
+    reconcile_metrics_csv,
+    save_checkpoint,
+    text_digest,
+)
 from uav_torchrl.pipeline.episodes import CSV_FIELDS, EpisodeLog
 from uav_torchrl.pipeline.evaluator import EvalLog, EvalRow, ValidationWorlds, plot_eval_curve
 from uav_torchrl.pipeline.export import CRITIC_FILE, export_critic, export_policy

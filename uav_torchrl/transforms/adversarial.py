@@ -1,7 +1,8 @@
 """Adversarial observation attack (paper Algorithm 2) as a TorchRL transform.
 
 For each observation ``s`` the transform searches ``N_a`` Gaussian perturbations, each
-perturbing the best one so far (all of them evaluated in one batched pass), keeps the one whose action ``mu(s_noise)`` has the lowest target value
+perturbing the best one so far (all of them evaluated in one batched pass), keeps the one whose
+action ``mu(s_noise)`` has the lowest target value
 ``Q'(s, mu(s_noise))`` (critic evaluated at the *clean* state), and writes it where the
 policy reads its observation.  The clean observation stays under its own key so that the
 replay buffer can store the clean ``s_t`` (Algorithm 4, lines 7-14); see
