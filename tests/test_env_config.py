@@ -181,7 +181,7 @@ def test_threats_for_density_formula():
 @pytest.mark.parametrize("density, count, measured", [(0.1, 17, 0.094), (0.3, 58, 0.287),
                                                      (0.5, 113, 0.480)])
 def test_readme_density_figures(density, count, measured):
-    """The counts and measured coverages README "Modelling choices" states for the default world."""
+    """The counts and measured coverages docs/modelling-choices.md states for the default world."""
     cfg = UAVWorldConfig(threat_density=density)
     assert cfg.threat_count == count
     gen = torch.Generator().manual_seed(5)

@@ -320,7 +320,7 @@ def test_bad_config_values_are_named(tmp_path):
 
 
 @pytest.mark.slow
-def test_results_have_the_issue_schema_and_a_rerun_is_a_no_op(policy_root, tmp_path, monkeypatch):
+def test_results_have_the_documented_schema_and_a_rerun_is_a_no_op(policy_root, tmp_path, monkeypatch):
     cfg = _eval_cfg(policy_root, f"out_dir={tmp_path}", "parts=[table1,table2,sweeps]")
     res = evaluate(cfg)
     r = json.loads((tmp_path / "results.json").read_text())

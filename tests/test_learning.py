@@ -1,7 +1,7 @@
 """Proof that the pipeline learns the paper's task: DDPG on the default paper world.
 
 The default world (24 threats, half of them moving, v_max 45 m/s) with the pipeline's default
-settings (README "Modelling choices", the relative observation included); 200 learning
+settings (docs/modelling-choices.md, the relative observation included); 200 learning
 episodes, then the exported policy is re-flown deterministically on 100 fresh worlds that training never saw, beside the
 same network before training on the very same worlds. The learnt policy must hit at least 60 %
 of them and beat the untrained one by 50 points. For scale (outputs/reference/LEARNING.md):

@@ -40,8 +40,8 @@ def test_experiment_composes_and_instantiates(name):
 
 @pytest.mark.parametrize("settings", ["ours", "paper"])
 def test_paper_defaults(settings):
-    """The paper's Section 4.1 values, except the documented deviations (README
-    "Modelling choices"), which ``+settings=paper`` restores."""
+    """The paper's Section 4.1 values, except the documented deviations
+    (docs/modelling-choices.md), which ``+settings=paper`` restores."""
     extra = (["+settings=paper", "algo.exploration_noise=ou", "algo.actor_logit_penalty=0"]
              if settings == "paper" else [])
     cfg = resolve_config(compose_config("+experiment=robust_ddpg", *extra))

@@ -3,5 +3,5 @@
 # (white Gaussian by default; the paper's OU with exploration_noise=ou).
 name: ddpg
 exploration_noise: gaussian
-# keeps the tanh squashing out of saturation (README "Modelling choices"); 0 = paper
+# keeps the tanh squashing out of saturation (docs/modelling-choices.md); 0 = paper
 actor_logit_penalty: 0.01

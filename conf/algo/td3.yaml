@@ -3,5 +3,5 @@
 name: td3
 exploration_noise: gaussian
 loss_function: l2
-# keeps the tanh squashing out of saturation (README "Modelling choices"); 0 = paper
+# keeps the tanh squashing out of saturation (docs/modelling-choices.md); 0 = paper
 actor_logit_penalty: 0.01

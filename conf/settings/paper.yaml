@@ -3,8 +3,8 @@
 # algorithm: `python -m uav_torchrl.train +experiment=ddpg +settings=paper`. For the DDPG family
 # (ddpg, td3, robust_ddpg, robust_td3) add `algo.exploration_noise=ou` for the paper's OU noise
 # (ours: white Gaussian, sigma 0.1); SAC and DQN have no additive noise. With these values DDPG
-# and Robust-DDPG do not learn the task in our discretisation (dt = 0.1 s): README "Modelling
-# choices" and outputs/reference/LEARNING.md give the runs.
+# and Robust-DDPG do not learn the task in our discretisation (dt = 0.1 s):
+# docs/modelling-choices.md and outputs/reference/LEARNING.md give the runs.
 algo:
   target_update_interval: 200      # ours: 1 (the paper's tau = 0.01 after every gradient update)
   buffer_size: 10000               # ours: 1000000 (the paper's D = 10 k holds ~150 of our episodes)

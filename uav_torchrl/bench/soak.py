@@ -1,4 +1,4 @@
-"""``python -m uav_torchrl.bench soak``: memory and finiteness over long runs (issue 9).
+"""``python -m uav_torchrl.bench soak``: memory and finiteness over long runs.
 
 Two parts, in one process, each sampling this process's resident memory (RSS, from
 ``/proc/self/statm``) along the way:

@@ -1,7 +1,7 @@
 """Configuration of the UAV world: geometry, threats, UAV model, sensor, reward.
 
 Every number that defines the world lives here, with the paper's value (or our documented
-choice, see README "Modelling choices") as default. :class:`UAVWorldConfig` is a plain
+choice, see docs/modelling-choices.md) as default. :class:`UAVWorldConfig` is a plain
 dataclass so that Hydra can use it as a structured config and tests can build it directly.
 """
 
@@ -127,7 +127,7 @@ class UAVWorldConfig:
     #: ``"paper"``: the 38 values of eq. (3). ``"relative"``: eq. (3) followed by
     #: (cos psi, sin psi, cos dpsi, sin dpsi, D_ut / diagonal), dpsi the signed bearing of the
     #: target relative to the heading (rad) and D_ut the distance to it (m): an extension beyond
-    #: the paper (README "Modelling choices").
+    #: the paper (docs/modelling-choices.md).
     observation_encoding: str = "paper"
 
     def __post_init__(self) -> None:

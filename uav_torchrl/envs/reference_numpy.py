@@ -1,7 +1,7 @@
 """Per-world NumPy / plain-Python reference of one control period of the UAV world.
 
 An independent model of :func:`uav_torchrl.envs.world_step.world_step`, written from the
-paper's equations (1)-(8) and the modelling choices of README "Modelling choices", one world
+paper's equations (1)-(8) and the modelling choices of docs/modelling-choices.md, one world
 at a time in float64 scalars, and deliberately *not* from the tensor code:
 
 * **motion (eq. 1)** -- with speed v, roll phi and the disturbances held over the control
@@ -314,7 +314,7 @@ def reference_step(
 
 def reference_observe(world: Mapping[str, np.ndarray], ranges: np.ndarray,
                       config: UAVWorldConfig) -> np.ndarray:
-    """Normalised observation ``[6 + R + 2]`` of eq. (3) (README "Sensor and observation")."""
+    """Normalised observation ``[6 + R + 2]`` of eq. (3) (docs/modelling-choices.md)."""
     c = config
     x_mid, y_mid = sum(c.x_range) / 2, sum(c.y_range) / 2
     x_half, y_half = (c.x_range[1] - c.x_range[0]) / 2, (c.y_range[1] - c.y_range[0]) / 2

@@ -1,6 +1,6 @@
 """Command line: ``python -m uav_torchrl.evaluate [key=value ...]`` (``conf/evaluate.yaml``).
 
-A thin ``@hydra.main`` around :func:`uav_torchrl.evaluate.evaluate`; see README "Evaluate".
+A thin ``@hydra.main`` around :func:`uav_torchrl.evaluate.evaluate`; see docs/evaluation.md.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """``results.json``, ``details.json``, the figures (PNG) and ``REPORT.md`` of an evaluation.
 
-``results.json`` has exactly the issue's schema, each number the mean over the agent's seeds:
+``results.json`` has a fixed schema, each number the mean over the agent's seeds:
 ``table1[algo][learning|exploiting][hit|crash|lost]``, ``table2[algo][flight_time_s|
 path_length_m|outcome]``, ``sweeps[density|moving|noise]`` = ``{"values", "hit": {algo: [...]}}``,
 ``friedman[sweep][pair]`` p-values, ``attacked[algo][sigma]`` hit rates, ``seeds`` and
@@ -445,8 +445,8 @@ def _markdown(cfg, results, details, figures, overrides) -> str:
             "agent is ahead at every point: 0.0016 = P(chi2_1 >= 10) (10 points), 9.1112e-04 = "
             "P(chi2_1 >= 11) (11 points), 0.0082 = P(chi2_1 >= 7) (7 points), and for three "
             "agents exp(-n) (4.54e-05 = exp(-10), 1.67e-05 = exp(-11), 9.12e-04 = exp(-7)). So "
-            "its density and moving sweeps had 10 and 11 points, not the 5 and 6 of the issue's "
-            "grid; with our points the smallest p is in the last column.\n")
+            "its density and moving sweeps had 10 and 11 points, not the 5 and 6 of our grid; "
+            "with our points the smallest p is in the last column.\n")
         if details["nemenyi"]:
             add("Post-hoc (Nemenyi after Friedman, scikit-posthocs), all agents, p-values:\n")
             for name, d in details["nemenyi"].items():

@@ -106,7 +106,7 @@ class MixedExploration(TensorDictModuleBase):
 
     ``noise="gaussian"`` replaces the OU process by TorchRL's
     :class:`~torchrl.modules.AdditiveGaussianModule`: ``a_b = clip(mu(s_b) + gaussian_sigma W_b)``
-    with ``W_b`` drawn afresh at every call (white noise; README "Modelling choices" says why the
+    with ``W_b`` drawn afresh at every call (white noise; docs/modelling-choices.md says why the
     training pipeline uses it).
 
     Variants: ``eps_init=0`` (or ``eps_init < eps_min``: ``eps`` then stays at

@@ -6,7 +6,7 @@ buffer and prints, per action channel: the share of pre-tanh actor outputs ``|u|
 ``tanh`` passes less than 1 % of the critic's gradient), quantiles of the actor's action, and the
 mean and sign of the critic's gradient ``dQ/da`` at that action. A channel saturated at a bound
 while ``dQ/da`` points away from it is the trap in which the actor cannot follow its critic
-(README "Modelling choices": the speed channel at a_v = 1, i.e. stopping).
+(docs/modelling-choices.md: the speed channel at a_v = 1, i.e. stopping).
 """
 
 from __future__ import annotations

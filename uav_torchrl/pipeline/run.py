@@ -324,7 +324,7 @@ class _Run:
     total: int  # episodes of the protocol
     stop_at: int  # episodes after which this call stops
     stop_after: int | None = None  # the caller's cap on episodes (stop_after_episodes)
-    wall_before: float = 0.0  # wall-clock of earlier sessions (resume)
+    wall_before: float = 0.0  # wall-clock before this process took the run over (resume)
     start: float = field(default_factory=time.perf_counter)
     next_ckpt: int = 0
     next_snapshot: int = 0
@@ -332,7 +332,7 @@ class _Run:
     evals: EvalLog = field(default_factory=EvalLog)
     stopped: str | None = None  # why the run ended early: "max_wall_s", "stop_at_hit", "on_eval"
     on_eval: Callable[[EvalRow], bool] | None = None
-    checkpoint_s: float = 0.0  # wall-clock spent writing checkpoints (all sessions of the run)
+    checkpoint_s: float = 0.0  # wall-clock spent writing checkpoints (resumes included)
     checked: int = 0  # episodes finished when the guard last found all finite
     metrics: dict = field(default_factory=dict)
     logger: Any = None

@@ -1,6 +1,6 @@
 """stable-baselines3's SAC, with its own defaults, on our gymnasium id: the outside yardstick.
 
-Issue 7 asks that our ``sac`` learn at least as fast as SB3's SAC with its defaults on the same
+A learner of ours should learn at least as fast as SB3's SAC with its defaults on the same
 world. This module trains ``stable_baselines3.SAC("MlpPolicy", env, seed=seed)`` -- every
 hyper-parameter left at SB3's default -- on ``gymnasium.make("uav_torchrl/UAVWorld-v0",
 **world)`` and writes what a run of ours writes, so the two compare with the same tools:

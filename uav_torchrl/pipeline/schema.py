@@ -57,7 +57,7 @@ class EnvConf:
     The policy observes eq. (3) followed by the target's bearing and distance
     (``world.observation_encoding=relative``, 43 values): on eq. (3) alone (``paper``, the
     env's own default, restored by ``+settings=paper``) Robust-DDPG plateaus at 80-88 % hit
-    over 3200 learning episodes, below the paper's 92.6 % (README "Modelling choices").
+    over 3200 learning episodes, below the paper's 92.6 % (docs/modelling-choices.md).
     The copies of the world state (``world.output_kinematics=false``: ``position``, ``speed``,
     ``ranges``, ...) are not written; nothing in the pipeline reads them and the collector
     stacks every entry of every frame.
@@ -86,7 +86,7 @@ class NetworkConf:
 class AlgoConf:
     """The off-policy learner: loss, optimiser and replay settings (paper Section 4.1).
 
-    Paper values except three, chosen from runs (README "Modelling choices"): the targets are
+    Paper values except three, chosen from runs (docs/modelling-choices.md): the targets are
     soft-updated after every update (``target_update_interval=1``; paper K = 200, with which
     DDPG had not learnt after 275 episodes), DDPG / TD3 explore with white Gaussian noise
     (``exploration_noise=gaussian``; the paper's OU, ``ou``, caps even a 93 %-hit controller at
@@ -126,7 +126,7 @@ class AlgoConf:
     epsilon_greedy: bool = False
     #: DDPG / TD3 / SAC: evaluate the update's loss (forward and backward) through torch.compile
     #: where a compiler works (off with UAV_TORCHRL_COMPILE=0, and for DQN); results
-    #: agree with the eager update to float32 rounding (README "The update").
+    #: agree with the eager update to float32 rounding (docs/benchmarks.md).
     compile_update: bool = True
     # TD3 only: target policy smoothing and TD3's own *delayed policy update* (another idea
     # than the paper's delayed learning).
@@ -167,7 +167,7 @@ class AttackConf:
     normalised observation, 0.5 makes every attacked episode crash (0 hits in 646 attacked
     episodes over two seeds), while the paper counts 92.6 % hits over its last 500 learning
     episodes, all attacked. 0.05 is the largest value of our sweep (0.05, 0.1, 0.2, 0.5) at
-    which attacked episodes still hit above 92 % (README "Modelling choices").
+    which attacked episodes still hit above 92 % (docs/modelling-choices.md).
     """
 
     #: first attacked learning episode (paper 4000)

@@ -424,7 +424,7 @@ def make_objective(loss: torch.nn.Module, *, fast: bool = True, actor_logit_pena
     ``actor_logit_penalty`` (``lambda >= 0``, DDPG / TD3 only) adds ``lambda * mean(u^2)`` to
     the actor loss, ``u`` the actor's pre-tanh outputs: it keeps the tanh squashing out of
     saturation, where the actor's gradient vanishes and a deterministic policy cannot leave
-    the action bound it sits on (README "Modelling choices").
+    the action bound it sits on (docs/modelling-choices.md).
     """
     if not (actor_logit_penalty >= 0.0 and math.isfinite(actor_logit_penalty)):
         raise ValueError(f"actor_logit_penalty={actor_logit_penalty!r}: expected a finite number >= 0")

@@ -248,7 +248,7 @@ class AdversarialObservation(Transform):
     Faithfulness notes.  Line 4 of Algorithm 2 perturbs ``s``, and line 7 overwrites ``s``
     with the accepted candidate, so each candidate perturbs the current best (a random
     search walk, not ``N_a`` independent draws around ``s``).  The critic is evaluated at
-    the clean state, as the issue specifies (line 5 read with the original ``s``).  Line
+    the clean state (line 5 read with the original ``s``: Q' prices the action at the true state).  Line
     10 returns ``s_noise``; we return the best candidate found (the clean ``s`` if none
     lowers ``Q'``), which is what the text describes ("until the state that makes the agent
     select the worst action is finally found").  Hence ``Q'(s, mu(s_best)) <= Q'(s, mu(s))``.

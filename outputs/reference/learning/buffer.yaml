@@ -49,7 +49,7 @@ rows:
   seeds: [0]
 - name: dqn_D1M_protocol
   factor: buffer
-  setting: 'DQN, D = 1 M (the default since the fourth session)'
+  setting: 'DQN, D = 1 M (the default)'
   command: python -m uav_torchrl.train +experiment=dqn seed=SEED
   dir: outputs/reference/runs/dqn/seed{seed}
   seeds: [0]

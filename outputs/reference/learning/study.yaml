@@ -1,4 +1,4 @@
-# Ablation study of issue 7 (outputs/reference/LEARNING.md). Run from the repository root:
+# Ablation study of the paper's values (outputs/reference/LEARNING.md). Run from the repository root:
 #   python -m uav_torchrl.pipeline.ablation outputs/reference/learning/study.yaml --out outputs/reference/learning --window 100
 runs_root: outputs/reference/learning/runs
 rows:
