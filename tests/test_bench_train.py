@@ -28,6 +28,9 @@ def test_bench_train_writes_the_documented_keys(tmp_path, capsys):
 
 
 def test_bench_train_measures_both_presets_and_the_time_to_quality(tmp_path, capsys):
+    import importlib.util
+
+    sb3 = importlib.util.find_spec("stable_baselines3") is not None  # the optional extra sb3
     out = tmp_path / "bench.json"
     small = ["env.world.max_steps=30", "env.world.num_threats=4", "algo.batch_size=16",
              "algo.learning_starts=16", "trainer.checkpoint_every=50", "env.batch_size=4"]
@@ -35,21 +38,23 @@ def test_bench_train_measures_both_presets_and_the_time_to_quality(tmp_path, cap
                  "--fast-episodes", "8", "--warmup-episodes", "0", "--collect-frames", "10",
                  "--time-to-quality", "--ttq-seeds", "0", "1", "--ttq-eval-every", "40",
                  "--ttq-worlds", "4", "--ttq-fast-cap-s", "2", "--ttq-default-cap-s", "2",
-                 "--sb3-steps", "120", "--json", str(out), *small]) == 0
+                 "--sb3-steps", "120" if sb3 else "0", "--json", str(out), *small]) == 0
     printed = capsys.readouterr().out
     figures = json.loads(out.read_text())["train"]
     assert [(r["experiment"], r["preset"]) for r in figures["s_per_1000_frames"]] == [
         ("td3", "default"), ("td3", "fast")]
     ttq = figures["time_to_quality"]
-    assert {(r["agent"], r["preset"], r["seed"]) for r in ttq} == {
-        ("td3", "fast", 0), ("td3", "fast", 1), ("td3", "default", 0), ("sb3_sac", "sb3_defaults", 0)}
-    assert {r["level"] for r in ttq} == {"clean94", "robust88"} and len(ttq) == 8
+    agents = {("td3", "fast", 0), ("td3", "fast", 1), ("td3", "default", 0)}
+    if sb3:
+        agents.add(("sb3_sac", "sb3_defaults", 0))
+    assert {(r["agent"], r["preset"], r["seed"]) for r in ttq} == agents
+    assert {r["level"] for r in ttq} == {"clean94", "robust88"} and len(ttq) == 2 * len(agents)
     for r in ttq:
         assert set(r) == {"agent", "preset", "seed", "level", "reached", "seconds", "frames"}
         assert r["seconds"] > 0 and r["frames"] > 0
     curves = {(c["agent"], c["seed"], c["preset"]): c["rows"] for c in figures["time_to_quality_curves"]}
-    sb3 = curves[("sb3_sac", 0, "sb3_defaults")]
-    assert [r["frames"] for r in sb3] == [40, 80, 120]  # every 40 steps, to the cap
+    if sb3:
+        assert [r["frames"] for r in curves[("sb3_sac", 0, "sb3_defaults")]] == [40, 80, 120]
     for rows in curves.values():
         assert [r["wall_s"] for r in rows] == sorted(r["wall_s"] for r in rows)
     assert (tmp_path / "bench_time_to_quality.png").is_file()
