@@ -31,7 +31,7 @@ _PATTERNS = [(what, re.compile(p, re.IGNORECASE)) for what, p in HISTORY]
 
 def product_files() -> list[Path]:
     """Every file the rule covers."""
-    files = [ROOT / "README.md", ROOT / "CONTRIBUTING.md"]
+    files = [ROOT / "README.md", ROOT / "CONTRIBUTING.md", ROOT / "pyproject.toml"]
     files += sorted((ROOT / "docs").rglob("*.md"))
     files += sorted((ROOT / "outputs" / "reference").rglob("*.md"))
     files += sorted((ROOT / "outputs" / "reference").rglob("*.yaml"))
