@@ -151,6 +151,20 @@ def fast_reference(tmp_path_factory):
     return _reference(tmp_path_factory, FAST_OVERRIDES)
 
 
+def _kill_and_resume(run_dir: Path, kind: str, at: float, where: str, reference: Path,
+                     overrides: list[str]) -> Path:
+    """Kill a child run at the planned moment, resume it here, and require it finished with the
+    reference's metrics.csv; returns the run directory."""
+    code = _child(run_dir, kind, at, overrides=overrides)
+    if kind == "timer" and code == 0:
+        pytest.skip(f"{where}: the child finished before the kill")
+    assert code == -signal.SIGKILL, f"{where}: the child exited with {code}"
+    resumed = resume(run_dir)
+    assert resumed.summary["completed"] is True, where
+    assert (run_dir / "metrics.csv").read_text() == (reference / "metrics.csv").read_text(), where
+    return run_dir
+
+
 def _policy(run_dir: Path) -> dict:
     return load_policy(run_dir / "policy.pt")[0].state_dict()
 
@@ -169,14 +183,7 @@ def test_sigkill_then_resume_equals_uninterrupted_run(tmp_path, reference, kind)
           "checkpoint_write": rng.randint(1, 3), "rename": rng.randint(1, 3),
           "timer": rng.uniform(0.0, 1.0)}[kind]
     where = f"UAV_FAULT_SEED={SEED}: SIGKILL at {kind} #{at}"
-    run_dir = tmp_path / "run"
-    code = _child(run_dir, kind, at)
-    if kind == "timer" and code == 0:
-        pytest.skip(f"{where}: the child finished before the kill")
-    assert code == -signal.SIGKILL, f"{where}: the child exited with {code}"
-    resumed = resume(run_dir)
-    assert resumed.summary["completed"] is True, where
-    assert (run_dir / "metrics.csv").read_text() == (reference / "metrics.csv").read_text(), where
+    run_dir = _kill_and_resume(tmp_path / "run", kind, at, where, reference, OVERRIDES)
     ours, ref = _policy(run_dir), _policy(reference)
     assert all(torch.equal(ours[k], ref[k]) for k in ref), where
     assert not list((run_dir / "checkpoints").glob(".*.tmp")), f"{where}: stale temporary files"
@@ -196,14 +203,7 @@ def test_sigkill_then_resume_of_a_fast_run_equals_uninterrupted_run(tmp_path, fa
     at = {"env_step": rng.randint(1, counts["env_step"]), "update": rng.randint(1, counts["update"]),
           "timer": rng.uniform(0.0, 1.0)}[kind]
     where = f"UAV_FAULT_SEED={SEED}: SIGKILL of the fast run at {kind} #{at}"
-    run_dir = tmp_path / "run"
-    code = _child(run_dir, kind, at, overrides=FAST_OVERRIDES)
-    if kind == "timer" and code == 0:
-        pytest.skip(f"{where}: the child finished before the kill")
-    assert code == -signal.SIGKILL, f"{where}: the child exited with {code}"
-    resumed = resume(run_dir)
-    assert resumed.summary["completed"] is True, where
-    assert (run_dir / "metrics.csv").read_text() == (reference / "metrics.csv").read_text(), where
+    run_dir = _kill_and_resume(tmp_path / "run", kind, at, where, reference, FAST_OVERRIDES)
     assert _evaluations(run_dir) == _evaluations(reference), where
     for name in ("policy.pt", "best.pt"):
         ours = load_policy(run_dir / name)[0].state_dict()

@@ -160,20 +160,20 @@ def _reached(rows: list, agent: str, preset: str, seed: int) -> list[dict[str, A
 
     out = []
     for level in LEVELS:
-        row = first_reaching(rows, level)
-        last = rows[-1] if rows else None
+        # not reached: the time and frames of the last evaluation, how long it ran without it
+        hit = first_reaching(rows, level)
+        row = hit or (rows[-1] if rows else None)
         out.append({"agent": agent, "preset": preset, "seed": seed, "level": level,
-                    "reached": row is not None,
-                    # not reached: the time and frames it ran for without reaching it
-                    "seconds": (row or last).wall_s if (row or last) else None,
-                    "frames": (row or last).frames if (row or last) else None})
+                    "reached": hit is not None,
+                    "seconds": None if row is None else row.wall_s,
+                    "frames": None if row is None else row.frames})
     return out
 
 
 def _both_levels(row) -> bool:
-    from uav_torchrl.pipeline.evaluator import LEVELS
+    from uav_torchrl.pipeline.evaluator import LEVELS, meets
 
-    return all(row.clean_hit >= c and row.disturbed_hit >= d for c, d in LEVELS.values())
+    return all(meets(row, level) for level in LEVELS)
 
 
 def measure_time_to_quality(args: argparse.Namespace, overrides: tuple[str, ...] = ()

@@ -10,7 +10,7 @@ the same noise at every evaluation (``trainer.eval_noise_seed``), so two rows di
 the policy. Checkpoint selection (``best.pt``) and the optional stops read these worlds only.
 
 :class:`EvalLog` holds the rows, the best row (highest disturbed hit; ties: higher clean hit,
-then the earlier row) and writes ``eval.csv`` and ``eval_curve.png``; its state goes into the
+then the earlier row) and writes ``eval.csv``; its state goes into the
 run's checkpoints, so a resumed run continues the same file.
 """
 
@@ -30,7 +30,7 @@ from uav_torchrl.envs.deploy import deploy_from_seeds
 from uav_torchrl.pipeline.evaluation import EXPLOITING_DISTURBANCE, fly_policy
 
 __all__ = ["EvalRow", "EVAL_FIELDS", "ValidationWorlds", "EvalLog", "read_eval_csv",
-           "plot_eval_curve", "first_reaching", "LEVELS"]
+           "first_reaching", "meets", "LEVELS"]
 
 CLEAN = (0.0, 0.0, 0.0)
 OUTCOMES = {"hit": Outcome.HIT, "crash": Outcome.CRASH, "lost": Outcome.LOST}
@@ -131,33 +131,17 @@ def read_eval_csv(path: str | os.PathLike) -> list[EvalRow]:
         if reader.fieldnames != EVAL_FIELDS:
             raise ValueError(f"{path}: not an eval.csv (columns {reader.fieldnames}, expected "
                              f"{EVAL_FIELDS})")
-        types = {f.name: f.type for f in fields(EvalRow)}
-        return [EvalRow(**{k: (int(v) if types[k] in (int, "int") else float(v))
-                           for k, v in r.items()}) for r in reader]
+        ints = {f.name for f in fields(EvalRow) if f.type == "int"}  # annotations are strings here
+        return [EvalRow(**{k: int(v) if k in ints else float(v) for k, v in r.items()})
+                for r in reader]
+
+
+def meets(row: EvalRow, level: str) -> bool:
+    """Whether ``row`` meets ``level`` (a key of :data:`LEVELS`)."""
+    clean, disturbed = LEVELS[level]
+    return row.clean_hit >= clean and row.disturbed_hit >= disturbed
 
 
 def first_reaching(rows: list[EvalRow], level: str) -> EvalRow | None:
-    """The first row at which ``level`` (a key of :data:`LEVELS`) is met, or ``None``."""
-    clean, disturbed = LEVELS[level]
-    return next((r for r in rows if r.clean_hit >= clean and r.disturbed_hit >= disturbed), None)
-
-
-def plot_eval_curve(rows: list[EvalRow], path: Path, *, title: str = "") -> None:
-    """Validation hit rate, clean and disturbed, against wall seconds and against frames."""
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(11, 4.2), layout="constrained")
-    axes = fig.subplots(1, 2, sharey=True)
-    for ax, x_key, label in ((axes[0], "wall_s", "wall-clock seconds since the start"),
-                             (axes[1], "frames", "collected frames")):
-        x = [getattr(r, x_key) for r in rows]
-        ax.plot(x, [100 * r.clean_hit for r in rows], marker="o", ms=3, label="clean")
-        ax.plot(x, [100 * r.disturbed_hit for r in rows], marker="s", ms=3,
-                label="disturbed (10 / 10 / 5)")
-        ax.set_xlabel(label)
-        ax.grid(alpha=0.3)
-        ax.legend(loc="lower right")
-    axes[0].set_ylabel("validation hit rate (%)")
-    if title:
-        fig.suptitle(title)
-    fig.savefig(path, dpi=110)
+    """The first row at which ``level`` is met, or ``None``."""
+    return next((r for r in rows if meets(r, level)), None)

@@ -7,7 +7,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-__all__ = ["rolling_rate", "block_mean", "plot_learning_curves"]
+__all__ = ["rolling_rate", "block_mean", "plot_learning_curves", "plot_eval_curve"]
 
 
 def rolling_rate(outcomes: Sequence[str], value: str, window: int) -> np.ndarray:
@@ -56,3 +56,25 @@ def plot_learning_curves(runs: Mapping[str, Mapping[str, Sequence]], path: Path,
     ax_ret.set_title("(b) average reward")
     fig.savefig(path, dpi=110)
     return fig
+
+
+def plot_eval_curve(rows: list, path: Path, *, title: str = "") -> None:
+    """Validation hit rate, clean and disturbed, against wall seconds and against frames (the
+    :class:`~uav_torchrl.pipeline.evaluator.EvalRow` s of a run's ``eval.csv``)."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(11, 4.2), layout="constrained")
+    axes = fig.subplots(1, 2, sharey=True)
+    for ax, x_key, label in ((axes[0], "wall_s", "wall-clock seconds since the start"),
+                             (axes[1], "frames", "collected frames")):
+        x = [getattr(r, x_key) for r in rows]
+        ax.plot(x, [100 * r.clean_hit for r in rows], marker="o", ms=3, label="clean")
+        ax.plot(x, [100 * r.disturbed_hit for r in rows], marker="s", ms=3,
+                label="disturbed (10 / 10 / 5)")
+        ax.set_xlabel(label)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="lower right")
+    axes[0].set_ylabel("validation hit rate (%)")
+    if title:
+        fig.suptitle(title)
+    fig.savefig(path, dpi=110)

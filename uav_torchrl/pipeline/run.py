@@ -39,9 +39,9 @@ from uav_torchrl.pipeline.checkpoint import (
     text_digest,
 )
 from uav_torchrl.pipeline.episodes import CSV_FIELDS, EpisodeLog
-from uav_torchrl.pipeline.evaluator import EvalLog, EvalRow, ValidationWorlds, plot_eval_curve
+from uav_torchrl.pipeline.evaluator import EvalLog, EvalRow, ValidationWorlds
 from uav_torchrl.pipeline.export import CRITIC_FILE, export_critic, export_policy
-from uav_torchrl.pipeline.figures import plot_learning_curves
+from uav_torchrl.pipeline.figures import plot_eval_curve, plot_learning_curves
 from uav_torchrl.pipeline.guard import FiniteGuard, NonFiniteError, StopSignals
 from uav_torchrl.pipeline.guard import describe as describe_nonfinite
 from uav_torchrl.pipeline.schema import LoggerBackend, TrainConfig
@@ -507,7 +507,7 @@ def _evaluate_if_due(p: _Pipeline, run: _Run, learning_ends: bool) -> None:
         _evaluate(p, run)
 
 
-def _wall_limit_reached(p: _Pipeline, run: _Run) -> None:
+def _stop_at_wall_limit(p: _Pipeline, run: _Run) -> None:
     """``trainer.max_wall_s``: end the run now, with a last evaluation of the policy."""
     limit = run.cfg.trainer.max_wall_s
     if run.stopped is None and limit is not None and run.wall >= limit:
@@ -578,7 +578,7 @@ def train(cfg: DictConfig | TrainConfig | dict, *, stop_after_episodes: int | No
             learning_ends = (bool(finished) and run.stage == LEARNING
                              and run.episodes.episodes >= cfg.trainer.learning_episodes)
             _evaluate_if_due(p, run, learning_ends)
-            _wall_limit_reached(p, run)
+            _stop_at_wall_limit(p, run)
             if learning_ends and run.stopped is None:
                 run.stage = EXPLOITING
                 run.count_exploiting_from(run.episodes.episodes)
