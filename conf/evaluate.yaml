@@ -18,7 +18,7 @@ experiments:
   td3: td3
   sac: sac
   robust_td3: robust_td3
-heuristic: true        # the hand-written controller (uav_torchrl.demo) as the row `heuristic`
+heuristic: true        # the hand-written controller (uav_torchrl.controllers) as the row `heuristic`
 only: null             # a name or a list: evaluate these agents only (grid jobs)
 
 out_dir: ${root}

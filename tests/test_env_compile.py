@@ -5,6 +5,7 @@ import logging
 import pytest
 import torch
 
+from uav_torchrl import compiler
 from uav_torchrl.envs import UAVWorldEnv, uav_world
 
 
@@ -23,10 +24,10 @@ def _fly(env, steps=40, seed=0):
 def compile_on(monkeypatch):
     """Let UAVWorldEnv compile (conftest turns it off for the other tests)."""
     monkeypatch.delenv("UAV_TORCHRL_COMPILE", raising=False)
-    uav_world._compiler_check.cache_clear()
+    compiler._compiler_check.cache_clear()
     uav_world._compiled.cache_clear()
     yield
-    uav_world._compiler_check.cache_clear()
+    compiler._compiler_check.cache_clear()
     uav_world._compiled.cache_clear()
 
 
@@ -35,7 +36,7 @@ def test_compiled_step_equals_eager_within_float32_rounding(compile_on):
     """Inductor reorders float32 arithmetic (fused multiply-adds, vectorised sin/cos), so the
     compiled path is not bit-identical: the documented tolerance is 1e-4 relative / 1e-3
     absolute per entry over 40 steps, with identical outcomes and resets."""
-    if not uav_world.compiler_available("cpu"):
+    if not compiler.compiler_available("cpu"):
         pytest.skip("no compiler")
     kw = dict(batch_size=8, seed=5, num_threats=12, max_steps=25, sigma_xdot=2.0,
               sigma_psidot_deg=3.0, check_actions=False, output_reward_terms=True,
@@ -60,12 +61,12 @@ def test_compiled_step_equals_eager_within_float32_rounding(compile_on):
 
 def test_env_variable_turns_compilation_off(monkeypatch):
     monkeypatch.setenv("UAV_TORCHRL_COMPILE", "0")
-    uav_world._compiler_check.cache_clear()
+    compiler._compiler_check.cache_clear()
     try:
-        assert not uav_world.compiler_available("cpu")
+        assert not compiler.compiler_available("cpu")
         assert not UAVWorldEnv(batch_size=2, seed=0, compile_step=True).compiled
     finally:
-        uav_world._compiler_check.cache_clear()
+        compiler._compiler_check.cache_clear()
 
 
 def test_failing_compiler_falls_back_to_eager_with_a_warning(compile_on, monkeypatch, caplog):
@@ -86,7 +87,7 @@ def test_failing_compiler_falls_back_to_eager_with_a_warning(compile_on, monkeyp
     monkeypatch.setattr(torch, "compile", broken_compile)
     env = UAVWorldEnv(batch_size=3, seed=1, compile_step=True)
     assert env.compiled
-    with caplog.at_level(logging.WARNING, logger="uav_torchrl.envs.uav_world"):
+    with caplog.at_level(logging.WARNING, logger="uav_torchrl.compiler"):
         got = _fly(env, steps=5)
         td = env.reset()
         for _ in range(2):  # the plain step has its own compiled function
@@ -112,19 +113,19 @@ def test_compiler_available_asks_about_the_device_and_says_why_not_once(monkeypa
         asked.append(device_type)
         return reasons[device_type]
 
-    monkeypatch.setattr(uav_world, "_compiler_check", check)
-    uav_world._warn_once.cache_clear()
+    monkeypatch.setattr(compiler, "_compiler_check", check)
+    compiler._warn_once.cache_clear()
     try:
-        with caplog.at_level(logging.WARNING, logger="uav_torchrl.envs.uav_world"):
-            assert uav_world.compiler_available() is True
-            assert uav_world.compiler_available("cuda") is False
+        with caplog.at_level(logging.WARNING, logger="uav_torchrl.compiler"):
+            assert compiler.compiler_available() is True
+            assert compiler.compiler_available("cuda") is False
             assert caplog.records == []  # no warn: silent
-            assert uav_world.compiler_available(torch.device("cuda", 0), warn=True) is False
-            assert uav_world.compiler_available("cuda", warn=True) is False
-            assert uav_world.compiler_available("meta", warn=True) is False
-            assert uav_world.compiler_available("cpu", warn=True) is True
+            assert compiler.compiler_available(torch.device("cuda", 0), warn=True) is False
+            assert compiler.compiler_available("cuda", warn=True) is False
+            assert compiler.compiler_available("meta", warn=True) is False
+            assert compiler.compiler_available("cpu", warn=True) is True
     finally:
-        uav_world._warn_once.cache_clear()
+        compiler._warn_once.cache_clear()
     assert asked == ["cpu", "cuda", "cuda", "cuda", "meta", "cpu"]
     assert [r.getMessage() for r in caplog.records] == [
         "UAVWorldEnv: torch.compile is off (triton is not installed); stepping eagerly"]
@@ -146,12 +147,12 @@ def test_a_working_compiler_keeps_the_compiled_path_with_the_static_arguments(co
 
 
 def test_an_env_asked_to_compile_without_a_compiler_says_why_and_steps_eagerly(monkeypatch, caplog):
-    monkeypatch.setattr(uav_world, "_compiler_check", lambda device_type: "no C++ compiler on PATH")
-    uav_world._warn_once.cache_clear()
+    monkeypatch.setattr(compiler, "_compiler_check", lambda device_type: "no C++ compiler on PATH")
+    compiler._warn_once.cache_clear()
     try:
-        with caplog.at_level(logging.WARNING, logger="uav_torchrl.envs.uav_world"):
+        with caplog.at_level(logging.WARNING, logger="uav_torchrl.compiler"):
             env = UAVWorldEnv(batch_size=2, seed=0, compile_step=True)
     finally:
-        uav_world._warn_once.cache_clear()
+        compiler._warn_once.cache_clear()
     assert not env.compiled
     assert caplog.messages == ["UAVWorldEnv: torch.compile is off (no C++ compiler on PATH); stepping eagerly"]

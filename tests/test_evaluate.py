@@ -13,6 +13,7 @@ import torch
 from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
 
+from uav_torchrl.controllers import heuristic_policy, observation_heuristic
 from uav_torchrl.envs import UAVWorldConfig, UAVWorldEnv, deploy_from_seeds
 from uav_torchrl.pipeline import register_configs, train
 from uav_torchrl.pipeline.evaluation import fly_policy
@@ -24,7 +25,6 @@ from uav_torchrl.evaluate.agents import (  # noqa: E402
     EvalAgent,
     discover_agents,
     heuristic_agent,
-    observation_heuristic,
     pattern_regex,
 )
 
@@ -95,7 +95,6 @@ def test_fly_policy_refuses_a_world_count_that_is_not_the_scenarios():
 
 
 def test_controller_on_the_observation_acts_as_the_controller_on_the_raw_state():
-    from uav_torchrl.demo import heuristic_policy
 
     env = UAVWorldEnv(SMALL, batch_size=16, seed=3)
     td = env.reset()

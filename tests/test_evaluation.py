@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from uav_torchrl.demo import heuristic_policy, random_policy
+from uav_torchrl.controllers import heuristic_policy, random_policy
 from uav_torchrl.envs import Outcome, UAVWorldConfig, UAVWorldEnv
 from uav_torchrl.pipeline.evaluation import EXPLOITING_DISTURBANCE, fly_policy
 

@@ -103,7 +103,8 @@ def test_gif_has_several_frames(tmp_path) -> None:
 
 
 def test_demo_writes_pictures(tmp_path, capsys) -> None:
-    from uav_torchrl.demo import heuristic_policy, main
+    from uav_torchrl.controllers import heuristic_policy
+    from uav_torchrl.demo import main
 
     result = main(["--out", str(tmp_path), "--seed", "1", "--max-steps", "6",
                    "--frame-every", "3"])

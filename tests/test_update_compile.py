@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from tests.test_update import BATCH, KEYS, N_ROWS, TAU, adam, agent_for, all_tensors, transitions
-from uav_torchrl.envs import uav_world
+from uav_torchrl import compiler
 from uav_torchrl.trainers import TransitionReplay, Update
 from uav_torchrl.trainers import update as update_module
 
@@ -16,9 +16,9 @@ from uav_torchrl.trainers import update as update_module
 def compile_on(monkeypatch):
     """Let torch.compile run (conftest turns it off for the other tests)."""
     monkeypatch.delenv("UAV_TORCHRL_COMPILE", raising=False)
-    uav_world._compiler_check.cache_clear()
+    compiler._compiler_check.cache_clear()
     yield
-    uav_world._compiler_check.cache_clear()
+    compiler._compiler_check.cache_clear()
 
 
 def run_updates(algo: str, compile: bool, n: int = 30, penalty: float = 0.0):
@@ -41,7 +41,7 @@ def test_compiled_update_equals_eager_within_float32_rounding(algo, compile_on):
     updates (lr 1e-3: a wrong gradient moves weights by ~1e-3). TD3's smoothing noise is drawn
     outside the compiled graph, and so are SAC's two action draws, so the global RNG stream is
     the eager one."""
-    if not uav_world.compiler_available("cpu"):
+    if not compiler.compiler_available("cpu"):
         pytest.skip("no compiler")
     penalty = 0.0 if algo == "sac" else 0.01  # the pre-tanh penalty is DDPG / TD3 only
     eager, a, ma, rng_a = run_updates(algo, compile=False, penalty=penalty)

@@ -8,83 +8,19 @@ writes ``frame.png`` (the world at the start, like the paper's Figure 6), ``traj
 (the flown path coloured by speed, like Figure 8) and ``episode.gif`` into ``--out`` and prints
 the outcome, path length and flight time.
 
-The heuristic controller (:func:`heuristic_policy`) needs no training: it steers towards the
-target and, when the LiDAR sees something near, slows down and turns to the clearer side.
-It is vectorised over the env's batch of worlds.
+The controllers are :mod:`uav_torchrl.controllers` (the heuristic one needs no training).
 """
 
 from __future__ import annotations
 
 import argparse
-import math
 import os
-from typing import Callable
 
-import torch
-
+from uav_torchrl.controllers import heuristic_policy, random_policy
 from uav_torchrl.envs import Outcome, UAVWorldEnv
-from uav_torchrl.envs.dynamics import wrap_angle
 from uav_torchrl.envs.render import fly_episode, plot_trajectory, write_gif
 
-__all__ = ["heuristic_policy", "random_policy", "main"]
-
-
-def heuristic_policy(env: UAVWorldEnv, *, goal_gain: float = 1.5, cruise: float = 0.35,
-                     caution: float = 0.4, look_deg: float = 25.0) -> Callable:
-    """A reactive controller for ``env`` as a callable ``td -> td`` writing ``"action"`` [B, 2].
-
-    Per world (units m, rad): ``err`` = target bearing - heading (wrapped, > 0: target on the
-    left). Free flight: a_phi = -goal_gain * err / (pi / 2) clipped to [-1, 1] (a positive roll
-    turns clockwise, eq. (1)), a_v = ``cruise`` (speed command (1 - a_v) v_max). Danger
-    ``w`` in [0, 1] = 1 - min range / D_s over the rays within ``look_deg`` of the heading; the
-    roll command is blended towards a hard turn to the side whose rays see farther
-    (``(1 - w) * goal + w * avoid``), and a_v rises by ``caution * w`` (slow down near threats,
-    which also tightens the turn radius). Discrete envs get the sign of the roll command + 1.
-    """
-    p = env.params
-    offsets = p["ray_offsets"]  # [R] rad, negative = right of the heading
-    sensor_range = p["sensor_range"]
-    look = offsets.abs() <= math.radians(look_deg)
-    right = (offsets < 0).to(torch.float32)
-    left = (offsets > 0).to(torch.float32)
-    discrete = env.config.discrete_actions
-
-    def policy(td):
-        pos, target = td["position"], td["target"]  # [B, 2] m
-        heading = td["heading"].squeeze(-1)  # [B] rad
-        ranges = td["ranges"]  # [B, R] m
-        rel = target - pos
-        err = wrap_angle(torch.atan2(rel[:, 1], rel[:, 0]) - heading)
-        goal = torch.clamp(-goal_gain * err / (math.pi / 2), -1.0, 1.0)
-        near = torch.where(look, ranges, sensor_range).amin(-1)  # [B] m
-        danger = torch.clamp(1.0 - near / sensor_range, 0.0, 1.0)
-        clear_right = (ranges * right).sum(-1) / right.sum().clamp(min=1)
-        clear_left = (ranges * left).sum(-1) / left.sum().clamp(min=1)
-        # turn right (positive roll, clockwise) when the right side is clearer; ties: keep
-        # the side the goal asks for
-        avoid = torch.where(clear_right > clear_left, 1.0,
-                            torch.where(clear_right < clear_left, -1.0, torch.sign(goal)))
-        w = danger.sqrt()
-        a_phi = torch.clamp((1 - w) * goal + w * avoid, -1.0, 1.0)
-        if discrete:
-            action = (torch.sign(torch.where(a_phi.abs() < 0.2, 0.0, a_phi)) + 1).to(torch.int64)
-        else:
-            a_v = torch.clamp(cruise + caution * danger, 0.0, 1.0)
-            action = torch.stack((a_v, a_phi), -1)
-        td.set("action", action)
-        return td
-
-    return policy
-
-
-def random_policy(env: UAVWorldEnv) -> Callable:
-    """Uniform random actions from ``env.action_spec``."""
-
-    def policy(td):
-        td.set("action", env.action_spec.rand())
-        return td
-
-    return policy
+__all__ = ["main"]
 
 
 def main(argv: list[str] | None = None) -> dict:

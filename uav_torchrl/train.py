@@ -7,21 +7,18 @@ from __future__ import annotations
 
 import signal
 import sys
-from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig
 
+from uav_torchrl.config_dir import require_config_dir
 from uav_torchrl.pipeline import register_configs, train
 from uav_torchrl.pipeline.checkpoint import FileError
 from uav_torchrl.pipeline.guard import NonFiniteError
 from uav_torchrl.pipeline.help import register_help
 from uav_torchrl.pipeline.validation import ConfigError
 
-CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
-if not Path(CONFIG_DIR).is_dir():  # pragma: no cover - only for non-editable installs
-    raise ImportError(f"uav_torchrl.train needs the project's conf/ directory at {CONFIG_DIR}: "
-                      "install from a checkout with `pip install -e .`")
+CONFIG_DIR = require_config_dir()
 
 register_configs()
 register_help()

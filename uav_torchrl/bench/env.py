@@ -26,7 +26,8 @@ import numpy as np
 import torch
 import torch._dynamo
 
-from uav_torchrl.envs import UAVWorldEnv, compiler_available
+from uav_torchrl.compiler import compiler_available
+from uav_torchrl.envs import UAVWorldEnv
 
 __all__ = ["add_arguments", "run", "measure_env", "measure_numpy_reference", "format_table"]
 

@@ -53,9 +53,10 @@ from typing import Any
 
 import torch
 
+from uav_torchrl.config_dir import CONFIG_DIR
+
 __all__ = ["add_arguments", "run", "experiment_config", "measure_training", "measure_collection"]
 
-CONF = Path(__file__).resolve().parents[2] / "conf"
 
 
 PRESETS = {"default": (), "fast": ("+settings=fast",)}
@@ -96,7 +97,7 @@ def experiment_config(name: str, *overrides: str):
     from uav_torchrl.pipeline.run import resolve_config
 
     register_configs()
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
         cfg = compose(config_name="config", overrides=[f"+experiment={name}", *overrides])
     return resolve_config(cfg)
 

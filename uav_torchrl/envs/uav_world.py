@@ -5,8 +5,6 @@ from __future__ import annotations
 import functools
 import logging
 import math
-import os
-import shutil
 import warnings
 from typing import Any, Callable, Mapping, Sequence
 
@@ -15,6 +13,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from uav_torchrl.compiler import compiler_available
 from uav_torchrl.envs.config import Scenario, UAVWorldConfig
 from uav_torchrl.envs.deploy import STATE_KEYS, deploy_random, place_worlds, placement_constants, stack_scenarios
 from uav_torchrl.envs.transition import (
@@ -28,7 +27,7 @@ from uav_torchrl.envs.transition import (
 from uav_torchrl.envs.world_step import Outcome, sense
 from uav_torchrl.errors import first_line
 
-__all__ = ["UAVWorldEnv", "compiler_available"]
+__all__ = ["UAVWorldEnv"]
 
 log = logging.getLogger(__name__)
 
@@ -541,46 +540,6 @@ class _MaybeCompiled:
 @functools.lru_cache(maxsize=None)
 def _compiled(fn: Callable) -> Callable:
     return torch.compile(fn, fullgraph=True, dynamic=False)
-
-
-@functools.lru_cache(maxsize=None)
-def _compiler_check(device_type: str) -> str | None:
-    """Why ``torch.compile`` cannot work on ``device_type`` (None if it can)."""
-    if os.environ.get("UAV_TORCHRL_COMPILE", "1").strip().lower() in ("0", "false", "no", "off"):
-        return "UAV_TORCHRL_COMPILE=0"
-    try:
-        import torch._dynamo
-        if not torch._dynamo.is_dynamo_supported():
-            return "torch.compile does not support this Python"
-    except Exception as err:  # noqa: BLE001
-        return f"torch._dynamo unavailable ({err})"
-    if device_type == "cpu":
-        cxx = os.environ.get("CXX")
-        if not any(shutil.which(c) for c in ([cxx] if cxx else []) + ["g++", "c++", "clang++"]):
-            return "no C++ compiler on PATH (inductor's CPU backend needs one)"
-    elif device_type == "cuda":
-        from torch.utils._triton import has_triton
-
-        if not has_triton():
-            return "triton is not installed"
-    return None
-
-
-def compiler_available(device: torch.device | str = "cpu", *, warn: bool = False) -> bool:
-    """Whether ``torch.compile`` can run on ``device`` (cheap: no compilation is tried).
-
-    False when ``UAV_TORCHRL_COMPILE=0``, when dynamo does not support this Python, on CPU
-    without a C++ compiler, on CUDA without triton. ``warn``: log why (once per device type).
-    """
-    why = _compiler_check(torch.device(device).type)
-    if why is not None and warn and why != "UAV_TORCHRL_COMPILE=0":
-        _warn_once(why)
-    return why is None
-
-
-@functools.lru_cache(maxsize=None)
-def _warn_once(why: str) -> None:
-    log.warning("UAVWorldEnv: torch.compile is off (%s); stepping eagerly", why)
 
 
 def _transpose(chunks: list[dict]) -> dict[str, list]:

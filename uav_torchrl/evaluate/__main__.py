@@ -6,15 +6,15 @@ A thin ``@hydra.main`` around :func:`uav_torchrl.evaluate.evaluate`; see docs/ev
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig
 
+from uav_torchrl.config_dir import require_config_dir
 from uav_torchrl.evaluate.app import EvalConfigError, MissingExtraError, evaluate
 from uav_torchrl.pipeline.checkpoint import FileError
 
-CONFIG_DIR = str(Path(__file__).resolve().parent.parent.parent / "conf")
+CONFIG_DIR = require_config_dir()
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="evaluate")

@@ -21,10 +21,11 @@ from typing import Callable
 
 from tensordict import TensorDictBase
 
-from uav_torchrl.envs import UAVWorldConfig, UAVWorldEnv
+from uav_torchrl.controllers import observation_heuristic
+from uav_torchrl.envs import UAVWorldConfig
 
 __all__ = ["AGENT_FIELDS", "HEURISTIC", "EvalAgent", "discover_agents", "heuristic_agent",
-           "observation_heuristic", "file_digest", "pattern_regex"]
+           "file_digest", "pattern_regex"]
 
 log = logging.getLogger(__name__)
 
@@ -140,7 +141,7 @@ class EvalAgent:
 
 
 def heuristic_agent() -> EvalAgent:
-    """The hand-written controller of :mod:`uav_torchrl.demo` (one row, seed 0)."""
+    """The hand-written controller of :mod:`uav_torchrl.controllers` (one row, seed 0)."""
     return EvalAgent(HEURISTIC, 0)
 
 
@@ -172,32 +173,3 @@ def discover_agents(experiments: dict[str, str], policies: str, runs: str | None
                 run_dir = d if d.is_dir() else None
             agents.append(EvalAgent(name, seed, path, run_dir))
     return agents
-
-
-def observation_heuristic(world: UAVWorldConfig) -> Callable[[TensorDictBase], TensorDictBase]:
-    """:func:`uav_torchrl.demo.heuristic_policy` reading only the ``observation`` (eq. (3)).
-
-    Position, heading, ranges and target are decoded from the normalised observation
-    (``raw = obs * obs_scale + obs_offset``), so the controller sees what the learners see and
-    an attack on the observation reaches it too. Works on any batch shape ``[*B]``.
-    """
-    from uav_torchrl.demo import heuristic_policy
-
-    env = UAVWorldEnv(dataclasses.replace(world, discrete_actions=False), batch_size=1, seed=0)
-    inner = heuristic_policy(env)
-    scale, offset = env.params["obs_scale"], env.params["obs_offset"]
-    n, r = scale.shape[-1], world.num_rays
-
-    def policy(td: TensorDictBase) -> TensorDictBase:
-        obs = td["observation"]
-        batch = obs.shape[:-1]
-        raw = obs[..., :n].reshape(-1, n) * scale + offset
-        from tensordict import TensorDict
-
-        flat = TensorDict({"position": raw[:, 0:2], "heading": raw[:, 4:5],
-                           "ranges": raw[:, 6:6 + r], "target": raw[:, -2:]}, [raw.shape[0]])
-        action = inner(flat)["action"]
-        td.set("action", action.reshape(*batch, action.shape[-1]))
-        return td
-
-    return policy

@@ -345,7 +345,7 @@ def _markdown(cfg, results, details, figures, overrides) -> str:
             "`config.yaml`): " + worlds_line(
                 {n: {s: tuple(v["learning"]) for s, v in w.items()} for n, w in worlds.items()},
                 [tuple(v["exploiting"]) for w in worlds.values() for v in w.values()]) + "\n")
-    add("The hand-written reactive controller (`uav_torchrl.demo.heuristic_policy`, reading "
+    add("The hand-written reactive controller (`uav_torchrl.controllers.heuristic_policy`, reading "
         "only the observation) is the row `heuristic`: the baseline a learner must beat.\n")
 
     # Table 1

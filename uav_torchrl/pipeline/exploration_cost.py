@@ -3,7 +3,7 @@
 Table 1 of the paper counts hits over the last 500 *learning* episodes, which are flown with
 exploration on. Whatever the actor has learnt, the executed action is ``clip(mu(s) + N_t)``,
 so the noise alone bounds that figure. This module measures the bound: it flies the
-hand-written reactive controller of :mod:`uav_torchrl.demo` (≈ 94 % hit without noise) with
+hand-written reactive controller of :mod:`uav_torchrl.controllers` (≈ 94 % hit without noise) with
 the training pipeline's own exploration module, built from config overrides exactly as a run
 builds it, on the same fresh worlds for every setting.
 
@@ -23,7 +23,8 @@ import argparse
 import torch
 from torchrl.envs.utils import ExplorationType
 
-from uav_torchrl.demo import heuristic_policy
+from uav_torchrl.config_dir import CONFIG_DIR
+from uav_torchrl.controllers import heuristic_policy
 from uav_torchrl.envs import UAVWorldEnv
 from uav_torchrl.pipeline.agent import _exploration
 from uav_torchrl.pipeline.evaluation import fly_policy
@@ -40,7 +41,6 @@ def exploration_cost(overrides: list[str], *, num_worlds: int, seed: int,
     experiment's exploration; pass ``["algo.exploration_noise=none"]`` for none)."""
     from hydra import compose, initialize_config_dir
 
-    from uav_torchrl.train import CONFIG_DIR
 
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
         cfg = compose(config_name="config", overrides=[f"+experiment={experiment}", *overrides])

@@ -17,11 +17,12 @@ from typing import Any
 
 from omegaconf import OmegaConf
 
+from uav_torchrl.config_dir import CONFIG_DIR
 from uav_torchrl.pipeline.schema import TrainConfig
 
-__all__ = ["field_docs", "help_text", "register_help", "CONF"]
+__all__ = ["field_docs", "help_text", "register_help"]
 
-CONF = Path(__file__).resolve().parents[2] / "conf"
+CONF = Path(CONFIG_DIR)
 _FIELD = re.compile(r"^\s+(\w+)\s*:")
 
 

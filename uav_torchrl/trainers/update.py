@@ -46,6 +46,7 @@ from torchrl.modules import TanhModule, TanhNormal
 from torchrl.objectives import DDPGLoss, SACLoss, TD3Loss
 from torchrl.objectives.utils import TargetNetUpdater
 
+from uav_torchrl.compiler import compiler_available
 from uav_torchrl.errors import first_line
 from uav_torchrl.modules.tensor_net import _TensorNet, _Unsupported
 from uav_torchrl.trainers.replay import TransitionReplay
@@ -477,8 +478,6 @@ def _own_targets(loss: torch.nn.Module) -> None:
 
 
 def _compiler_works(device) -> bool:
-    from uav_torchrl.envs import compiler_available
-
     return compiler_available(device if device is not None else "cpu")
 
 
