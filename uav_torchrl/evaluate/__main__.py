@@ -11,7 +11,8 @@ import hydra
 from omegaconf import DictConfig
 
 from uav_torchrl.config_dir import require_config_dir
-from uav_torchrl.evaluate.app import EvalConfigError, MissingExtraError, evaluate
+from uav_torchrl.evaluate.app import MissingExtraError, evaluate
+from uav_torchrl.evaluate.world import EvalConfigError
 from uav_torchrl.pipeline.checkpoint import FileError
 
 CONFIG_DIR = require_config_dir()

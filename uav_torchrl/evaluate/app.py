@@ -28,9 +28,10 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
-from uav_torchrl.envs import UAVWorldConfig
 from uav_torchrl.evaluate.agents import HEURISTIC, EvalAgent, discover_agents, file_digest, heuristic_agent
+from uav_torchrl.evaluate.report import write_report
 from uav_torchrl.evaluate.units import Unit, fixed_scenario, run_unit
+from uav_torchrl.evaluate.world import EvalConfigError, eval_world
 from uav_torchrl.pipeline.learning_world import run_disturbances
 
 __all__ = ["evaluate", "EvaluationResult", "PARTS", "SWEEPS"]
@@ -46,10 +47,6 @@ class EvaluationResult:
     out_dir: Path
     results: dict | None
     skipped: bool  #: True when the finished evaluation was found and nothing was flown
-
-
-class EvalConfigError(ValueError):
-    """A bad evaluation config value (the message names the key and the value)."""
 
 
 class MissingExtraError(ImportError):
@@ -88,16 +85,6 @@ def _check(cfg: DictConfig) -> None:
 
 def _as_list(v) -> list:
     return list(v) if isinstance(v, (list, tuple)) or OmegaConf.is_list(v) else [v]
-
-
-def eval_world(cfg: DictConfig) -> UAVWorldConfig:
-    """The evaluation's world: the paper's defaults with ``cfg.world``'s overrides."""
-    fields = OmegaConf.to_container(cfg.world, resolve=True) if cfg.world is not None else {}
-    try:
-        return UAVWorldConfig.from_overrides(
-            None, **{k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()})
-    except (TypeError, ValueError) as err:
-        raise EvalConfigError(f"world={fields!r}: {err}") from None
 
 
 def _world_fields(cfg: DictConfig, extra: dict | None = None) -> dict:
@@ -262,8 +249,6 @@ def evaluate(cfg: DictConfig, overrides: list[str] = ()) -> EvaluationResult:
             else:
                 log.warning("%s seed %d: no metrics.csv in %s; Table 1's training rows are absent",
                             a.name, a.seed, a.run_dir)
-    from uav_torchrl.evaluate.report import write_report
-
     results = write_report(cfg, out_dir, agents, flights, training, list(overrides))
     stamp.write_text(json.dumps({"key": key, "commit": results["commit"]}, indent=2))
     return EvaluationResult(out_dir, results, False)

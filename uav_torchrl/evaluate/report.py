@@ -20,9 +20,10 @@ from typing import Any
 import numpy as np
 from omegaconf import DictConfig
 
-from uav_torchrl.evaluate import paper
+import uav_torchrl.evaluate.paper as paper
 from uav_torchrl.evaluate.agents import HEURISTIC, EvalAgent
 from uav_torchrl.evaluate.stats import friedman_p, iqm_interval, min_friedman_p, nemenyi
+from uav_torchrl.evaluate.world import eval_world
 from uav_torchrl.pipeline.learning_world import worlds_line
 
 __all__ = ["write_report", "git_commit", "FRIEDMAN_SETS"]
@@ -282,8 +283,6 @@ def _trajectory_figure(cfg, out_dir: Path, names, scen) -> str:
     cols = [f"{t:g}" for t in cfg.table2.snapshots_s] + ["end"]
     fig = Figure(figsize=(3.2 * len(cols) + 0.8, 3.9 * len(rows)), layout="constrained")
     axes = np.atleast_2d(fig.subplots(len(rows), len(cols)))
-    from uav_torchrl.evaluate.app import eval_world
-
     world = eval_world(cfg)
     (x0, x1), (y0, y1) = world.x_range, world.y_range
     norm = Normalize(0.0, world.v_max)

@@ -27,6 +27,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from uav_torchrl.envs import Outcome, Scenario, UAVWorldConfig, UAVWorldEnv, deploy_from_seeds
 from uav_torchrl.evaluate.agents import EvalAgent, file_digest
+from uav_torchrl.evaluate.world import world_from_fields
 from uav_torchrl.pipeline.evaluation import fly_policy
 
 __all__ = ["Unit", "run_unit", "unit_key", "fixed_scenario", "CACHE_FORMAT"]
@@ -71,15 +72,10 @@ def unit_key(unit: Unit, agent: EvalAgent, critic_agent: EvalAgent | None) -> st
     return hashlib.sha256(blob).hexdigest()
 
 
-def _world(fields: dict) -> UAVWorldConfig:
-    return UAVWorldConfig.from_overrides(
-        None, **{k: tuple(v) if isinstance(v, (list, tuple)) else v for k, v in fields.items()})
-
-
 @lru_cache(maxsize=8)
 def _paired_worlds(world_json: str, worlds: int, world_seed: int):
     """World ``i`` deployed from seed ``world_seed + i`` alone (:func:`deploy_from_seeds`)."""
-    world = _world(json.loads(world_json))
+    world = world_from_fields(json.loads(world_json))
     return deploy_from_seeds(range(world_seed, world_seed + worlds), world)
 
 
@@ -101,12 +97,12 @@ def run_unit(unit: Unit, agent: EvalAgent, cache_dir: Path, *, force: bool = Fal
     path = Path(cache_dir) / f"{key}.json"
     if path.is_file() and not force:
         return json.loads(path.read_text())["result"]
-    world = agent.world(_world(unit.world))
+    world = agent.world(world_from_fields(unit.world))
     if unit.attack is not None and critic_agent is not None and agent.policy_path is None:
         # The controller attacked through a learner's critic observes what that learner does
         # (it decodes only eq. (3)'s part, so any encoding serves it).
         world = dataclasses.replace(world, observation_encoding=critic_agent.world(
-            _world(unit.world)).observation_encoding)
+            world_from_fields(unit.world)).observation_encoding)
     policy = agent.policy(world)
     if unit.kind == "scenario":
         result = _fly_scenario(unit, world, policy)
@@ -114,7 +110,7 @@ def run_unit(unit: Unit, agent: EvalAgent, cache_dir: Path, *, force: bool = Fal
         transform = None
         if unit.attack is not None:
             source = critic_agent or agent
-            critic = source.critic(source.world(_world(unit.world)))
+            critic = source.critic(source.world(world_from_fields(unit.world)))
             if critic is None:
                 return None
             transform = _attack_transform(policy, critic, unit.attack["sigma"],
