@@ -20,7 +20,7 @@ from uav_torchrl.pipeline.evaluation import fly_policy
 
 pytest.importorskip("rliable", reason="the eval extra is missing: pip install -e '.[eval]'")
 
-from uav_torchrl.evaluate import app, evaluate, stats, units  # noqa: E402
+from uav_torchrl.evaluate import app, evaluate, stats, work_units  # noqa: E402
 from uav_torchrl.evaluate.agents import (  # noqa: E402
     EvalAgent,
     discover_agents,
@@ -198,27 +198,27 @@ def test_table1_reads_the_last_learning_window_and_every_exploiting_episode(tmp_
 
 
 # -- the cache ---------------------------------------------------------------------------------
-def _unit(**kw) -> units.Unit:
+def _unit(**kw) -> work_units.Unit:
     fields = {k: list(v) if isinstance(v, tuple) else v
               for k, v in __import__("dataclasses").asdict(SMALL).items()}
-    return units.Unit("sweep", "x", fields, worlds=2, world_seed=5, noise_seed=1,
+    return work_units.Unit("sweep", "x", fields, worlds=2, world_seed=5, noise_seed=1,
                       disturbance=(0.0, 0.0, 0.0), **kw)
 
 
 def test_a_finished_unit_is_read_back_and_forced_or_changed_ones_fly_again(tmp_path, monkeypatch):
     agent = heuristic_agent()
-    first = units.run_unit(_unit(), agent, tmp_path)
+    first = work_units.run_unit(_unit(), agent, tmp_path)
     assert len(list(tmp_path.glob("*.json"))) == 1
 
     def no_flight(*a, **k):
         raise AssertionError("flew a cached unit")
 
-    monkeypatch.setattr(units, "fly_policy", no_flight)
-    assert units.run_unit(_unit(), agent, tmp_path) == first
+    monkeypatch.setattr(work_units, "fly_policy", no_flight)
+    assert work_units.run_unit(_unit(), agent, tmp_path) == first
     with pytest.raises(AssertionError, match="flew a cached unit"):
-        units.run_unit(_unit(), agent, tmp_path, force=True)
+        work_units.run_unit(_unit(), agent, tmp_path, force=True)
     with pytest.raises(AssertionError, match="flew a cached unit"):
-        units.run_unit(dataclasses_replace(_unit(), worlds=3), agent, tmp_path)
+        work_units.run_unit(dataclasses_replace(_unit(), worlds=3), agent, tmp_path)
 
 
 def dataclasses_replace(obj, **kw):
@@ -233,8 +233,8 @@ def test_the_cache_key_follows_the_policy_file(tmp_path):
     shutil.copy(src, a)
     b.write_bytes(src.read_bytes() + b"\0")
     u = _unit()
-    assert units.unit_key(u, EvalAgent("x", 0, a), None) != units.unit_key(u, EvalAgent("x", 0, b), None)
-    assert units.unit_key(u, EvalAgent("x", 0, a), None) == units.unit_key(u, EvalAgent("x", 0, a), None)
+    assert work_units.unit_key(u, EvalAgent("x", 0, a), None) != work_units.unit_key(u, EvalAgent("x", 0, b), None)
+    assert work_units.unit_key(u, EvalAgent("x", 0, a), None) == work_units.unit_key(u, EvalAgent("x", 0, a), None)
 
 
 def _run_without_training(run: Path, policy: Path) -> None:
@@ -282,14 +282,14 @@ def test_the_critic_file_comes_before_the_checkpoint_and_keys_the_cache(tmp_path
     assert not isinstance(from_file, TargetCritic)
     with torch.no_grad():
         q_file = from_file(td.clone())["state_action_value"]
-    key_run_file = units.unit_key(attacked, agent, agent)
+    key_run_file = work_units.unit_key(attacked, agent, agent)
     (run / "critic.pt").rename(tmp_path / "critic.pt")
     assert agent.critic_path == ckpt
     from_ckpt = agent.critic(world)
     assert isinstance(from_ckpt, TargetCritic)
     with torch.no_grad():
         assert torch.equal(from_ckpt(td.clone())["state_action_value"], q_file)
-    assert units.unit_key(attacked, agent, agent) != key_run_file
+    assert work_units.unit_key(attacked, agent, agent) != key_run_file
     # the critic beside the policy comes first, and the checkpoint is then not read
     companion = tmp_path / "policies/seed0.critic.pt"
     (tmp_path / "critic.pt").rename(companion)
@@ -299,9 +299,9 @@ def test_the_critic_file_comes_before_the_checkpoint_and_keys_the_cache(tmp_path
     other = "paper" if world.observation_encoding == "relative" else "relative"
     with pytest.raises(ValueError, match=r"seed0\.critic\.pt: a critic of \d+ observations"):
         agent.critic(dataclasses_replace(world, observation_encoding=other))
-    assert units.unit_key(attacked, agent, agent) == key_run_file  # same file, same key
+    assert work_units.unit_key(attacked, agent, agent) == key_run_file  # same file, same key
     companion.write_bytes(companion.read_bytes() + b"\0")
-    assert units.unit_key(attacked, agent, agent) != key_run_file
+    assert work_units.unit_key(attacked, agent, agent) != key_run_file
     # no critic anywhere
     companion.unlink()
     ckpt.unlink()
@@ -345,7 +345,7 @@ def test_results_have_the_documented_schema_and_a_rerun_is_a_no_op(policy_root, 
         assert (tmp_path / png).stat().st_size > 1000, png
     assert not res.skipped
 
-    monkeypatch.setattr(units, "fly_policy", lambda *a, **k: (_ for _ in ()).throw(
+    monkeypatch.setattr(work_units, "fly_policy", lambda *a, **k: (_ for _ in ()).throw(
         AssertionError("flew again")))
     assert evaluate(cfg).skipped
     with pytest.raises(AssertionError, match="flew again"):
@@ -388,7 +388,7 @@ def test_the_attack_uses_the_agents_own_critic_file_or_checkpoint(policy_root, t
     from uav_torchrl.transforms import AdversarialObservation
 
     seen = {}
-    real = units.fly_policy
+    real = work_units.fly_policy
 
     def spy(policy, world, **kw):
         env = UAVWorldEnv(world, batch_size=1, seed=0)
@@ -396,7 +396,7 @@ def test_the_attack_uses_the_agents_own_critic_file_or_checkpoint(policy_root, t
         seen.setdefault(world.discrete_actions, []).append(t)
         return real(policy, world, **kw)
 
-    monkeypatch.setattr(units, "fly_policy", spy)
+    monkeypatch.setattr(work_units, "fly_policy", spy)
     cfg = _eval_cfg(policy_root, f"out_dir={tmp_path}", "parts=[attacked]",
                     "attacked.heuristic_critic=ddpg")
     r = evaluate(cfg).results

@@ -3,7 +3,7 @@
 ``python -m uav_torchrl.evaluate`` (:mod:`uav_torchrl.evaluate.__main__`) is a thin Hydra app
 around :func:`~uav_torchrl.evaluate.app.evaluate`; ``conf/evaluate.yaml`` holds every setting.
 Modules: ``world`` (the evaluation's world from the config), ``agents`` (the policy set and the
-controller), ``units`` (one agent on one set of paired worlds, cached), ``stats`` (Friedman,
+controller), ``work_units`` (one agent on one set of paired worlds, cached), ``stats`` (Friedman,
 Nemenyi, IQM intervals), ``paper`` (the paper's numbers), ``report`` (results.json, figures,
 REPORT.md), ``app`` (the whole evaluation).
 """

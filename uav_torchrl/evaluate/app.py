@@ -2,9 +2,9 @@
 
 The pure function behind ``python -m uav_torchrl.evaluate`` (``conf/evaluate.yaml``). It finds
 the agents (every seed of every experiment whose policy file exists, and the hand-written
-controller), flies every unit of :mod:`uav_torchrl.evaluate.units` (cached), reads the training
-runs' metrics for Table 1, then writes ``results.json``, ``details.json``, the figures and
-``REPORT.md`` into ``out_dir`` (:mod:`uav_torchrl.evaluate.report`).
+controller), flies every unit of :mod:`uav_torchrl.evaluate.work_units` (cached), reads the
+training runs' metrics for Table 1, then writes ``results.json``, ``details.json``, the figures
+and ``REPORT.md`` into ``out_dir`` (:mod:`uav_torchrl.evaluate.report`).
 
 A finished evaluation is a no-op: its key (the resolved config and every policy and
 critic file digest) is stored in ``out_dir/evaluation.json``; a re-run with the same key
@@ -30,7 +30,7 @@ from tqdm.auto import tqdm
 
 from uav_torchrl.evaluate.agents import HEURISTIC, EvalAgent, discover_agents, file_digest, heuristic_agent
 from uav_torchrl.evaluate.report import write_report
-from uav_torchrl.evaluate.units import Unit, fixed_scenario, run_unit
+from uav_torchrl.evaluate.work_units import Unit, fixed_scenario, run_unit
 from uav_torchrl.evaluate.world import EvalConfigError, eval_world
 from uav_torchrl.pipeline.learning_world import run_disturbances
 
