@@ -101,8 +101,8 @@ def test_a_network_it_cannot_stack_is_named(net, message):
     from torchrl.modules import TanhModule
     from torchrl.objectives import DDPGLoss
 
+    from uav_torchrl.modules.tensor_net import _Unsupported
     from uav_torchrl.pipeline.models import q_critic
-    from uav_torchrl.trainers.update import _Unsupported
 
     spec = UAVWorldEnv(batch_size=1).action_spec_unbatched
     cfg = resolve_config({})

@@ -9,7 +9,7 @@ import torch
 from tests.test_update import BATCH, KEYS, N_ROWS, TAU, adam, agent_for, all_tensors, transitions
 from uav_torchrl import compiler
 from uav_torchrl.trainers import TransitionReplay, Update
-from uav_torchrl.trainers import update as update_module
+from uav_torchrl.trainers import objectives as objectives_module
 
 
 @pytest.fixture
@@ -70,8 +70,8 @@ def test_a_failing_compiler_falls_back_to_eager(compile_on, monkeypatch, caplog)
             raise RuntimeError("no inductor here")
         return call
 
-    monkeypatch.setattr(update_module.torch, "compile", broken)
-    with caplog.at_level(logging.WARNING, logger=update_module.__name__):
+    monkeypatch.setattr(objectives_module.torch, "compile", broken)
+    with caplog.at_level(logging.WARNING, logger=objectives_module.__name__):
         update, a, _, _ = run_updates("td3", compile=True, n=6)
     assert "torch.compile of the TD3Objective failed" in caplog.text
     assert not update.compiled
@@ -86,7 +86,7 @@ def test_pipeline_passes_compile_update_to_the_update(compile_on, monkeypatch):
     from uav_torchrl.pipeline.run import _build, resolve_config
 
     calls = []
-    monkeypatch.setattr(update_module.torch, "compile",
+    monkeypatch.setattr(objectives_module.torch, "compile",
                         lambda fn, **kw: calls.append(fn) or fn)
     for flag in (True, False):
         cfg = resolve_config({"algo": {"name": "td3", "compile_update": flag},

@@ -21,11 +21,14 @@ from torchrl.data import Bounded
 from torchrl.modules import MLP, TanhModule, ValueOperator
 from torchrl.objectives import DDPGLoss, TD3Loss, ValueEstimators
 
+import uav_torchrl.trainers.fused_adam as fused_adam_module
+import uav_torchrl.trainers.objectives as objectives_module
 import uav_torchrl.trainers.update as update_module
 from tests.test_update import transitions
 from uav_torchrl.modules.tensor_net import _Unsupported
 from uav_torchrl.trainers import DDPGObjective, LossModuleObjective, TransitionReplay, Update
-from uav_torchrl.trainers.update import _FusedAdamStep, target_pairs
+from uav_torchrl.trainers.fused_adam import _FusedAdamStep
+from uav_torchrl.trainers.update import target_pairs
 
 
 class Quadratic:
@@ -368,7 +371,7 @@ def _loss_opts(loss):
 def test_a_soft_update_from_the_loss_tells_the_loss_its_targets_are_updated():
     loss = _ddpg_loss()
     assert not any(loss._has_update_associated.values())
-    Update(update_module.make_objective(loss), _loss_opts(loss), source=Numbered(), tau=0.1, loss=loss)
+    Update(objectives_module.make_objective(loss), _loss_opts(loss), source=Numbered(), tau=0.1, loss=loss)
     assert all(loss._has_update_associated.values())
 
 
@@ -564,8 +567,8 @@ def test_without_terminated_the_objective_reads_done():
 
 def test_compile_puts_the_whole_loss_under_one_static_graph(monkeypatch):
     seen = {}
-    monkeypatch.setattr(update_module.torch, "compile", lambda fn, **kw: seen.update(kw, fn=fn) or fn)
-    obj = update_module.make_objective(_ddpg_loss())
+    monkeypatch.setattr(objectives_module.torch, "compile", lambda fn, **kw: seen.update(kw, fn=fn) or fn)
+    obj = objectives_module.make_objective(_ddpg_loss())
     obj.compile()
     assert seen == {"fn": obj._loss, "fullgraph": True, "dynamic": False} and obj.compiled
 
@@ -578,17 +581,17 @@ def test_a_failing_compile_warns_once_with_the_first_line_and_runs_eagerly(monke
             raise RuntimeError(f"{long}\nsecond line")
         return call
 
-    monkeypatch.setattr(update_module.torch, "compile", broken)
-    obj = update_module.make_objective(_ddpg_loss())
+    monkeypatch.setattr(objectives_module.torch, "compile", broken)
+    obj = objectives_module.make_objective(_ddpg_loss())
     obj.compile()
     batch = _batch()
-    with caplog.at_level(logging.WARNING, logger=update_module.__name__):
+    with caplog.at_level(logging.WARNING, logger=objectives_module.__name__):
         total, out = obj(batch)
         obj(batch)
     assert caplog.messages == [f"Update: torch.compile of the DDPGObjective failed (RuntimeError: "
                                f"{long[:200]}); running eagerly"]
     assert obj.compiled is False and "_compiled_loss" not in obj.__dict__
-    want, _ = update_module.make_objective(_ddpg_loss())(batch)
+    want, _ = objectives_module.make_objective(_ddpg_loss())(batch)
     torch.testing.assert_close(total, want, rtol=0, atol=0)
 
 
@@ -658,21 +661,21 @@ def test_the_logit_penalty_needs_one_tanh_module_and_a_fused_objective():
     plain = TensorDictModule(MLP(in_features=3, out_features=2, num_cells=[8]), ["observation"], ["action"])
     with pytest.raises(ValueError, match=re.escape(
             "actor_logit_penalty=0.1 needs an actor squashed by one TanhModule, got TensorDictModule")):
-        update_module.make_objective(DDPGLoss(plain, critic, delay_actor=True, delay_value=True),
+        objectives_module.make_objective(DDPGLoss(plain, critic, delay_actor=True, delay_value=True),
                                      actor_logit_penalty=0.1)
     with pytest.raises(ValueError, match=re.escape(
             "actor_logit_penalty=0.1 is supported by the DDPG / TD3 objectives only, not _Parts")):
-        update_module.make_objective(_Parts(), actor_logit_penalty=0.1)
+        objectives_module.make_objective(_Parts(), actor_logit_penalty=0.1)
 
 
 def test_a_global_optimiser_hook_of_either_kind_sends_fused_adam_to_opt_step():
     opt = torch.optim.Adam(_params(5), fused=True)
-    assert not update_module._step_hooks(opt)
+    assert not fused_adam_module._step_hooks(opt)
     for register in (optimizer_module.register_optimizer_step_pre_hook,
                      optimizer_module.register_optimizer_step_post_hook):
         handle = register(lambda *a, **k: None)
         try:
-            assert update_module._step_hooks(opt)
+            assert fused_adam_module._step_hooks(opt)
         finally:
             handle.remove()
 
@@ -711,8 +714,8 @@ def _td3_loss(action_key="action", obs_key="observation", noise: float = 0.2) ->
 
 def _td3_value_losses(loss: TD3Loss, batch: TensorDict, seed: int = 5):
     """(fused, TorchRL) critic losses of ``batch``, the smoothing noise drawn from ``seed``."""
-    fused = update_module.make_objective(loss)
-    assert isinstance(fused, update_module.TD3Objective)
+    fused = objectives_module.make_objective(loss)
+    assert isinstance(fused, objectives_module.TD3Objective)
     torch.manual_seed(seed)
     ours = fused(batch.clone(), False)[0]
     torch.manual_seed(seed)
@@ -745,8 +748,8 @@ def test_a_nested_network_input_key_is_refused_naming_it_and_the_generic_objecti
     nested = ("agent", "observation")
     loss = _td3_loss(obs_key=nested)
     with pytest.raises(_Unsupported, match=exact("nested network input key ('agent', 'observation')")):
-        update_module.TD3Objective(loss)
-    objective = update_module.make_objective(loss)
+        objectives_module.TD3Objective(loss)
+    objective = objectives_module.make_objective(loss)
     assert isinstance(objective, LossModuleObjective)
     batch = _batch()
     batch[nested] = batch.pop("observation")

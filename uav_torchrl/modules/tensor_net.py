@@ -1,7 +1,7 @@
 """TorchRL actor / critic modules evaluated on plain tensors (no TensorDict per call).
 
 Used where a small network is called many times per frame: the update's objectives
-(:mod:`uav_torchrl.trainers.update`) and the adversarial attack's candidate evaluation.
+(:mod:`uav_torchrl.trainers.objectives`) and the adversarial attack's candidate evaluation.
 Supported: ``TensorDictModule`` (and plain subclasses such as ``Actor``, ``ValueOperator``),
 ``TensorDictSequential`` chains of them and ``TanhModule``; anything else raises
 :class:`_Unsupported` so that the caller can use the TensorDict path instead.

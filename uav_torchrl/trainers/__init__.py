@@ -1,16 +1,15 @@
 """The learner: one shared update, its replay storage, and the paper's delayed-learning schedule."""
 from uav_torchrl.trainers.delayed_learning import DelayedLearning
-from uav_torchrl.trainers.replay import TransitionReplay
-from uav_torchrl.trainers.seeds import SeedStack
-from uav_torchrl.trainers.update import (
+from uav_torchrl.trainers.objectives import (
     DDPGObjective,
     LossModuleObjective,
     SACObjective,
     TD3Objective,
-    Update,
     make_objective,
-    target_pairs,
 )
+from uav_torchrl.trainers.replay import TransitionReplay
+from uav_torchrl.trainers.seeds import SeedStack
+from uav_torchrl.trainers.update import Update, target_pairs
 
 __all__ = [
     "DelayedLearning",

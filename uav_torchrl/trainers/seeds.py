@@ -21,9 +21,9 @@ from tensordict import TensorDictBase
 from torch import nn
 from torchrl.objectives import DDPGLoss
 
-from uav_torchrl.modules.tensor_net import _tensor_steps
+from uav_torchrl.modules.tensor_net import _tensor_steps, _Unsupported
+from uav_torchrl.trainers.objectives import DDPGObjective
 from uav_torchrl.trainers.replay import TransitionReplay
-from uav_torchrl.trainers.update import DDPGObjective, _Unsupported
 
 __all__ = ["SeedStack"]
 
