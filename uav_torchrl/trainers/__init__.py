@@ -8,7 +8,7 @@ from uav_torchrl.trainers.objectives import (
     make_objective,
 )
 from uav_torchrl.trainers.replay import TransitionReplay
-from uav_torchrl.trainers.seeds import SeedStack
+from uav_torchrl.trainers.seed_stack import SeedStack
 from uav_torchrl.trainers.update import Update, target_pairs
 
 __all__ = [

@@ -7,7 +7,7 @@ from uav_torchrl.transforms.adversarial import (
     restore_clean_observation,
     target_critic_from_loss,
 )
-from uav_torchrl.transforms.carry import NextInput
+from uav_torchrl.transforms.next_input import NextInput
 
 __all__ = [
     "AdversarialObservation",
