@@ -28,10 +28,10 @@ from torchrl.objectives import DDPGLoss, SoftUpdate
 import uav_torchrl.modules.tensor_net as tensor_net
 from uav_torchrl.transforms import (
     AdversarialObservation,
+    default_clean_key,
     restore_clean_observation,
     target_critic_from_loss,
 )
-from uav_torchrl.transforms.adversarial import default_clean_key
 
 W = torch.tensor([[0.7, -1.3, 0.4]])  # linear actor a = W s, obs dim 3 -> action dim 1
 C = 0.25  # closed-form critic Q(s, a) = -(a - c(s))^2 with c(s) = C * s_0
@@ -452,17 +452,17 @@ def test_target_critic_names_a_network_the_loss_has_no_target_of():
 
 
 def test_target_critic_copies_the_critic_once_not_at_every_call(monkeypatch):
-    import uav_torchrl.transforms.adversarial as adversarial
+    import uav_torchrl.transforms.target_critic as target_critic
 
     copies = []
-    deepcopy = adversarial.copy.deepcopy
+    deepcopy = target_critic.copy.deepcopy
 
     def counting(x, memo=None, *args):
         if memo is None:  # a top-level copy, not deepcopy's own recursion
             copies.append(x)
         return deepcopy(x, memo, *args)
 
-    monkeypatch.setattr(adversarial.copy, "deepcopy", counting)
+    monkeypatch.setattr(target_critic.copy, "deepcopy", counting)
     actor = Actor(MLP(in_features=3, out_features=1, num_cells=[8]), in_keys=["observation"])
     critic = ValueOperator(_Q(), in_keys=["observation", "action"])
     loss = DDPGLoss(actor, critic, delay_actor=True, delay_value=True)

@@ -16,7 +16,7 @@ from uav_torchrl.pipeline.agent import build_agent
 from uav_torchrl.pipeline.checkpoint import FILE_VERSION, CorruptFileError, UnsafeFileError
 from uav_torchrl.pipeline.export import critic_companion
 from uav_torchrl.pipeline.run import world_config
-from uav_torchrl.transforms.adversarial import AdversarialObservation, TargetCritic
+from uav_torchrl.transforms import AdversarialObservation, TargetCritic
 
 pytestmark = pytest.mark.filterwarnings("ignore:No target network updater")
 

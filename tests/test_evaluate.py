@@ -265,7 +265,7 @@ def _run_without_training(run: Path, policy: Path) -> None:
 
 @pytest.mark.filterwarnings("ignore:No target network updater")
 def test_the_critic_file_comes_before_the_checkpoint_and_keys_the_cache(tmp_path):
-    from uav_torchrl.transforms.adversarial import TargetCritic
+    from uav_torchrl.transforms.target_critic import TargetCritic
 
     run, policy = tmp_path / "run", tmp_path / "policies/seed0.pt"
     _run_without_training(run, policy)
@@ -409,7 +409,7 @@ def test_the_attack_uses_the_agents_own_critic_file_or_checkpoint(policy_root, t
     assert len(seen[True]) == 1 and len(seen[False]) == 2
     # ddpg (and the controller) through its run's critic.pt, dqn through its checkpoint
     from uav_torchrl.pipeline.export import TargetQ
-    from uav_torchrl.transforms.adversarial import TargetCritic
+    from uav_torchrl.transforms.target_critic import TargetCritic
 
     assert not any(isinstance(t.critic, TargetCritic) for t in seen[False])
     assert not isinstance(seen[True][0].critic, TargetQ)

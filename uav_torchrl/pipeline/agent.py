@@ -17,7 +17,7 @@ from torchrl.objectives import DDPGLoss, DQNLoss, LossModule, SACLoss, TD3Loss, 
 from uav_torchrl.modules import MixedExploration
 from uav_torchrl.pipeline.models import deterministic_actor, q_critic, q_network, stochastic_actor
 from uav_torchrl.pipeline.schema import Algorithm, Noise, TrainConfig
-from uav_torchrl.transforms.adversarial import TargetCritic
+from uav_torchrl.transforms.target_critic import TargetCritic
 
 __all__ = ["Agent", "build_agent"]
 

@@ -113,7 +113,7 @@ class TargetQ(TensorDictModuleBase):
     (``TensorDict.from_module(network)``'s keys), with a leading member dim ``E`` for critic
     ensembles (TD3 / SAC), whose element-wise minimum is returned, all members in one
     ``torch.vmap`` call, as
-    :class:`~uav_torchrl.transforms.adversarial.TargetCritic` does on the training loss.
+    :class:`~uav_torchrl.transforms.TargetCritic` does on the training loss.
     (:func:`load_critic` returns a single continuous critic, DDPG's, as its network alone.)
     """
 
@@ -137,7 +137,7 @@ class TargetQ(TensorDictModuleBase):
 
     def _ensemble(self):
         if self._call is None:
-            from uav_torchrl.transforms.adversarial import ensemble_call
+            from uav_torchrl.transforms.target_critic import ensemble_call
 
             self._call = ensemble_call(self.network)
         return self._call
@@ -195,7 +195,7 @@ def _target_q(payload: dict, device) -> tuple[TensorDictModuleBase, CriticInfo]:
 
 def _target_params(loss: torch.nn.Module) -> TensorDictBase:
     """The target critic weights of a TorchRL loss (how ``TargetCritic`` finds them)."""
-    from uav_torchrl.transforms.adversarial import TargetCritic
+    from uav_torchrl.transforms.target_critic import TargetCritic
 
     with warnings.catch_warnings():  # read once: no target updater is needed for that
         warnings.filterwarnings("ignore", "No target network updater", UserWarning)

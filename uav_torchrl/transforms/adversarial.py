@@ -6,233 +6,34 @@ action ``mu(s_noise)`` has the lowest target value
 ``Q'(s, mu(s_noise))`` (critic evaluated at the *clean* state), and writes it where the
 policy reads its observation.  The clean observation stays under its own key so that the
 replay buffer can store the clean ``s_t`` (Algorithm 4, lines 7-14); see
-:func:`restore_clean_observation`.
+:func:`~uav_torchrl.transforms.restore_clean_observation`.
+
+The batched search lives in :mod:`uav_torchrl.transforms.attack_search`, the target critic it
+prices candidates with in :mod:`uav_torchrl.transforms.target_critic`, the clean keys in
+:mod:`uav_torchrl.transforms.clean_observation`.
 """
 from __future__ import annotations
 
-import copy
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import torch
-from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModuleBase
+from tensordict import TensorDictBase
 from tensordict.utils import NestedKey, unravel_key
 from torchrl.data import Bounded, TensorSpec, Unbounded
 from torchrl.envs.transforms import Transform
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-__all__ = [
-    "ensemble_call",
-    "AdversarialObservation",
-    "TargetCritic",
-    "default_clean_key",
-    "restore_clean_observation",
-    "target_critic_from_loss",
-]
+from uav_torchrl.transforms.attack_search import AttackSearch, TDCallable
+from uav_torchrl.transforms.clean_observation import (
+    _as_key_list,
+    _clean_keys_for,
+    restore_clean_observation,
+)
 
-TDCallable = Callable[[TensorDictBase], TensorDictBase]
+__all__ = ["AdversarialObservation"]
 
 
-def _clean_keys_for(in_keys: list, clean_keys) -> list:
-    """``clean_keys`` as a key list (default: :func:`default_clean_key` of each in key)."""
-    clean_keys = ([default_clean_key(k) for k in in_keys] if clean_keys is None
-                  else _as_key_list(clean_keys))
-    if len(clean_keys) != len(in_keys):
-        raise ValueError(
-            f"clean_keys must match in_keys one to one, got {clean_keys} for {in_keys}")
-    return clean_keys
-
-
-def default_clean_key(key: NestedKey) -> NestedKey:
-    """``"observation" -> "observation_clean"``; ``("a", "b") -> ("a", "b_clean")``."""
-    if isinstance(key, str):
-        return f"{key}_clean"
-    key = tuple(key)
-    return (*key[:-1], f"{key[-1]}_clean")
-
-
-def _as_key_list(keys: NestedKey | Sequence[NestedKey]) -> list[NestedKey]:
-    # TorchRL convention: a str or a tuple is ONE (possibly nested) key; a list holds keys
-    if isinstance(keys, (str, tuple)):
-        return [unravel_key(keys)]
-    return [unravel_key(k) for k in keys]
-
-
-def _join(prefix: tuple[str, ...], key: NestedKey) -> NestedKey:
-    return unravel_key((*prefix, key)) if prefix else key
-
-
-def restore_clean_observation(
-    tensordict: TensorDictBase,
-    in_keys: Sequence[NestedKey] = ("observation",),
-    clean_keys: Sequence[NestedKey] | None = None,
-    *,
-    perturbed_keys: Sequence[NestedKey] | None = None,
-    drop_clean: bool = True,
-) -> TensorDictBase:
-    """Put the clean observations back in place before the data goes to a replay buffer.
-
-    Algorithm 4 acts on the attacked state ``s'_t`` but stores the clean transition
-    ``(s_t, a_t, r_t, s_{t+1})``.  This swaps ``clean_keys`` into ``in_keys`` both at the
-    root (``s_t``) and under ``"next"`` (``s_{t+1}``); the action is left as it is (it was
-    computed from ``s'_t``).  Works on any batch shape (``[B]``, ``[B, T]``, ...).
-
-    Args:
-        tensordict: collected data holding the attacked observations under ``in_keys``.
-        in_keys: observation keys the attack wrote to.
-        clean_keys: where the clean copies are (default: ``default_clean_key`` of each).
-        perturbed_keys: if given, the attacked observations are kept under these keys.
-        drop_clean: remove ``clean_keys`` from the result (they would duplicate ``in_keys``).
-
-    Returns:
-        A shallow copy of ``tensordict`` (the input is not modified: a collector may hand out
-        the same preallocated tensordict at every batch).
-    """
-    in_keys = _as_key_list(in_keys)
-    clean_keys = _clean_keys_for(in_keys, clean_keys)
-    if perturbed_keys is not None:
-        perturbed_keys = _as_key_list(perturbed_keys)
-        if len(perturbed_keys) != len(in_keys):
-            raise ValueError(
-                f"perturbed_keys must match in_keys, got {perturbed_keys} for {in_keys}"
-            )
-    out = tensordict.copy()
-    dropped = []
-    prefixes: list[tuple[str, ...]] = [()]
-    if "next" in out.keys():
-        prefixes.append(("next",))
-    for prefix in prefixes:
-        for i, (key, ckey) in enumerate(zip(in_keys, clean_keys)):
-            full_key = _join(prefix, key)
-            full_ckey = _join(prefix, ckey)
-            clean = out.get(full_ckey, None)
-            if clean is None:
-                raise KeyError(
-                    f"clean observation {full_ckey} not found; was the data collected "
-                    "with AdversarialObservation on the env?"
-                )
-            if perturbed_keys is not None:
-                out.set(_join(prefix, perturbed_keys[i]), out.get(full_key))
-            out.set(full_key, clean)
-            dropped.append(full_ckey)
-    if drop_clean:
-        for key in dropped:  # from the copy: one shallow copy in all, not one per key
-            del out[key]
-    return out
-
-
-def ensemble_call(network: torch.nn.Module) -> Callable[[TensorDictBase, TensorDictBase], TensorDictBase]:
-    """``f(td, params)``: ``network`` evaluated on ``td`` with each member of ``params`` (weights
-    with a leading member dim ``E``, e.g. twin critics), all members in one ``torch.vmap`` call;
-    the outputs get the leading dim ``E``."""
-
-    def member(td: TensorDictBase, params: TensorDictBase) -> TensorDictBase:
-        with params.to_module(network, preserve_module_state=False):
-            return network(td)
-
-    return torch.vmap(member, (None, 0), randomness="different")
-
-
-class TargetCritic(TensorDictModuleBase):
-    """Evaluate a loss module's critic with its *target* parameters ``theta^{Q'}``.
-
-    TorchRL losses hold one critic module and separate parameter sets; this wrapper
-    swaps the target set in for the call (``params.to_module(network)``) and restores the
-    online parameters afterwards, so it always sees the latest soft-updated target.  For
-    critic ensembles (TD3's / SAC's ``num_qvalue_nets``, parameters stacked along a
-    leading dim ``E``) all members are evaluated in one ``torch.vmap`` call over the
-    stacked parameters, as the losses themselves do, and the element-wise minimum over
-    the ensemble is returned (the pessimistic estimate those losses use).
-
-    The loss is stored without registering it as a submodule, so an env transform that
-    holds this wrapper does not put the loss' weights in the env ``state_dict``.
-
-    Args:
-        loss: a TorchRL loss module (e.g. ``DDPGLoss``, ``TD3Loss``, ``SACLoss``).
-        network_name: attribute of the critic module on the loss. Default: auto
-            (``"value_network"`` if the loss has target value params, else
-            ``"qvalue_network"``).
-    """
-
-    def __init__(self, loss: torch.nn.Module, network_name: str | None = None) -> None:
-        super().__init__()
-        if network_name is None:
-            if hasattr(loss, "target_value_network_params") and hasattr(loss, "value_network"):
-                network_name = "value_network"
-            elif hasattr(loss, "target_qvalue_network_params"):
-                network_name = "qvalue_network"
-            else:
-                raise ValueError(
-                    f"cannot find target critic params on {type(loss).__name__}; "
-                    "pass network_name (the loss needs delay_value/delay_qvalue=True)"
-                )
-        params_name = f"target_{network_name}_params"
-        if not hasattr(loss, params_name):
-            raise ValueError(
-                f"{type(loss).__name__} has no {params_name!r}; enable the loss' target "
-                f"network (e.g. delay_value=True), got network_name={network_name!r}"
-            )
-        self.__dict__["_loss"] = loss
-        self.network_name = network_name
-        self.params_name = params_name
-        network = getattr(loss, network_name)
-        self.in_keys = list(network.in_keys)
-        self.out_keys = list(network.out_keys)
-        self._ensemble_call: Callable | None = None
-
-    def _ensemble(self) -> Callable:
-        if self._ensemble_call is None:
-            self._ensemble_call = ensemble_call(getattr(self.__dict__["_loss"], self.network_name))
-        return self._ensemble_call
-
-    def _single(self, network: torch.nn.Module, params: TensorDictBase) -> torch.nn.Module:
-        # A copy of the critic bound once to the target tensors themselves: the soft updates
-        # (in place) show through it without swapping parameters in and out at every call.
-        leaves = tuple(params.values(True, True))
-        bound = self.__dict__.get("_bound")
-        if bound is None or len(bound[1]) != len(leaves) or any(
-            a is not b for a, b in zip(bound[1], leaves)
-        ):
-            copy_ = copy.deepcopy(network)
-            params.to_module(copy_)
-            self.__dict__["_bound"] = bound = (copy_, leaves)
-        return bound[0]
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        loss = self.__dict__["_loss"]
-        network = getattr(loss, self.network_name)
-        params = getattr(loss, self.params_name)
-        if params.batch_dims == 0:
-            return self._single(network, params)(tensordict)
-        out = self._ensemble()(tensordict.select(*self.in_keys, strict=False), params)
-        for key in self.out_keys:
-            tensordict.set(key, out.get(key).amin(0))
-        return tensordict
-
-
-def target_critic_from_loss(loss: torch.nn.Module, network_name: str | None = None) -> TargetCritic:
-    """Return a module computing ``Q'(s, a)`` with ``loss``'s target critic parameters."""
-    return TargetCritic(loss, network_name)
-
-
-def _search_tree(depth: int, device: torch.device) -> torch.Tensor:
-    """0/1 matrix ``[2**depth, depth]``: which of ``depth`` noises each node of the search holds.
-
-    Row 0 is the root (the current best). Row ``2**(i-1) + h`` is candidate ``i`` (1-based)
-    when the acceptances of candidates ``1..i-1`` are the bits of ``h``: it holds noise ``i``
-    and every earlier noise that was accepted.
-    """
-    rows = [[0.0] * depth]
-    for i in range(1, depth + 1):
-        for h in range(2 ** (i - 1)):
-            row = [float((h >> j) & 1) for j in range(depth)]
-            row[i - 1] = 1.0
-            rows.append(row)
-    return torch.tensor(rows, device=device)
-
-
-class AdversarialObservation(Transform):
+class AdversarialObservation(AttackSearch, Transform):
     r"""Paper Algorithm 2 (adversarial attack trick) as an env transform.
 
     For every world (all at once, under ``torch.no_grad()``), with ``s`` the clean
@@ -317,9 +118,6 @@ class AdversarialObservation(Transform):
         device: device of the private generator: the env's device, so that the noise is
             drawn where the observations are. Default ``"cpu"``.
     """
-
-    #: rows per pass under which the whole search tree is evaluated at once
-    MAX_ROWS_PER_PASS = 1024
 
     def __init__(
         self,
@@ -424,184 +222,6 @@ class AdversarialObservation(Transform):
         return mask
 
     # --------------------------------------------------------------- attack
-    def draw_noise(self, tensordict: TensorDictBase) -> dict[NestedKey, torch.Tensor]:
-        """Standard-normal draws for all candidates: ``{key: [N_a, *B, *obs_shape]}``.
-
-        One ``randn`` call per key, in ``in_keys`` order, from the transform's generator, on
-        the observations' device.
-        """
-        out = {}
-        for key in self.in_keys:
-            obs = tensordict.get(key)
-            g = self.generator
-            dev = g.device if g is not None else obs.device
-            z = torch.randn(
-                (self.num_candidates, *obs.shape), generator=g, device=dev, dtype=obs.dtype
-            )
-            out[key] = z if z.device == obs.device else z.to(obs.device)
-        return out
-
-    def _depth(self, batch_numel: int) -> int:
-        if self.candidates_per_pass is not None:
-            return min(self.candidates_per_pass, self.num_candidates)
-        d = 1
-        while d < self.num_candidates and batch_numel * 2 ** (d + 1) <= self.MAX_ROWS_PER_PASS:
-            d += 1
-        return d
-
-    def _tree(self, depth: int, device: torch.device) -> torch.Tensor:
-        key = (depth, device)
-        if key not in self._trees:
-            self._trees[key] = _search_tree(depth, device)
-        return self._trees[key]
-
-    @staticmethod
-    def _module_keys(module: TDCallable, base: TensorDictBase) -> list[NestedKey]:
-        keys = getattr(module, "in_keys", None)
-        return list(base.keys(True, True)) if keys is None else list(keys)
-
-    def _tensor_nets(self) -> tuple[Callable, Callable] | None:
-        """``(mu, Q')`` on plain tensors where the actor and critic allow it (else ``None``).
-
-        The same modules on the same tensors as the TensorDict path, so the same values bit
-        for bit, without building two TensorDicts per pass. Covers a single observation key,
-        a deterministic actor of ``TensorDictModule`` / ``TanhModule`` steps and a critic of
-        the same kind or a :class:`TargetCritic` of one critic (DDPG); twin target critics
-        (TD3, SAC) and DQN's critic take the TensorDict path.
-        """
-        critic = self.critic
-        params = None
-        if isinstance(critic, TargetCritic):
-            loss = critic.__dict__["_loss"]
-            params = getattr(loss, critic.params_name)
-            if params.batch_dims != 0:
-                return None
-            first = next(iter(params.values(True, True)))
-        else:
-            first = None
-        key = (self.actor, critic, first)  # rebuilt if a module or the parameters change
-        cached = self.__dict__.get("_nets")
-        if cached is not None and all(a is b for a, b in zip(cached[0], key)):
-            return cached[1]
-        nets = None
-        if len(self.in_keys) == 1:
-            from uav_torchrl.modules.tensor_net import _TensorNet, _Unsupported
-
-            obs_key, act_key = self.in_keys[0], unravel_key(self.action_key)
-            module = critic if params is None else getattr(critic.__dict__["_loss"],
-                                                           critic.network_name)
-            try:
-                ok = (list(map(unravel_key, getattr(self.actor, "in_keys", []))) == [obs_key]
-                      and list(map(unravel_key, getattr(module, "in_keys", []))) == [obs_key, act_key]
-                      and isinstance(obs_key, str) and isinstance(act_key, str))
-                if ok:
-                    mu = _TensorNet(self.actor, None, act_key)
-                    q = _TensorNet(module, params, self.value_key)
-                    nets = (lambda o: mu(**{obs_key: o}),
-                            lambda o, a: q(**{obs_key: o, act_key: a}))
-            except _Unsupported:
-                nets = None
-        self.__dict__["_nets"] = (key, nets)
-        return nets
-
-    def _evaluate(
-        self, base: TensorDictBase, cands: dict[NestedKey, torch.Tensor], n: int
-    ) -> torch.Tensor:
-        """``Q'(s, mu(cand))`` for ``n`` candidates per world: ``[*B, n]``."""
-        nb = base.batch_dims
-        shape = (*base.batch_size, n)
-        nets = self._tensor_nets()
-        if nets is not None:
-            mu, q_target = nets
-            (key, cand), = cands.items()
-            s = base.get(key)
-            q = q_target(s.unsqueeze(nb).expand(*shape, *s.shape[nb:]), mu(cand))
-            return q.reshape(*shape, -1).amin(-1)
-
-        def expanded(keys: list[NestedKey], skip: set) -> TensorDictBase:
-            td = TensorDict({}, batch_size=shape, device=base.device)
-            for k in keys:
-                k = unravel_key(k)
-                if k in skip:
-                    continue
-                v = base.get(k, None)
-                if v is not None:
-                    td.set(k, v.unsqueeze(nb).expand(*shape, *v.shape[nb:]))
-            return td
-
-        actor_td = expanded(self._module_keys(self.actor, base), set(cands))
-        for k, v in cands.items():
-            actor_td.set(k, v)
-        action = self.actor(actor_td).get(self.action_key)
-        critic_td = expanded(self._module_keys(self.critic, base), {unravel_key(self.action_key)})
-        critic_td.set(self.action_key, action)
-        q = self.critic(critic_td).get(self.value_key)
-        return q.reshape(*shape, -1).amin(-1)
-
-    @torch.no_grad()
-    def attack(
-        self,
-        tensordict: TensorDictBase,
-        noise: Mapping[NestedKey, torch.Tensor] | torch.Tensor | None = None,
-    ) -> tuple[dict[NestedKey, torch.Tensor], torch.Tensor, torch.Tensor]:
-        """Run Algorithm 2 on the clean observations in ``tensordict`` (not modified).
-
-        Args:
-            tensordict: holds the clean ``in_keys`` (batch ``[*B]``) and whatever else the
-                actor and critic read.
-            noise: standard-normal draws ``{key: [N_a, *B, *obs_shape]}`` (a tensor is
-                accepted for a single key); drawn with :meth:`draw_noise` if ``None``.
-
-        Returns:
-            ``(perturbed, q_clean, q_attacked)``: ``{key: [*B, *obs_shape]}``, and the
-            target values ``Q'(s, mu(s))`` and ``Q'(s, mu(s_best))``, both ``[*B]``.
-        """
-        if noise is None:
-            noise = self.draw_noise(tensordict)
-        elif isinstance(noise, torch.Tensor):
-            if len(self.in_keys) != 1:
-                raise ValueError(
-                    f"a tensor noise needs a single in_key, got in_keys={self.in_keys}"
-                )
-            noise = {self.in_keys[0]: noise}
-        base = tensordict.exclude("next") if "next" in tensordict.keys() else tensordict
-        nb = base.batch_dims
-        batch = base.batch_size
-        best = {k: base.get(k) for k in self.in_keys}
-        depth = self._depth(batch.numel())
-        q_best = q_clean = None
-        with set_exploration_type(ExplorationType.DETERMINISTIC):
-            for first in range(0, self.num_candidates, depth):
-                d = min(depth, self.num_candidates - first)
-                tree = self._tree(d, best[self.in_keys[0]].device)
-                start = 0 if q_best is None else 1  # later passes: the root is known
-                cands = {}
-                for k, s in best.items():
-                    z = noise[k][first : first + d]  # [d, *B, *obs]
-                    z = z.movedim(0, nb).reshape(*batch, d, -1)
-                    offsets = (tree[start:] @ z).reshape(*batch, tree.shape[0] - start, *s.shape[nb:])
-                    cands[k] = s.unsqueeze(nb) + self.sigma * offsets
-                q = self._evaluate(base, cands, tree.shape[0] - start)
-                if q_best is None:
-                    q_best = q_clean = q[..., 0]
-                else:
-                    q = torch.cat([q_best.unsqueeze(-1), q], -1)
-                    cands = {k: torch.cat([best[k].unsqueeze(nb), c], nb) for k, c in cands.items()}
-                # follow the realised acceptance history through the tree
-                history = torch.zeros(batch, dtype=torch.long, device=q.device)
-                best_node = torch.zeros_like(history)
-                for i in range(d):
-                    node = history + (1 << i)
-                    q_i = q.gather(-1, node.unsqueeze(-1)).squeeze(-1)
-                    accept = q_i < q_best
-                    q_best = torch.where(accept, q_i, q_best)
-                    best_node = torch.where(accept, node, best_node)
-                    history = history + (accept.long() << i)
-                for k, c in cands.items():
-                    idx = best_node.reshape(*batch, 1, *([1] * (c.ndim - nb - 1)))
-                    best[k] = c.gather(nb, idx.expand(*batch, 1, *c.shape[nb + 1 :])).squeeze(nb)
-        return best, q_clean, q_best
-
     def _attack_rows(self, next_tensordict: TensorDictBase, mask: torch.Tensor | None) -> None:
         # Never the same tensor under two keys: an in-place update of the output (a collector's
         # reset(tensordict=...) writes into its carrier) would write the clean values over the
