@@ -1,4 +1,4 @@
-"""Ablation table builder (`uav_torchrl.pipeline.ablation`)."""
+"""Ablation table builder (`uav_torchrl.analysis.ablation`)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import json
 
 import yaml
 
-from uav_torchrl.pipeline.ablation import episodes_to_reach, main
+from uav_torchrl.analysis.ablation import episodes_to_reach, main
 
 
 def test_episodes_to_reach_counts_from_a_full_window():

@@ -1,11 +1,11 @@
-"""Saturation report (`uav_torchrl.pipeline.diagnostics`) from a real run's checkpoint."""
+"""Saturation report (`uav_torchrl.analysis.diagnostics`) from a real run's checkpoint."""
 from __future__ import annotations
 
 import pytest
 
+from uav_torchrl.analysis.diagnostics import saturation_report
 from uav_torchrl.pipeline import train
 from uav_torchrl.pipeline.checkpoint import load_file, save_file
-from uav_torchrl.pipeline.diagnostics import saturation_report
 
 FAST = {"env": {"world": {"num_threats": 4, "max_steps": 40}},
         "trainer": {"learning_episodes": 3, "exploiting_episodes": 0, "progress": False},

@@ -16,7 +16,7 @@ from tensordict import TensorDict
 from uav_torchrl.controllers import heuristic_policy, observation_heuristic
 from uav_torchrl.envs import UAVWorldConfig, UAVWorldEnv, deploy_from_seeds
 from uav_torchrl.pipeline import register_configs, train
-from uav_torchrl.pipeline.evaluation import fly_policy
+from uav_torchrl.pipeline.flights import fly_policy
 
 pytest.importorskip("rliable", reason="the eval extra is missing: pip install -e '.[eval]'")
 

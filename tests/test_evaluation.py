@@ -1,4 +1,4 @@
-"""Re-flown evaluation (`uav_torchrl.pipeline.evaluation`): paired worlds, outcomes, errors."""
+"""Flights on fresh worlds (`uav_torchrl.pipeline.flights`): paired worlds, outcomes, errors."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import torch
 
 from uav_torchrl.controllers import heuristic_policy, random_policy
 from uav_torchrl.envs import Outcome, UAVWorldConfig, UAVWorldEnv
-from uav_torchrl.pipeline.evaluation import EXPLOITING_DISTURBANCE, fly_policy
+from uav_torchrl.pipeline.flights import EXPLOITING_DISTURBANCE, fly_policy
 
 
 @pytest.fixture(scope="module")

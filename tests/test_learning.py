@@ -17,7 +17,7 @@ from _configs import compose_config
 from uav_torchrl.envs import UAVWorldEnv
 from uav_torchrl.pipeline import load_policy, resolve_config, train
 from uav_torchrl.pipeline.agent import build_agent
-from uav_torchrl.pipeline.evaluation import fly_policy
+from uav_torchrl.pipeline.flights import fly_policy
 
 BUDGET = ["trainer.learning_episodes=200", "trainer.exploiting_episodes=0",
           "trainer.progress=false", "trainer.checkpoint_every=1000"]

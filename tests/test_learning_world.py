@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 import yaml
 
-from uav_torchrl.pipeline.learning_world import CLEAN, format_sigmas, run_disturbances, worlds_line
+from uav_torchrl.evaluate.learning_world import CLEAN, format_sigmas, run_disturbances, worlds_line
 
 NOISY = (15.0, 15.0, 7.5)
 PAPER_EXPLOIT = (10.0, 10.0, 5.0)

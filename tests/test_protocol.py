@@ -8,7 +8,7 @@ import json
 import pytest
 import yaml
 
-from uav_torchrl.pipeline.protocol import collect, load, main, table
+from uav_torchrl.analysis.protocol import collect, load, main, table
 
 
 def _run(root, name, seed, outcomes, *, completed=True, exploit_hit=0.5, world=None):
@@ -163,7 +163,7 @@ def test_gather_reflies_collects_and_reports_a_sweep(tmp_path, monkeypatch):
         flown.append((policy.parent.name, num_worlds, seed))
         return {"clean": {"hit": 0.9}, "disturbed": {"hit": 0.7}}
 
-    monkeypatch.setattr("uav_torchrl.pipeline.evaluation.reflight", fake_reflight)
+    monkeypatch.setattr("uav_torchrl.analysis.evaluation.reflight", fake_reflight)
     sweep = tmp_path / "multirun"
     done = _run(sweep / "0", "td3", 0, ["hit"] * 10)
     fresh = _run(sweep / "1", "td3", 1, ["hit"] * 10)

@@ -10,7 +10,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from uav_torchrl.pipeline.sb3_reference import COLUMNS, SB3Policy, compare
+from uav_torchrl.analysis.sb3_reference import COLUMNS, SB3Policy, compare
 
 
 def _write_run(d, outcomes, reflight=None):
@@ -58,7 +58,7 @@ def test_sb3_policy_writes_the_models_deterministic_action_per_world():
 
 def test_sb3_sac_run_logs_every_finished_episode(tmp_path):
     pytest.importorskip("stable_baselines3")
-    from uav_torchrl.pipeline.sb3_reference import train_sb3_sac
+    from uav_torchrl.analysis.sb3_reference import train_sb3_sac
 
     summary = train_sb3_sac(tmp_path, steps=300, seed=0, world={}, reflight_worlds=4,
                             progress=False)

@@ -3,7 +3,7 @@
 # On the local joblib launcher (pip install -e '.[joblib]'):
 #   python -m uav_torchrl.train -m +grid=fast
 # then re-fly, collect and tabulate every finished run of the sweep in one command:
-#   python -m uav_torchrl.pipeline.protocol gather outputs/multirun/<stamp> --dest outputs/reference/fast
+#   python -m uav_torchrl.analysis.protocol gather outputs/multirun/<stamp> --dest outputs/reference/fast
 # Each run is the paper's protocol (5000 learning + 2000 exploiting episodes) under
 # +settings=fast; add +settings=disturbed_learning to the sweep for the disturbed-learning world.
 defaults:

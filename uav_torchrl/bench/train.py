@@ -206,7 +206,7 @@ def measure_time_to_quality(args: argparse.Namespace, overrides: tuple[str, ...]
               + ", ".join(f"{r['level']} {'at' if r['reached'] else 'not by'} {r['seconds']:.0f} s"
                           for r in levels[-2:]), flush=True)
     if args.sb3_steps:
-        from uav_torchrl.pipeline.sb3_reference import sb3_time_to_quality
+        from uav_torchrl.analysis.sb3_reference import sb3_time_to_quality
 
         world = experiment_config(args.ttq_experiment, *overrides)
         validation = ValidationWorlds(world_config(world), num_worlds=args.ttq_worlds,

@@ -29,10 +29,10 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
 from uav_torchrl.evaluate.agents import HEURISTIC, EvalAgent, discover_agents, file_digest, heuristic_agent
+from uav_torchrl.evaluate.learning_world import run_disturbances
 from uav_torchrl.evaluate.report import write_report
 from uav_torchrl.evaluate.work_units import Unit, fixed_scenario, run_unit
 from uav_torchrl.evaluate.world import EvalConfigError, eval_world
-from uav_torchrl.pipeline.learning_world import run_disturbances
 
 __all__ = ["evaluate", "EvaluationResult", "PARTS", "SWEEPS"]
 

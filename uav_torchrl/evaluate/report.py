@@ -24,8 +24,8 @@ from omegaconf import DictConfig
 import uav_torchrl.evaluate.paper as paper
 from uav_torchrl.evaluate.agents import HEURISTIC, EvalAgent
 from uav_torchrl.evaluate.figures import write_figures
+from uav_torchrl.evaluate.learning_world import worlds_line
 from uav_torchrl.evaluate.stats import friedman_p, iqm_interval, min_friedman_p, nemenyi
-from uav_torchrl.pipeline.learning_world import worlds_line
 
 __all__ = ["write_report", "git_commit", "FRIEDMAN_SETS"]
 

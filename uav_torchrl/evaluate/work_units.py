@@ -28,7 +28,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from uav_torchrl.envs import Outcome, Scenario, UAVWorldConfig, UAVWorldEnv, deploy_from_seeds
 from uav_torchrl.evaluate.agents import EvalAgent, file_digest
 from uav_torchrl.evaluate.world import world_from_fields
-from uav_torchrl.pipeline.evaluation import fly_policy
+from uav_torchrl.pipeline.flights import fly_policy
 
 __all__ = ["Unit", "run_unit", "unit_key", "fixed_scenario", "CACHE_FORMAT"]
 

@@ -27,7 +27,7 @@ from tensordict import TensorDictBase
 
 from uav_torchrl.envs import Outcome, UAVWorldConfig
 from uav_torchrl.envs.deploy import deploy_from_seeds
-from uav_torchrl.pipeline.evaluation import EXPLOITING_DISTURBANCE, fly_policy
+from uav_torchrl.pipeline.flights import EXPLOITING_DISTURBANCE, fly_policy
 
 __all__ = ["EvalRow", "EVAL_FIELDS", "ValidationWorlds", "EvalLog", "read_eval_csv",
            "first_reaching", "meets", "LEVELS"]

@@ -1,5 +1,5 @@
 # Attack strength sigma_s (outputs/reference/LEARNING.md). Run from the repository root:
-#   python -m uav_torchrl.pipeline.ablation outputs/reference/learning/attack.yaml --out outputs/reference/learning/attack --window 100
+#   python -m uav_torchrl.analysis.ablation outputs/reference/learning/attack.yaml --out outputs/reference/learning/attack --window 100
 runs_root: outputs/reference/learning/runs
 rows:
 - name: rddpg_Fpen2

@@ -1,5 +1,5 @@
 # Baselines with the same settings (outputs/reference/LEARNING.md). Run from the repository root:
-#   python -m uav_torchrl.pipeline.ablation outputs/reference/learning/baselines.yaml --out outputs/reference/learning/baselines --window 100
+#   python -m uav_torchrl.analysis.ablation outputs/reference/learning/baselines.yaml --out outputs/reference/learning/baselines --window 100
 runs_root: outputs/reference/learning/runs
 rows:
 - name: ddpg_F

@@ -1,6 +1,6 @@
 # Replay size D over the paper's protocol (5000 learning + 2000 exploiting episodes), final
 # defaults otherwise (outputs/reference/LEARNING.md, "Replay size"). Run from the repository root:
-#   python -m uav_torchrl.pipeline.ablation outputs/reference/learning/buffer.yaml --out outputs/reference/learning/buffer --window 500
+#   python -m uav_torchrl.analysis.ablation outputs/reference/learning/buffer.yaml --out outputs/reference/learning/buffer --window 500
 runs_root: outputs/reference/learning/runs
 rows:
 - name: robust_ddpg_D10k

@@ -1,12 +1,12 @@
 # Our SAC against stable-baselines3's SAC with its defaults, same world (relative observation)
 # (outputs/reference/LEARNING.md). Run from the repository root:
-#   python -m uav_torchrl.pipeline.ablation outputs/reference/learning/sac_speed.yaml --out outputs/reference/learning/sac_speed --window 100
+#   python -m uav_torchrl.analysis.ablation outputs/reference/learning/sac_speed.yaml --out outputs/reference/learning/sac_speed --window 100
 runs_root: outputs/reference/learning/runs
 rows:
 - name: sb3_sac
   factor: baseline
   setting: 'stable-baselines3 2.9.2 SAC, its defaults (gamma 0.99, lr 3e-4, buffer 1M, tau 0.005, 100 warm-up, 256x256)'
-  command: python -m uav_torchrl.pipeline.sb3_reference --out DIR --steps STEPS --seed SEED --observation-encoding relative  (seed 0 80000 steps, seeds 1-5 30000)
+  command: python -m uav_torchrl.analysis.sb3_reference --out DIR --steps STEPS --seed SEED --observation-encoding relative  (seed 0 80000 steps, seeds 1-5 30000)
   seeds: [0, 1, 2, 3, 4, 5]
 - name: sac_D
   factor: sac

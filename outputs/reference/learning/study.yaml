@@ -1,5 +1,5 @@
 # Ablation study of the paper's values (outputs/reference/LEARNING.md). Run from the repository root:
-#   python -m uav_torchrl.pipeline.ablation outputs/reference/learning/study.yaml --out outputs/reference/learning --window 100
+#   python -m uav_torchrl.analysis.ablation outputs/reference/learning/study.yaml --out outputs/reference/learning --window 100
 runs_root: outputs/reference/learning/runs
 rows:
 - name: ddpg_paper

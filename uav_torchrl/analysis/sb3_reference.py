@@ -8,13 +8,13 @@ hyper-parameter left at SB3's default -- on ``gymnasium.make("uav_torchrl/UAVWor
 - ``metrics.csv``: one row per finished episode in the pipeline's columns (stage
   ``learning``; ``epsilon`` empty);
 - ``summary.json``: SB3's version and hyper-parameters, the episodes needed to reach a
-  rolling hit rate (:func:`~uav_torchrl.pipeline.ablation.episodes_to_reach`), and the final
+  rolling hit rate (:func:`~uav_torchrl.analysis.ablation.episodes_to_reach`), and the final
   deterministic policy re-flown on fresh worlds, clean and disturbed, with
-  :func:`~uav_torchrl.pipeline.evaluation.fly_policy` (the worlds our policies are re-flown on).
+  :func:`~uav_torchrl.pipeline.flights.fly_policy` (the worlds our policies are re-flown on).
 
-``python -m uav_torchrl.pipeline.sb3_reference --out DIR --steps 100000 --seed 0
+``python -m uav_torchrl.analysis.sb3_reference --out DIR --steps 100000 --seed 0
 [--observation-encoding relative]``; needs the optional extra ``pip install -e '.[sb3]'``.
-``python -m uav_torchrl.pipeline.sb3_reference --compare SB3_DIR OUR_RUN_DIR`` prints the
+``python -m uav_torchrl.analysis.sb3_reference --compare SB3_DIR OUR_RUN_DIR`` prints the
 side-by-side table (episodes to 50 / 70 / 90 % rolling hit, re-flown rates).
 """
 
@@ -31,9 +31,9 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
+from uav_torchrl.analysis.ablation import episodes_to_reach, read_outcomes
 from uav_torchrl.envs import UAVWorldConfig
-from uav_torchrl.pipeline.ablation import episodes_to_reach, read_outcomes
-from uav_torchrl.pipeline.evaluation import EXPLOITING_DISTURBANCE, fly_policy
+from uav_torchrl.pipeline.flights import EXPLOITING_DISTURBANCE, fly_policy
 
 COLUMNS = ("episode", "stage", "outcome", "ret", "length", "path_length", "flight_time",
            "epsilon", "world")
@@ -208,7 +208,7 @@ def compare(sb3_dir: Path, ours_dir: Path) -> str:
 
 
 def main(argv: list[str] | None = None) -> dict | str:
-    ap = argparse.ArgumentParser(prog="python -m uav_torchrl.pipeline.sb3_reference",
+    ap = argparse.ArgumentParser(prog="python -m uav_torchrl.analysis.sb3_reference",
                                  description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, help="run directory to write")
     ap.add_argument("--steps", type=int, default=100_000, help="environment steps to train")

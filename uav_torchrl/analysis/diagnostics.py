@@ -1,6 +1,6 @@
 """Is a deterministic actor stuck at an action bound? A saturation report from a checkpoint.
 
-``python -m uav_torchrl.pipeline.diagnostics RUN_DIR [--samples 4096]`` rebuilds the run's
+``python -m uav_torchrl.analysis.diagnostics RUN_DIR [--samples 4096]`` rebuilds the run's
 agent from ``RUN_DIR/config.yaml``, loads ``checkpoints/last.pt``, draws states from its replay
 buffer and prints, per action channel: the share of pre-tanh actor outputs ``|u| > 3`` (where
 ``tanh`` passes less than 1 % of the critic's gradient), quantiles of the actor's action, and the

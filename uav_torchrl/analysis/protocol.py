@@ -1,6 +1,6 @@
 """The paper's protocol, per experiment and seed: gather finished runs, tabulate, plot.
 
-``python -m uav_torchrl.pipeline.protocol collect RUN_DIR... --dest outputs/reference`` copies
+``python -m uav_torchrl.analysis.protocol collect RUN_DIR... --dest outputs/reference`` copies
 each run's small artifacts to ``DEST/runs/<experiment>/seed<k>/`` (``metrics.csv``,
 ``config.yaml``, ``summary.json``, ``reflight.json``, ``learning_curves.png``) and its exported
 policy to ``DEST/policies/<experiment>/seed<k>.pt`` (experiment and seed read from the run's
@@ -9,14 +9,14 @@ policy to ``DEST/policies/<experiment>/seed<k>.pt`` (experiment and seed read fr
 (a stale one from an earlier collection is removed). A run that has not finished both stages is
 refused unless ``--partial``.
 
-``python -m uav_torchrl.pipeline.protocol report --dest outputs/reference`` writes
+``python -m uav_torchrl.analysis.protocol report --dest outputs/reference`` writes
 ``DEST/learning/protocol.md`` (the rates of Table 1 per experiment and seed, their mean and
 spread over seeds beside the paper's; for runs that evaluated during training, their
 validation rows and wall time; with ``--compare OTHER_DEST``, the re-flown rates beside
 another collection's with Welch's t-test) and one Figure-7 PNG per experiment with a line per
 seed, plus ``protocol_all.png`` (every experiment's seed-mean curve).
 
-``python -m uav_torchrl.pipeline.protocol gather SWEEP_DIR... --dest DEST`` does all three for
+``python -m uav_torchrl.analysis.protocol gather SWEEP_DIR... --dest DEST`` does all three for
 a finished Hydra sweep: re-flies every run found under the directories that has no
 ``reflight.json`` yet (500 fresh worlds, seed 10000, clean and disturbed), collects the runs
 and writes the report.
@@ -34,11 +34,11 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from uav_torchrl.analysis.ablation import episodes_to_reach
+from uav_torchrl.evaluate.learning_world import run_disturbances, worlds_line
 from uav_torchrl.evaluate.paper import TABLE1
-from uav_torchrl.pipeline.ablation import episodes_to_reach
 from uav_torchrl.pipeline.export import CRITIC_FILE, critic_companion
 from uav_torchrl.pipeline.figures import rolling_rate
-from uav_torchrl.pipeline.learning_world import run_disturbances, worlds_line
 
 ARTIFACTS = ("metrics.csv", "config.yaml", "summary.json", "reflight.json", "learning_curves.png",
              "eval.csv", "eval_curve.png")
@@ -220,7 +220,7 @@ def compare_table(results: dict[str, list[SeedResult]], other: dict[str, list[Se
 
 def gather(sweeps: list[Path], dest: Path, *, partial: bool = False) -> list[Path]:
     """Re-fly (where not yet done), collect and report every run found under ``sweeps``."""
-    from uav_torchrl.pipeline.evaluation import reflight
+    from uav_torchrl.analysis.evaluation import reflight
 
     runs = sorted({p.parent for d in sweeps for p in Path(d).rglob("summary.json")
                    if (p.parent / "run.json").exists()})
@@ -271,7 +271,7 @@ def plot(results: dict[str, list[SeedResult]], out_dir: Path, window: int = 500)
 
 
 def main(argv: list[str] | None = None):
-    ap = argparse.ArgumentParser(prog="python -m uav_torchrl.pipeline.protocol",
+    ap = argparse.ArgumentParser(prog="python -m uav_torchrl.analysis.protocol",
                                  description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
     c = sub.add_parser("collect", help="copy finished runs under DEST")
@@ -301,7 +301,7 @@ def main(argv: list[str] | None = None):
     text = table(results)
     (out_dir / "protocol.md").write_text(
         "# The paper's protocol (5000 learning + 2000 exploiting episodes), per experiment and seed\n\n"
-        "Written by `python -m uav_torchrl.pipeline.protocol report`. Learning-stage rates: the last "
+        "Written by `python -m uav_torchrl.analysis.protocol report`. Learning-stage rates: the last "
         "500 learning episodes; exploiting-stage: all exploiting episodes; re-flown: the exported "
         "policy on 500 fresh worlds (seed 10000), clean and disturbed (σ = 10 / 10 / 5°). "
         + worlds_line({n: {r.seed: r.learning_sigma for r in seeds} for n, seeds in results.items()},

@@ -9,7 +9,7 @@ builds it, on the same fresh worlds for every setting.
 
 Run::
 
-    python -m uav_torchrl.pipeline.exploration_cost --worlds 500 \\
+    python -m uav_torchrl.analysis.exploration_cost --worlds 500 \\
         "exploration.ou_dt=1.0" "exploration.ou_dt=0.001"
 
 Each positional argument is one setting: space-separated overrides of the training schema
@@ -27,7 +27,7 @@ from uav_torchrl.config_dir import CONFIG_DIR
 from uav_torchrl.controllers import heuristic_policy
 from uav_torchrl.envs import UAVWorldEnv
 from uav_torchrl.pipeline.agent import _exploration
-from uav_torchrl.pipeline.evaluation import fly_policy
+from uav_torchrl.pipeline.flights import fly_policy
 from uav_torchrl.pipeline.run import resolve_config, world_config
 from uav_torchrl.pipeline.schema import Algorithm
 
