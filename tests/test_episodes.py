@@ -1,7 +1,10 @@
-"""EpisodeLog reads the env's StepCounter / RewardSum at the done steps of a batch."""
+"""EpisodeLog reads the env's StepCounter / RewardSum at the done steps of a batch;
+metrics.csv written by it reads back typed (read_metrics_csv)."""
 from __future__ import annotations
 
 import csv
+import math
+import re
 
 import pytest
 import torch
@@ -11,7 +14,7 @@ from torchrl.envs import Compose, InitTracker, RewardSum, StepCounter, Transform
 
 from uav_torchrl.envs import UAVWorldEnv
 from uav_torchrl.envs.world_step import Outcome
-from uav_torchrl.pipeline.episodes import EpisodeLog, EpisodeRecord
+from uav_torchrl.pipeline.episodes import EpisodeLog, EpisodeRecord, read_metrics_csv
 
 
 def _batch(worlds: int = 3, steps: int = 40):
@@ -231,3 +234,46 @@ def test_lengths_beyond_float32_precision_stay_exact():
     (rec,) = log.update(_hand_batch([[False, True]], [[0.0, 1.0]], [[1, big]], [[R, H]],
                                     [[0.0, 1.0]], [[0.0, 1.0]]), "learning", 0.0)
     assert rec.length == big
+
+
+# -- reading metrics.csv --------------------------------------------------------------------
+def test_read_metrics_csv_returns_the_written_records_typed(tmp_path):
+    log = EpisodeLog()
+    log.update(_two_world_batch(), "learning", 0.5)
+    path = tmp_path / "metrics.csv"
+    log.write_csv(path)
+    EpisodeLog.append_csv(path, log.update(_two_world_batch(), "exploiting", 0.25))
+    got = read_metrics_csv(path)
+    assert got == log.records and len(got) == 6
+    assert [type(getattr(got[0], k)) for k in ("episode", "ret", "length", "epsilon", "world")] \
+        == [int, float, int, float, int]
+    assert [r.stage for r in got] == ["learning"] * 3 + ["exploiting"] * 3
+
+
+def test_read_metrics_csv_reads_an_empty_epsilon_as_nan(tmp_path):
+    path = tmp_path / "metrics.csv"
+    path.write_text(",".join(HEADER) + "\n1,learning,hit,2.5,7,3.0,0.7,,0\n")
+    (rec,) = read_metrics_csv(path)
+    assert math.isnan(rec.epsilon) and (rec.outcome, rec.ret, rec.length) == ("hit", 2.5, 7)
+
+
+@pytest.mark.parametrize("text, match", [
+    ("episode,stage,outcome,ret,length\n1,learning,hit,1.0,10\n",
+     r"not a metrics.csv, no column path_length, flight_time, epsilon, world"),
+    (",".join(HEADER) + "\n1,learning,hit,1.0,10,1,1,0,0\n2,learning,hit,x,10,1,1,0,0\n",
+     r"line 3: ret='x' is not a float"),
+    (",".join(HEADER) + "\n1,learning,hit,1.0,10,1,1,0,0\n2,learning,hit,1.0\n",
+     r"line 3: length=None is not an int"),
+    ("", r"not a metrics.csv"),
+])
+def test_read_metrics_csv_names_the_file_and_line_of_a_malformed_one(tmp_path, text, match):
+    path = tmp_path / "metrics.csv"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=rf"^{re.escape(str(path))}: .*{match}"):
+        read_metrics_csv(path)
+
+
+def test_read_metrics_csv_names_a_missing_file(tmp_path):
+    with pytest.raises(FileNotFoundError, match=re.escape(str(tmp_path / "metrics.csv"))):
+        read_metrics_csv(tmp_path / "metrics.csv")
+

@@ -9,6 +9,7 @@ import pytest
 import yaml
 
 from uav_torchrl.analysis.protocol import collect, load, main, table
+from uav_torchrl.pipeline.episodes import CSV_FIELDS
 
 
 def _run(root, name, seed, outcomes, *, completed=True, exploit_hit=0.5, world=None):
@@ -26,11 +27,11 @@ def _run(root, name, seed, outcomes, *, completed=True, exploit_hit=0.5, world=N
         "exploiting": {"hit": exploit_hit, "crash": 1 - exploit_hit, "lost": 0.0}}))
     with (d / "metrics.csv").open("w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["episode", "stage", "outcome", "ret", "length"])
+        w.writerow(CSV_FIELDS)
         for i, o in enumerate(outcomes, 1):
-            w.writerow([i, "learning", o, 1.0, 10])
+            w.writerow([i, "learning", o, 1.0, 10, 5.0, 1.0, 0.0, 0])
         for i in range(4):
-            w.writerow([n + i + 1, "exploiting", "crash", 0.0, 10])
+            w.writerow([n + i + 1, "exploiting", "crash", 0.0, 10, 5.0, 1.0, 0.0, 0])
     (d / "reflight.json").write_text(json.dumps({"clean": {"hit": 0.9}, "disturbed": {"hit": 0.8}}))
     (d / "policy.pt").write_bytes(f"{name}{seed}".encode())
     return d

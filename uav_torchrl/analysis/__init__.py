@@ -18,6 +18,7 @@ Each module is a command-line tool (``python -m uav_torchrl.analysis.<tool> --he
   ``--compare SB3_DIR OUR_RUN_DIR``): stable-baselines3's SAC on our world, the outside
   yardstick (extra ``sb3``).
 
-The tools read what a training run writes (``metrics.csv``, ``summary.json``,
-``reflight.json``, exported policies and checkpoints); training never imports them.
+The tools read what a training run writes (``metrics.csv`` through
+:func:`uav_torchrl.pipeline.episodes.read_metrics_csv`, ``summary.json``, ``reflight.json``,
+exported policies and checkpoints); training never imports them.
 """

@@ -25,7 +25,6 @@ and ``DIR/curves_<factor>.png`` (rolling hit rate per seed, one panel per factor
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,6 +32,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from uav_torchrl.pipeline.episodes import read_metrics_csv
 from uav_torchrl.pipeline.figures import rolling_rate
 
 __all__ = ["RowResult", "load_row", "episodes_to_reach", "main"]
@@ -53,8 +53,7 @@ class RowResult:
 def read_outcomes(metrics: Path, stage: str = "learning") -> list[str]:
     """Outcomes of the ``stage`` episodes (``learning`` / ``exploiting``) of a
     ``metrics.csv``, in order."""
-    with metrics.open() as fh:
-        return [r["outcome"] for r in csv.DictReader(fh) if r["stage"] == stage]
+    return [r.outcome for r in read_metrics_csv(metrics) if r.stage == stage]
 
 
 def load_row(row: dict, runs_root: Path) -> RowResult:
@@ -64,8 +63,9 @@ def load_row(row: dict, runs_root: Path) -> RowResult:
     for seed in res.seeds:
         run = Path(pattern.format(name=res.name, seed=seed))
         if (run / "metrics.csv").exists():
-            res.outcomes[seed] = read_outcomes(run / "metrics.csv")
-            exploiting = read_outcomes(run / "metrics.csv", "exploiting")
+            records = read_metrics_csv(run / "metrics.csv")
+            res.outcomes[seed] = [r.outcome for r in records if r.stage == "learning"]
+            exploiting = [r.outcome for r in records if r.stage == "exploiting"]
             if exploiting:
                 res.exploiting[seed] = exploiting
         if (run / "reflight.json").exists():

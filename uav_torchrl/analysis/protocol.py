@@ -25,7 +25,6 @@ and writes the report.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import shutil
 from dataclasses import dataclass
@@ -37,6 +36,7 @@ import yaml
 from uav_torchrl.analysis.ablation import episodes_to_reach
 from uav_torchrl.evaluate.learning_world import run_disturbances, worlds_line
 from uav_torchrl.evaluate.paper import TABLE1
+from uav_torchrl.pipeline.episodes import read_metrics_csv
 from uav_torchrl.pipeline.export import CRITIC_FILE, critic_companion
 from uav_torchrl.pipeline.figures import rolling_rate
 
@@ -119,15 +119,13 @@ def load(dest: Path) -> dict[str, list[SeedResult]]:
     found: dict[str, list[SeedResult]] = {}
     for d in sorted((dest / "runs").glob("*/seed*")):
         summary = json.loads((d / "summary.json").read_text())
-        with (d / "metrics.csv").open() as fh:
-            rows = list(csv.DictReader(fh))
-        learning = [r for r in rows if r["stage"] == "learning"]
+        learning = [r for r in read_metrics_csv(d / "metrics.csv") if r.stage == "learning"]
         reflight = json.loads((d / "reflight.json").read_text()) if (d / "reflight.json").exists() else {}
         learning_sigma, exploit_sigma = run_disturbances(d / "config.yaml")
         found.setdefault(d.parent.name, []).append(SeedResult(
             d.parent.name, int(d.name.removeprefix("seed")), int(summary["episodes"]),
             summary["learning"], summary["exploiting"], reflight,
-            [r["outcome"] for r in learning], [float(r["ret"]) for r in learning],
+            [r.outcome for r in learning], [r.ret for r in learning],
             bool(summary.get("completed")), learning_sigma, exploit_sigma,
             summary.get("wall_clock_s"), summary.get("validation")))
     return dict(sorted(found.items(), key=lambda kv: ORDER.index(kv[0]) if kv[0] in ORDER else 99))

@@ -33,10 +33,11 @@ from tensordict import TensorDictBase
 
 from uav_torchrl.analysis.ablation import episodes_to_reach, read_outcomes
 from uav_torchrl.envs import UAVWorldConfig
+from uav_torchrl.pipeline.episodes import CSV_FIELDS
 from uav_torchrl.pipeline.flights import EXPLOITING_DISTURBANCE, fly_policy
 
-COLUMNS = ("episode", "stage", "outcome", "ret", "length", "path_length", "flight_time",
-           "epsilon", "world")
+#: The pipeline's ``metrics.csv`` columns (SB3 rows leave ``epsilon`` empty).
+COLUMNS = tuple(CSV_FIELDS)
 #: Rolling-hit thresholds of the comparison, and its window (episodes).
 THRESHOLDS, WINDOW = (0.5, 0.7, 0.9), 100
 

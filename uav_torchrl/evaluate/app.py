@@ -13,7 +13,6 @@ returns at once unless ``force=true``.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import hashlib
 import json
@@ -33,6 +32,7 @@ from uav_torchrl.evaluate.learning_world import run_disturbances
 from uav_torchrl.evaluate.report import write_report
 from uav_torchrl.evaluate.work_units import Unit, fixed_scenario, run_unit
 from uav_torchrl.evaluate.world import EvalConfigError, eval_world
+from uav_torchrl.pipeline.episodes import read_metrics_csv
 
 __all__ = ["evaluate", "EvaluationResult", "PARTS", "SWEEPS"]
 
@@ -172,11 +172,10 @@ def read_training_metrics(run_dir: Path, window: int) -> dict[str, dict[str, flo
         return None
     stages: dict[str, list[str]] = defaultdict(list)
     curve: dict[str, list] = {"outcome": [], "ret": []}
-    with open(path, newline="") as f:
-        for row in csv.DictReader(f):
-            stages[row["stage"]].append(row["outcome"])
-            curve["outcome"].append(row["outcome"])
-            curve["ret"].append(float(row["ret"]))
+    for row in read_metrics_csv(path):
+        stages[row.stage].append(row.outcome)
+        curve["outcome"].append(row.outcome)
+        curve["ret"].append(row.ret)
     out: dict[str, Any] = {}
     for stage, rows in (("learning", stages["learning"][-window:]),
                         ("exploiting", stages["exploiting"])):

@@ -1,8 +1,14 @@
-"""Per-episode bookkeeping: returns, outcomes, rolling rates, ``metrics.csv``."""
+"""Per-episode bookkeeping: returns, outcomes, rolling rates, ``metrics.csv``.
+
+:class:`EpisodeLog` records the episodes of a run and writes ``metrics.csv``;
+:func:`read_metrics_csv` is the one reader of that file (the analysis tools and the
+evaluation harness read runs with it).
+"""
 
 from __future__ import annotations
 
 import csv
+import math
 import os
 from collections import deque
 from dataclasses import asdict, dataclass, fields
@@ -13,7 +19,7 @@ from tensordict import TensorDictBase
 
 from uav_torchrl.envs.world_step import Outcome
 
-__all__ = ["EpisodeRecord", "EpisodeLog"]
+__all__ = ["EpisodeRecord", "EpisodeLog", "CSV_FIELDS", "read_metrics_csv"]
 
 
 @dataclass
@@ -32,6 +38,8 @@ class EpisodeRecord:
 
 
 CSV_FIELDS = [f.name for f in fields(EpisodeRecord)]
+#: column -> the type :func:`read_metrics_csv` parses it to (the annotation of its field)
+_TYPES = {f.name: {"int": int, "float": float, "str": str}[f.type] for f in fields(EpisodeRecord)}
 
 
 class EpisodeLog:
@@ -118,3 +126,37 @@ class EpisodeLog:
                 writer.writeheader()
             for r in records:
                 writer.writerow(asdict(r))
+
+
+# ---- reading metrics.csv ------------------------------------------------------------------------
+def read_metrics_csv(path: str | os.PathLike) -> list[EpisodeRecord]:
+    """The episodes of a ``metrics.csv`` (as :class:`EpisodeLog` writes it), in file order, with
+    typed columns (:class:`EpisodeRecord`).
+
+    An empty ``epsilon`` (a learner without one, e.g. the SB3 reference) reads as NaN; columns
+    beyond :data:`CSV_FIELDS` are ignored. Raises ``FileNotFoundError`` naming the file when it
+    is missing, ``ValueError`` naming the file (and the line) when a column is missing or a
+    value does not parse.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no metrics.csv there")
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        missing = [k for k in CSV_FIELDS if k not in (reader.fieldnames or [])]
+        if missing:
+            raise ValueError(f"{path}: not a metrics.csv, no column {', '.join(missing)} "
+                             f"(expected {', '.join(CSV_FIELDS)})")
+        return [EpisodeRecord(**{name: _parse(path, reader.line_num, name, kind, row[name])
+                                 for name, kind in _TYPES.items()})
+                for row in reader]
+
+
+def _parse(path: Path, line: int, name: str, kind: type, text: str | None):
+    if name == "epsilon" and text == "":
+        return math.nan
+    try:
+        return kind(text)
+    except (TypeError, ValueError) as err:  # None: the row is short
+        raise ValueError(f"{path}: line {line}: {name}={text!r} is not "
+                         f"{'an' if kind is int else 'a'} {kind.__name__}") from err
