@@ -263,7 +263,8 @@ def test_read_metrics_csv_reads_an_empty_epsilon_as_nan(tmp_path):
     (",".join(HEADER) + "\n1,learning,hit,1.0,10,1,1,0,0\n2,learning,hit,x,10,1,1,0,0\n",
      r"line 3: ret='x' is not a float"),
     (",".join(HEADER) + "\n1,learning,hit,1.0,10,1,1,0,0\n2,learning,hit,1.0\n",
-     r"line 3: length=None is not an int"),
+     r"line 3: the row ends before column length"),
+    (",".join(HEADER) + "\n1,learning\n", r"line 2: the row ends before column outcome"),
     ("", r"not a metrics.csv"),
 ])
 def test_read_metrics_csv_names_the_file_and_line_of_a_malformed_one(tmp_path, text, match):

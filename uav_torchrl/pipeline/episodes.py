@@ -140,7 +140,7 @@ def read_metrics_csv(path: str | os.PathLike) -> list[EpisodeRecord]:
     """
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"{path}: no metrics.csv there")
+        raise FileNotFoundError(f"{path}: no such file")
     with open(path, newline="") as f:
         reader = csv.DictReader(f)
         missing = [k for k in CSV_FIELDS if k not in (reader.fieldnames or [])]
@@ -153,10 +153,12 @@ def read_metrics_csv(path: str | os.PathLike) -> list[EpisodeRecord]:
 
 
 def _parse(path: Path, line: int, name: str, kind: type, text: str | None):
+    if text is None:  # csv's value for the columns a short row lacks
+        raise ValueError(f"{path}: line {line}: the row ends before column {name}")
     if name == "epsilon" and text == "":
         return math.nan
     try:
         return kind(text)
-    except (TypeError, ValueError) as err:  # None: the row is short
+    except ValueError as err:
         raise ValueError(f"{path}: line {line}: {name}={text!r} is not "
                          f"{'an' if kind is int else 'a'} {kind.__name__}") from err
