@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from uav_torchrl import compiler
-from uav_torchrl.envs import UAVWorldEnv, uav_world
+from uav_torchrl.envs import UAVWorldEnv, maybe_compiled, uav_world
 
 
 def _fly(env, steps=40, seed=0):
@@ -25,10 +25,10 @@ def compile_on(monkeypatch):
     """Let UAVWorldEnv compile (conftest turns it off for the other tests)."""
     monkeypatch.delenv("UAV_TORCHRL_COMPILE", raising=False)
     compiler._compiler_check.cache_clear()
-    uav_world._compiled.cache_clear()
+    maybe_compiled.compiled_once.cache_clear()
     yield
     compiler._compiler_check.cache_clear()
-    uav_world._compiled.cache_clear()
+    maybe_compiled.compiled_once.cache_clear()
 
 
 @pytest.mark.slow

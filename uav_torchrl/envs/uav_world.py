@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import functools
-import logging
 import math
 import warnings
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -16,6 +15,7 @@ from torchrl.envs import EnvBase
 from uav_torchrl.compiler import compiler_available
 from uav_torchrl.envs.config import Scenario, UAVWorldConfig
 from uav_torchrl.envs.deploy import STATE_KEYS, deploy_random, place_worlds, placement_constants, stack_scenarios
+from uav_torchrl.envs.maybe_compiled import MaybeCompiled
 from uav_torchrl.envs.transition import (
     Outputs,
     keep_unstepped,
@@ -25,11 +25,8 @@ from uav_torchrl.envs.transition import (
     step_worlds,
 )
 from uav_torchrl.envs.world_step import Outcome, sense
-from uav_torchrl.errors import first_line
 
 __all__ = ["UAVWorldEnv"]
-
-log = logging.getLogger(__name__)
 
 #: The pool of random deployments holds ``_POOL_CHUNKS`` chunks of ``max(B, _MIN_CHUNK)``.
 _POOL_CHUNKS = 4
@@ -129,15 +126,15 @@ class UAVWorldEnv(EnvBase):
         physics = dict(dt=c.dt, substeps=c.substeps, discrete=c.discrete_actions,
                        sense_border=c.sense_border, opt=opt)
         by_world = self._fixed is not None
-        self._step_fn = _MaybeCompiled(step_worlds, physics, compile_ok, "step")
-        self._reset_fn = _MaybeCompiled(reset_worlds, dict(dt=c.dt, opt=opt, by_world=by_world),
-                                        compile_ok, "reset")
-        self._step_reset_fn = _MaybeCompiled(step_and_reset_worlds, dict(physics, by_world=by_world),
-                                             compile_ok, "step with auto-reset")
+        self._step_fn = MaybeCompiled(step_worlds, physics, compile_ok, "step")
+        self._reset_fn = MaybeCompiled(reset_worlds, dict(dt=c.dt, opt=opt, by_world=by_world),
+                                       compile_ok, "reset")
+        self._step_reset_fn = MaybeCompiled(step_and_reset_worlds, dict(physics, by_world=by_world),
+                                            compile_ok, "step with auto-reset")
         self._outputs = functools.partial(outputs, dt=c.dt, opt=opt)
         # the pool's deployments (off the step path, but ~12 us per world eagerly)
-        self._place_fn = _MaybeCompiled(place_worlds, placement_constants(c, self.device),
-                                        compile_ok, "deployment")
+        self._place_fn = MaybeCompiled(place_worlds, placement_constants(c, self.device),
+                                       compile_ok, "deployment")
         self.deploy_rng = torch.Generator(device=self.device)
         self.noise_rng = torch.Generator(device=self.device)
         if seed is None:
@@ -507,39 +504,6 @@ class UAVWorldEnv(EnvBase):
         else:  # output_kinematics=False: sense the drawn world again
             ranges = sense(state.unsqueeze(0), self._param_tensors, self.config.sense_border)[0]
         return render_frame(state, ranges, self.config, **kwargs)
-
-
-class _MaybeCompiled:
-    """``fn(*args, **static)`` through ``torch.compile(fullgraph=True)``; eager if that is off
-    or fails once.
-
-    The compiled function is shared by every env (one per pure function, see
-    :func:`_compiled`): dynamo keeps one entry per (shapes, ``static`` values) and at most
-    ``torch._dynamo.config.recompile_limit`` (8) entries per function; past that the env
-    warns and steps eagerly.
-    """
-
-    def __init__(self, fn: Callable, static: dict, enabled: bool, name: str) -> None:
-        self.eager = functools.partial(fn, **static)
-        self.name = name
-        self.compiled = enabled
-        self._fn = functools.partial(_compiled(fn), **static) if enabled else self.eager
-
-    def __call__(self, *args):
-        if not self.compiled:
-            return self.eager(*args)
-        try:
-            return self._fn(*args)
-        except Exception as err:  # noqa: BLE001 - any compiler failure: warn, go on eagerly
-            log.warning("UAVWorldEnv: torch.compile of the %s failed (%s); running eagerly",
-                        self.name, first_line(err))
-            self.compiled = False
-            return self.eager(*args)
-
-
-@functools.lru_cache(maxsize=None)
-def _compiled(fn: Callable) -> Callable:
-    return torch.compile(fn, fullgraph=True, dynamic=False)
 
 
 def _transpose(chunks: list[dict]) -> dict[str, list]:
