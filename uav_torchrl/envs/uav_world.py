@@ -9,13 +9,13 @@ from typing import Any, Mapping, Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from uav_torchrl.compiler import compiler_available
 from uav_torchrl.envs.config import Scenario, UAVWorldConfig
 from uav_torchrl.envs.deploy import STATE_KEYS, deploy_random, place_worlds, placement_constants, stack_scenarios
 from uav_torchrl.envs.maybe_compiled import MaybeCompiled
+from uav_torchrl.envs.specs import parse_batch_size, world_specs
 from uav_torchrl.envs.transition import (
     Outputs,
     keep_unstepped,
@@ -24,7 +24,7 @@ from uav_torchrl.envs.transition import (
     step_and_reset_worlds,
     step_worlds,
 )
-from uav_torchrl.envs.world_step import Outcome, sense
+from uav_torchrl.envs.world_step import sense
 
 __all__ = ["UAVWorldEnv"]
 
@@ -101,7 +101,7 @@ class UAVWorldEnv(EnvBase):
         **overrides: Any,
     ) -> None:
         self.config = UAVWorldConfig.from_overrides(config, **overrides)
-        b = _batch_size(batch_size)
+        b = parse_batch_size(batch_size)
         super().__init__(device=torch.device(device) if device is not None else torch.device("cpu"),
                          batch_size=torch.Size([b]))
         if scenario is not None and scenarios is not None:
@@ -212,59 +212,8 @@ class UAVWorldEnv(EnvBase):
         return pool
 
     def _make_specs(self) -> None:
-        c, b, dev = self.config, self.batch_size, self.device
-        n_obs = c.observation_size
-        m = self.num_threats
-        f32 = torch.float32
-        u = lambda *shape, dtype=f32: Unbounded(shape=(*b, *shape), dtype=dtype, device=dev)  # noqa: E731
-        state = Composite(
-            position=u(2), heading=u(), roll=u(), speed=u(), velocity=u(2), target=u(2),
-            threat_centres=u(m, 2), threat_velocities=u(m, 2), threat_radii=u(m),
-            dist_target=u(), steps=u(dtype=torch.int64), path_length=u(),
-            outcome=Categorical(len(Outcome), shape=b, dtype=torch.int64, device=dev),
-            shape=b, device=dev,
-        )
-        obs = dict(
-            observation=u(n_obs),
-            outcome=Categorical(len(Outcome), shape=(*b, 1), dtype=torch.int64, device=dev),
-            path_length=u(1),
-            flight_time=u(1),
-            state=state,
-        )
-        if c.output_kinematics:
-            obs.update(
-                position=u(2),
-                velocity=u(2),
-                heading=Bounded(-math.pi, math.pi, shape=(*b, 1), dtype=f32, device=dev),
-                roll=Bounded(-c.roll_limit, c.roll_limit, shape=(*b, 1), dtype=f32, device=dev),
-                speed=Bounded(0.0, c.v_max, shape=(*b, 1), dtype=f32, device=dev),
-                ranges=Bounded(0.0, c.sensor_range, shape=(*b, c.num_rays), dtype=f32,
-                               device=dev),
-                target=u(2),
-            )
-        if c.output_threats:
-            obs.update(threat_centres=u(m, 2), threat_velocities=u(m, 2), threat_radii=u(m))
-        if c.output_front_distance:
-            obs["front_distance"] = Bounded(0.0, c.sensor_range, shape=(*b, 1), dtype=f32, device=dev)
-        if c.output_reward_terms:
-            obs["reward_terms"] = u(4)
-        self.observation_spec = Composite(obs, shape=b, device=dev)
-        if c.discrete_actions:
-            self.action_spec = Categorical(3, shape=b, dtype=torch.int64, device=dev)
-        else:
-            self.action_spec = Bounded(
-                low=torch.tensor([0.0, -1.0], device=dev).expand(*b, 2),
-                high=torch.tensor([1.0, 1.0], device=dev).expand(*b, 2),
-                shape=(*b, 2), dtype=f32, device=dev,
-            )
-        self.reward_spec = Unbounded(shape=(*b, 1), dtype=f32, device=dev)
-        self.done_spec = Composite(
-            done=Categorical(2, shape=(*b, 1), dtype=torch.bool, device=dev),
-            terminated=Categorical(2, shape=(*b, 1), dtype=torch.bool, device=dev),
-            truncated=Categorical(2, shape=(*b, 1), dtype=torch.bool, device=dev),
-            shape=b,
-            device=dev,
-        )
+        (self.observation_spec, self.action_spec, self.reward_spec,
+         self.done_spec) = world_specs(self.config, self.batch_size, self.device, self.num_threats)
 
     # -- randomness and the deployment pool ---------------------------------------------------
     def _set_seed(self, seed: int | None) -> None:
@@ -508,14 +457,3 @@ class UAVWorldEnv(EnvBase):
 
 def _transpose(chunks: list[dict]) -> dict[str, list]:
     return {k: [c[k] for c in chunks] for k in chunks[0]}
-
-
-def _batch_size(batch_size) -> int:
-    if isinstance(batch_size, int):
-        dims = [batch_size]
-    else:
-        dims = list(batch_size)
-    if len(dims) != 1 or not isinstance(dims[0], int) or dims[0] < 1:
-        raise ValueError(f"UAVWorldEnv batch_size={batch_size!r}: expected one integer B >= 1")
-    return dims[0]
-
