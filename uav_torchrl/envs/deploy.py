@@ -1,4 +1,5 @@
-"""Deployment of UAV, target and threats at reset: random worlds or a fixed scenario.
+"""Deployment of UAV, target and threats at reset: random worlds or a fixed scenario, and
+the pool rows of the fixed per-world scenarios an env restarts from (:func:`fixed_worlds`).
 
 All sampling is batched over worlds and draws from the caller's ``torch.Generator``; rejection
 sampling uses a fixed number of candidates per world (no data-dependent loop, no host sync).
@@ -7,16 +8,17 @@ sampling uses a fixed number of candidates per world (no data-dependent loop, no
 from __future__ import annotations
 
 import math
-from typing import Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import torch
-from tensordict import TensorDict
+from tensordict import TensorDict, TensorDictBase
 
 from uav_torchrl.envs.config import Scenario, UAVWorldConfig
 from uav_torchrl.envs.dynamics import wrap_angle
+from uav_torchrl.envs.world_step import sense
 
 __all__ = ["deploy_random", "deployment_draws", "place_worlds", "placement_constants", "deploy_scenario",
-           "deploy_from_seeds", "stack_scenarios", "STATE_KEYS"]
+           "deploy_from_seeds", "stack_scenarios", "fixed_worlds", "STATE_KEYS"]
 
 #: Keys of the per-world state TensorDict (all shapes after the batch dim ``[B]``).
 STATE_KEYS = (
@@ -32,7 +34,7 @@ STATE_KEYS = (
     "dist_target",  # [] m
     "steps",  # [] int64
     "path_length",  # [] m
-    "outcome",  # [] int64, see uav_world.Outcome
+    "outcome",  # [] int64, see world_step.Outcome
 )
 
 _START_CANDIDATES = 64
@@ -221,3 +223,29 @@ def stack_scenarios(scenarios: Sequence[Scenario], config: UAVWorldConfig, devic
         raise ValueError(f"stack_scenarios: every Scenario needs the same number of threats "
                          f"to share a batch, got threat counts {counts}")
     return torch.cat([deploy_scenario(1, s, config, device, dtype) for s in scenarios], 0)
+
+
+def fixed_worlds(scenarios: TensorDictBase | Sequence[Scenario | Mapping[str, Any]], num_worlds: int,
+                 config: UAVWorldConfig, params: TensorDict, device: torch.device) -> dict[str, torch.Tensor]:
+    """The per-world scenarios of ``UAVWorldEnv(scenarios=...)`` as a pool of ``B = num_worlds``
+    rows (state keys + their LiDAR ranges), on ``device``."""
+    b = num_worlds
+    if isinstance(scenarios, TensorDictBase):
+        state = scenarios
+    else:
+        scenarios = [s if isinstance(s, Scenario) else Scenario(**dict(s)) for s in scenarios]
+        for s in scenarios:
+            s.validate(config)
+        state = stack_scenarios(scenarios, config, device)
+    missing = sorted(set(STATE_KEYS) - set(state.keys()))
+    if missing:
+        raise ValueError(f"UAVWorldEnv(scenarios=...): the world states lack the keys {missing}")
+    if tuple(state.batch_size) != (b,):
+        got = (f"{state.batch_size[0]} scenarios" if state.batch_dims == 1
+               else f"world states of batch size {tuple(state.batch_size)}")
+        raise ValueError(f"UAVWorldEnv(scenarios=...): {got} for batch_size={b}: give "
+                         "exactly one per world")
+    state = state.select(*STATE_KEYS).to(device).clone()
+    pool = dict(state.items())
+    pool["ranges"] = sense(state, params, config.sense_border)
+    return pool

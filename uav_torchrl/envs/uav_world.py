@@ -13,7 +13,7 @@ from torchrl.envs import EnvBase
 
 from uav_torchrl.compiler import compiler_available
 from uav_torchrl.envs.config import Scenario, UAVWorldConfig
-from uav_torchrl.envs.deploy import STATE_KEYS, deploy_random, place_worlds, placement_constants, stack_scenarios
+from uav_torchrl.envs.deploy import STATE_KEYS, deploy_random, fixed_worlds, place_worlds, placement_constants
 from uav_torchrl.envs.maybe_compiled import MaybeCompiled
 from uav_torchrl.envs.specs import parse_batch_size, world_specs
 from uav_torchrl.envs.transition import (
@@ -115,7 +115,8 @@ class UAVWorldEnv(EnvBase):
         self.scenario = scenario
         self.params = self._make_params()
         self._param_tensors = dict(self.params.items())
-        self._fixed = self._fixed_worlds(scenarios) if scenarios is not None else None
+        self._fixed = (fixed_worlds(scenarios, b, self.config, self.params, self.device)
+                       if scenarios is not None else None)
         self._make_specs()
         c = self.config
         self.register_buffer("disturbance", torch.zeros(3, device=self.device))
@@ -187,29 +188,6 @@ class UAVWorldEnv(EnvBase):
             batch_size=[],
             device=self.device,
         )
-
-    def _fixed_worlds(self, scenarios) -> dict[str, torch.Tensor]:
-        """The per-world scenarios as a pool of ``B`` rows (state keys + their ranges)."""
-        b = self.num_worlds
-        if isinstance(scenarios, TensorDictBase):
-            state = scenarios
-        else:
-            scenarios = [s if isinstance(s, Scenario) else Scenario(**dict(s)) for s in scenarios]
-            for s in scenarios:
-                s.validate(self.config)
-            state = stack_scenarios(scenarios, self.config, self.device)
-        missing = sorted(set(STATE_KEYS) - set(state.keys()))
-        if missing:
-            raise ValueError(f"UAVWorldEnv(scenarios=...): the world states lack the keys {missing}")
-        if tuple(state.batch_size) != (b,):
-            got = (f"{state.batch_size[0]} scenarios" if state.batch_dims == 1
-                   else f"world states of batch size {tuple(state.batch_size)}")
-            raise ValueError(f"UAVWorldEnv(scenarios=...): {got} for batch_size={b}: give "
-                             "exactly one per world")
-        state = state.select(*STATE_KEYS).to(self.device).clone()
-        pool = dict(state.items())
-        pool["ranges"] = sense(state, self.params, self.config.sense_border)
-        return pool
 
     def _make_specs(self) -> None:
         (self.observation_spec, self.action_spec, self.reward_spec,
