@@ -36,7 +36,7 @@ _OUTCOMES = ("RUNNING", "HIT", "CRASH", "LOST")
 
 
 # -- helpers ----------------------------------------------------------------------------------
-def _np(x: Any) -> np.ndarray:
+def to_numpy(x: Any) -> np.ndarray:
     """A tensor / array / number as a float64 (or int) NumPy array."""
     if hasattr(x, "detach"):
         x = x.detach().cpu().numpy()
@@ -162,14 +162,14 @@ def render_frame(
     when it sees nothing, red up to the hit point when its range is below ``sensor_range``
     (a threat or, with ``sense_border``, the border).
     """
-    pos = _np(state["position"]).astype(np.float64).reshape(2)
-    heading = float(_np(state["heading"]))
-    target = _np(state["target"]).astype(np.float64).reshape(2)
-    centres = _np(state["threat_centres"]).astype(np.float64).reshape(-1, 2)
-    radii = _np(state["threat_radii"]).astype(np.float64).reshape(-1)
+    pos = to_numpy(state["position"]).astype(np.float64).reshape(2)
+    heading = float(to_numpy(state["heading"]))
+    target = to_numpy(state["target"]).astype(np.float64).reshape(2)
+    centres = to_numpy(state["threat_centres"]).astype(np.float64).reshape(-1, 2)
+    radii = to_numpy(state["threat_radii"]).astype(np.float64).reshape(-1)
     vel = _get(state, "threat_velocities")
-    vel = None if vel is None else _np(vel).astype(np.float64).reshape(-1, 2)
-    ranges = _np(ranges).astype(np.float64).reshape(-1)
+    vel = None if vel is None else to_numpy(vel).astype(np.float64).reshape(-1, 2)
+    ranges = to_numpy(ranges).astype(np.float64).reshape(-1)
     if ranges.shape[0] != config.num_rays:
         raise ValueError(f"render_frame: got {ranges.shape[0]} ranges, config has "
                          f"num_rays={config.num_rays}")
@@ -180,7 +180,7 @@ def render_frame(
     _draw_threats(ax, centres, radii, vel)
     _draw_target(ax, target, config.target_radius)
     if trail is not None:
-        tr = _np(trail).astype(np.float64).reshape(-1, 2)
+        tr = to_numpy(trail).astype(np.float64).reshape(-1, 2)
         ax.plot(tr[:, 0], tr[:, 1], color=_UAV, lw=1.0, alpha=0.6, zorder=4)
 
     # sensor beams
@@ -201,13 +201,13 @@ def render_frame(
         parts = []
         steps = _get(state, "steps")
         if steps is not None:
-            parts.append(f"t = {float(_np(steps)) * config.dt:5.1f} s")
+            parts.append(f"t = {float(to_numpy(steps)) * config.dt:5.1f} s")
         speed = _get(state, "speed")
         if speed is not None:
-            parts.append(f"v = {float(_np(speed)):4.1f} m/s")
+            parts.append(f"v = {float(to_numpy(speed)):4.1f} m/s")
         outcome = _get(state, "outcome")
-        if outcome is not None and int(_np(outcome)) != 0:
-            parts.append(_OUTCOMES[int(_np(outcome))])
+        if outcome is not None and int(to_numpy(outcome)) != 0:
+            parts.append(_OUTCOMES[int(to_numpy(outcome))])
         if parts:
             ax.text(0.035, 0.975, "   ".join(parts), transform=ax.transAxes, ha="left", va="top",
                     fontsize=9, family="monospace", zorder=10,
@@ -225,17 +225,17 @@ def _episode_arrays(rollout: Any, index: int | None) -> dict[str, np.ndarray]:
         raise ValueError(f"plot_trajectory: expected a rollout of batch dims [T] or [B, T], got "
                          f"{tuple(td.batch_size)}")
     nxt = td["next"]
-    done = _np(nxt["done"]).reshape(-1).astype(bool)
+    done = to_numpy(nxt["done"]).reshape(-1).astype(bool)
     t_end = int(np.argmax(done)) + 1 if done.any() else done.shape[0]  # first episode only
     td, nxt = td[:t_end], nxt[:t_end]
-    pos = np.concatenate((_np(td["position"][:1]), _np(nxt["position"])), 0).astype(np.float64)
-    speed = np.concatenate((_np(td["speed"][:1]), _np(nxt["speed"])), 0).reshape(-1)
-    heading = np.concatenate((_np(td["heading"][:1]), _np(nxt["heading"])), 0).reshape(-1)
+    pos = np.concatenate((to_numpy(td["position"][:1]), to_numpy(nxt["position"])), 0).astype(np.float64)
+    speed = np.concatenate((to_numpy(td["speed"][:1]), to_numpy(nxt["speed"])), 0).reshape(-1)
+    heading = np.concatenate((to_numpy(td["heading"][:1]), to_numpy(nxt["heading"])), 0).reshape(-1)
     out = {"position": pos, "speed": speed.astype(np.float64), "heading": heading,
-           "target": _np(td["target"][0]).astype(np.float64)}
+           "target": to_numpy(td["target"][0]).astype(np.float64)}
     for key in ("outcome", "path_length", "flight_time"):
         if key in nxt.keys():
-            out[key] = float(_np(nxt[key][-1]).reshape(-1)[0])
+            out[key] = float(to_numpy(nxt[key][-1]).reshape(-1)[0])
     return out
 
 
@@ -251,12 +251,12 @@ def _threat_arrays(threats: Any, index: int) -> tuple[np.ndarray, np.ndarray, np
     else:  # a mapping / TensorDict of one world (or a batch: take ``index``)
         centres, radii = threats["threat_centres"], threats["threat_radii"]
         vel = _get(threats, "threat_velocities")
-        if _np(radii).ndim == 2:
+        if to_numpy(radii).ndim == 2:
             centres, radii = centres[index], radii[index]
             vel = None if vel is None else vel[index]
-    centres = _np(centres).astype(np.float64).reshape(-1, 2)
-    radii = _np(radii).astype(np.float64).reshape(-1)
-    vel = None if vel is None else _np(vel).astype(np.float64).reshape(-1, 2)
+    centres = to_numpy(centres).astype(np.float64).reshape(-1, 2)
+    radii = to_numpy(radii).astype(np.float64).reshape(-1)
+    vel = None if vel is None else to_numpy(vel).astype(np.float64).reshape(-1, 2)
     return centres, radii, vel
 
 
@@ -411,14 +411,14 @@ def fly_episode(
                             "as reset=td (the worlds live in the tensordict)")
         else:
             td = reset
-        trail.append(_np(td["position"][index]).astype(np.float64))
+        trail.append(to_numpy(td["position"][index]).astype(np.float64))
         if render:
             frames.append(env.render(td, index, size=size))
         for t in range(max_steps):
             td = policy(td)
             td = env.step(td)
             steps.append(td[index].clone())
-            trail.append(_np(td["next", "position"][index]).astype(np.float64))
+            trail.append(to_numpy(td["next", "position"][index]).astype(np.float64))
             done = bool(td["next", "done"][index].any())
             if render and (done or t == max_steps - 1 or (t + 1) % max(1, frame_every) == 0):
                 frames.append(env.render(td["next"], index, size=size, trail=np.stack(trail)))
