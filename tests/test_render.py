@@ -8,13 +8,8 @@ import torch
 from PIL import Image
 
 from uav_torchrl.envs import Scenario, UAVWorldEnv
-from uav_torchrl.envs.render import (
-    fly_episode,
-    plot_trajectory,
-    render_frame,
-    save_episode_gif,
-    write_gif,
-)
+from uav_torchrl.envs.recording import fly_episode, save_episode_gif, write_gif
+from uav_torchrl.envs.render import plot_trajectory, render_frame
 
 
 def _red_pixels(frame: np.ndarray) -> int:

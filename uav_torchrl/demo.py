@@ -18,7 +18,8 @@ import os
 
 from uav_torchrl.controllers import heuristic_policy, random_policy
 from uav_torchrl.envs import Outcome, UAVWorldEnv
-from uav_torchrl.envs.render import fly_episode, plot_trajectory, write_gif
+from uav_torchrl.envs.recording import fly_episode, write_gif
+from uav_torchrl.envs.render import plot_trajectory
 
 __all__ = ["main"]
 
