@@ -1,1 +1,0 @@
-"""Benchmarks: ``python -m uav_torchrl.benchmarks.env_throughput`` (world-steps per second)."""
