@@ -46,3 +46,19 @@ def test_bench_env_rows_have_the_documented_keys(tmp_path, capsys):
             "numpy_ref_world_steps_per_s"} <= set(row)
     assert row["B"] == 2 and row["threads"] == 1 and row["compiled"] is False
     assert row["world_steps_per_s"] > 0 and row["numpy_ref_world_steps_per_s"] > 0
+
+
+def test_bench_throughput_rows_and_files_have_the_documented_keys(tmp_path, capsys):
+    out, csv = tmp_path / "bench.json", tmp_path / "rows.csv"
+    assert main(["throughput", "--batch-sizes", "2", "--steps", "2", "--numpy-world-steps", "5",
+                 "--out", str(csv), "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "torchrl/numpy" in printed and f"wrote {csv}" in printed
+    figures = json.loads(out.read_text())["throughput"]
+    assert set(figures) == {"setup", "steps", "numpy_world_steps", "rows"}
+    (row,) = figures["rows"]
+    assert set(row) == {"batch_size", "torchrl", "torchrl_check", "torchrl_noreset", "raw",
+                        "numpy", "ratio"}
+    assert row["batch_size"] == 2 and row["torchrl"] > 0 and row["numpy"] > 0
+    head, line = csv.read_text().splitlines()
+    assert head.split(",")[0] == "batch_size" and line.split(",")[0] == "2"

@@ -1,12 +1,13 @@
-"""``python -m uav_torchrl.bench {env,learner,train,soak} [--json FILE] [options]``.
+"""``python -m uav_torchrl.bench {env,throughput,learner,train,soak} [--json FILE] [options]``.
 
 Dispatches to the subcommand's module (see :data:`uav_torchrl.bench.SUBCOMMANDS`), imported
 only when that subcommand runs. A subcommand module defines:
 
 * ``add_arguments(parser: argparse.ArgumentParser) -> None``: its own options;
 * ``run(args: argparse.Namespace) -> tuple[str, object]``: measures, returns the printed table
-  and the JSON-serialisable figures stored under the subcommand's key (``env``, ``learner``,
-  ``train``, ``soak``) of ``--json FILE``. An existing file keeps the other subcommands' keys.
+  and the JSON-serialisable figures stored under the subcommand's key (``env``, ``throughput``,
+  ``learner``, ``train``, ``soak``) of ``--json FILE``. An existing file keeps the other
+  subcommands' keys.
 
 A subcommand whose module is not written yet prints "not available yet" and exits with 2.
 """

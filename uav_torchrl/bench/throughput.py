@@ -1,9 +1,11 @@
-"""World-steps per second of the batched TorchRL env against the per-world NumPy reference.
+"""``python -m uav_torchrl.bench throughput``: the env's world-steps per second, path by path.
 
-Run::
+World-steps per second of the batched TorchRL env against the per-world NumPy reference, the
+step broken down by path (``bench env`` times the auto-reset path only). Run::
 
-    python -m uav_torchrl.benchmarks.env_throughput [--batch-sizes 1 64 1024 4096]
-        [--steps 100] [--device cpu] [--numpy-world-steps 300] [--compile] [--out FILE]
+    python -m uav_torchrl.bench throughput [--batch-sizes 1 64 1024 4096]
+        [--steps 100] [--device cpu] [--numpy-world-steps 300] [--compile] [--no-check]
+        [--threads N] [--out FILE] [--json FILE]
 
 For each batch size B it measures, after a warm-up:
 
@@ -24,6 +26,9 @@ Throughputs are world-steps per second (B x steps / s); ``ratio`` = torchrl / nu
 a shared machine are noisy: the load average is printed with the table. On a loaded machine
 with few cores, torch's intra-op threads can slow small ops down by one or two orders of
 magnitude (a parallel region waits for a descheduled thread): use ``--threads 1`` there.
+
+``--out FILE`` writes ``{setup, steps, numpy_world_steps, rows}`` (``.json``) or the rows
+(``.csv``); ``--json FILE`` stores the same object under the key ``throughput``.
 """
 
 from __future__ import annotations
@@ -43,9 +48,11 @@ from uav_torchrl.envs import UAVWorldEnv
 from uav_torchrl.envs.reference_numpy import reference_step, worlds_from_state
 from uav_torchrl.envs.world_step import world_step
 
-__all__ = ["bench_torchrl", "bench_raw", "bench_numpy", "run", "main"]
+__all__ = ["add_arguments", "run", "bench_torchrl", "bench_raw", "bench_numpy", "measure_rows",
+           "format_table"]
 
 
+# ---- measurements ----------------------------------------------------------------------------
 def _sync(device: torch.device) -> None:
     if device.type == "cuda":
         torch.cuda.synchronize(device)
@@ -128,7 +135,7 @@ def bench_numpy(batch_size: int, world_steps: int, *, seed: int = 0, **config: A
     return world_steps / (time.perf_counter() - t0)
 
 
-def run(batch_sizes=(1, 64, 1024, 4096), steps: int = 100, device: str = "cpu",
+def measure_rows(batch_sizes=(1, 64, 1024, 4096), steps: int = 100, device: str = "cpu",
         numpy_world_steps: int = 300, compile: bool = False, check: bool = True,
         verbose: bool = True) -> list[dict[str, Any]]:
     """Measure every variant for every B; return one dict per B (world-steps/s)."""
@@ -177,9 +184,8 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+# ---- the bench subcommand -------------------------------------------------------------------
+def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 64, 1024, 4096])
     p.add_argument("--steps", type=int, default=100, help="timed env steps per B (torchrl)")
     p.add_argument("--numpy-world-steps", type=int, default=300,
@@ -189,7 +195,11 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     p.add_argument("--no-check", action="store_true", help="skip the check_actions=True run")
     p.add_argument("--threads", type=int, default=None, help="torch.set_num_threads")
     p.add_argument("--out", default=None, help="write results to this .json or .csv file")
-    args = p.parse_args(argv)
+
+
+def run(args: argparse.Namespace) -> tuple[str, dict[str, Any]]:
+    """Measure every variant for every B; return the table and ``{setup, steps, numpy_world_steps,
+    rows}`` (what ``--out FILE.json`` holds)."""
     if args.threads:
         torch.set_num_threads(args.threads)
     dev = torch.device(args.device)
@@ -204,31 +214,33 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     print(f"torchrl: step_and_maybe_reset x {args.steps} steps after 10 warm-up steps, "
           f"check_actions=False (+check: True); numpy: {args.numpy_world_steps} world-steps")
     t0 = time.perf_counter()
-    rows = run(args.batch_sizes, args.steps, args.device, args.numpy_world_steps,
-               compile=args.compile, check=not args.no_check)
+    rows = measure_rows(args.batch_sizes, args.steps, args.device, args.numpy_world_steps,
+                        compile=args.compile, check=not args.no_check)
     print()
-    print(format_table(rows))
-    print(f"\n(world-steps per second; total {time.perf_counter() - t0:.1f} s; "
-          f"load avg now {os.getloadavg()[0]:.1f})")
+    lines = [format_table(rows),
+             f"\n(world-steps per second; total {time.perf_counter() - t0:.1f} s; "
+             f"load avg now {os.getloadavg()[0]:.1f})"]
     for r in rows:
         if "compile_error" in r:
-            print(f"compile failed for B={r['batch_size']}: {r['compile_error']}")
+            lines.append(f"compile failed for B={r['batch_size']}: {r['compile_error']}")
+    figures = {"setup": desc, "steps": args.steps, "numpy_world_steps": args.numpy_world_steps,
+               "rows": rows}
     if args.out:
-        os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-        if args.out.endswith(".csv"):
-            keys = sorted({k for r in rows for k in r}, key=lambda k: (k != "batch_size", k))
-            with open(args.out, "w") as f:
-                f.write(",".join(keys) + "\n")
-                for r in rows:
-                    f.write(",".join(str(r.get(k, "")) for k in keys) + "\n")
-        else:
-            with open(args.out, "w") as f:
-                json.dump({"setup": desc, "steps": args.steps,
-                           "numpy_world_steps": args.numpy_world_steps, "rows": rows}, f,
-                          indent=2)
-        print(f"wrote {args.out}")
-    return rows
+        _write_out(args.out, figures)
+        lines.append(f"wrote {args.out}")
+    return "\n".join(lines), figures
 
 
-if __name__ == "__main__":
-    main()
+def _write_out(path: str, figures: dict[str, Any]) -> None:
+    """``figures`` as JSON, or its rows as CSV (by the file's extension)."""
+    rows = figures["rows"]
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    if path.endswith(".csv"):
+        keys = sorted({k for r in rows for k in r}, key=lambda k: (k != "batch_size", k))
+        with open(path, "w") as f:
+            f.write(",".join(keys) + "\n")
+            for r in rows:
+                f.write(",".join(str(r.get(k, "")) for k in keys) + "\n")
+    else:
+        with open(path, "w") as f:
+            json.dump(figures, f, indent=2)

@@ -25,7 +25,7 @@ at a time in float64 scalars, and deliberately *not* from the tensor code:
 
 Uses: the cross-check of the batched torch implementation (``tests/test_reference_numpy.py``,
 which documents the tolerances), and the "naive simulator" baseline of
-``python -m uav_torchrl.benchmarks.env_throughput``.
+``python -m uav_torchrl.bench throughput``.
 
 A *world* is a ``dict`` of NumPy arrays keyed like :data:`~uav_torchrl.envs.deploy.STATE_KEYS`
 without the batch dimension: ``position`` [2] m, ``heading`` [] rad, ``roll`` [] rad, ``speed``
