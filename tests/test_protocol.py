@@ -164,7 +164,7 @@ def test_gather_reflies_collects_and_reports_a_sweep(tmp_path, monkeypatch):
         flown.append((policy.parent.name, num_worlds, seed))
         return {"clean": {"hit": 0.9}, "disturbed": {"hit": 0.7}}
 
-    monkeypatch.setattr("uav_torchrl.analysis.evaluation.reflight", fake_reflight)
+    monkeypatch.setattr("uav_torchrl.analysis.reflight.reflight", fake_reflight)
     sweep = tmp_path / "multirun"
     done = _run(sweep / "0", "td3", 0, ["hit"] * 10)
     fresh = _run(sweep / "1", "td3", 1, ["hit"] * 10)

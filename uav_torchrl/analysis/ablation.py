@@ -15,7 +15,7 @@ seeds::
         seeds: [0, 1, 2]
 
 ``python -m uav_torchrl.analysis.ablation STUDY.yaml --out DIR`` reads each run's
-``metrics.csv`` (and ``reflight.json`` when :mod:`uav_torchrl.analysis.evaluation` has
+``metrics.csv`` (and ``reflight.json`` when :mod:`uav_torchrl.analysis.reflight` has
 re-flown the policy), writes ``DIR/ablation.md`` (one line per row: hit rate over the last
 ``--window`` learning episodes as mean and per-seed values, episodes, seeds, the exploiting
 stage's hit rate where the runs have one, re-flown rates)

@@ -218,7 +218,7 @@ def compare_table(results: dict[str, list[SeedResult]], other: dict[str, list[Se
 
 def gather(sweeps: list[Path], dest: Path, *, partial: bool = False) -> list[Path]:
     """Re-fly (where not yet done), collect and report every run found under ``sweeps``."""
-    from uav_torchrl.analysis.evaluation import reflight
+    from uav_torchrl.analysis.reflight import reflight
 
     runs = sorted({p.parent for d in sweeps for p in Path(d).rglob("summary.json")
                    if (p.parent / "run.json").exists()})

@@ -2,7 +2,7 @@
 # "Finding: robustness comes from learning in a disturbed world"). Run from the repository root:
 #   python -m uav_torchrl.analysis.ablation outputs/reference/learning/robustness.yaml --out outputs/reference/learning/robustness --window 100
 # Re-flown: the exported policy on 500 fresh worlds (seed 10000), clean and disturbed
-# (python -m uav_torchrl.analysis.evaluation RUN_DIR --worlds 500 --seed 10000). The hit column
+# (python -m uav_torchrl.analysis.reflight RUN_DIR --worlds 500 --seed 10000). The hit column
 # of the disturbed-learning rows counts learning episodes flown in the disturbed world.
 runs_root: outputs/reference/learning/runs
 rows:

@@ -2,7 +2,7 @@
 # (outputs/reference/LEARNING.md, "Finding: training length"). Run from the repository root:
 #   python -m uav_torchrl.analysis.ablation outputs/reference/learning/training_length.yaml --out outputs/reference/learning/training_length --window 100
 # Re-flown: the exported policy on 500 fresh worlds (seed 10000), clean and disturbed
-# (python -m uav_torchrl.analysis.evaluation RUN_DIR --worlds 500 --seed 10000).
+# (python -m uav_torchrl.analysis.reflight RUN_DIR --worlds 500 --seed 10000).
 runs_root: outputs/reference/learning/runs
 rows:
 - name: rddpg_clean600

@@ -1,6 +1,6 @@
 """Re-flown evaluation: an exported policy on fresh worlds, clean and disturbed.
 
-``python -m uav_torchrl.analysis.evaluation RUN_DIR_OR_POLICY... [--worlds N] [--seed S]``
+``python -m uav_torchrl.analysis.reflight RUN_DIR_OR_POLICY... [--worlds N] [--seed S]``
 re-flies each policy with :func:`~uav_torchrl.pipeline.flights.fly_policy` on ``N`` fresh
 worlds, clean and with the exploiting disturbances
 (:data:`~uav_torchrl.pipeline.flights.EXPLOITING_DISTURBANCE`), and writes ``reflight.json``
@@ -34,7 +34,7 @@ def reflight(policy_path, *, num_worlds: int, seed: int, device: str = "cpu") ->
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
-    """``python -m uav_torchrl.analysis.evaluation RUN_DIR_OR_POLICY... [--worlds N] [--seed S]``
+    """``python -m uav_torchrl.analysis.reflight RUN_DIR_OR_POLICY... [--worlds N] [--seed S]``
 
     Re-flies each policy (a ``policy.pt`` or a run directory holding one) on ``N`` fresh
     worlds, clean and disturbed, prints the rates and writes ``reflight.json`` beside a
