@@ -15,29 +15,32 @@ import torch
 from tensordict import LazyStackedTensorDict, TensorDict
 
 from uav_torchrl.pipeline import checkpoint as ck
+from uav_torchrl.pipeline import safe_files as sf
 from uav_torchrl.pipeline.checkpoint import (
-    CorruptFileError,
     NoGoodCheckpointError,
-    UnsafeFileError,
     check_metrics_csv,
-    from_plain,
-    load_file,
     load_latest_checkpoint,
     save_checkpoint,
+)
+from uav_torchrl.pipeline.export import load_policy
+from uav_torchrl.pipeline.safe_files import (
+    CorruptFileError,
+    UnsafeFileError,
+    from_plain,
+    load_file,
     save_file,
     to_plain,
 )
-from uav_torchrl.pipeline.export import load_policy
 
 
-@ck.register_plain_type
+@sf.register_plain_type
 @dataclasses.dataclass
 class _Record:
     episode: int
     outcome: str
 
 
-@ck.register_plain_type
+@sf.register_plain_type
 class _Stage(str, enum.Enum):
     learning = "learning"
 
@@ -114,7 +117,7 @@ def test_unstorable_object_is_named_at_save(tmp_path):
 
 
 def test_file_naming_an_unregistered_type_is_refused():
-    node = {ck.TAG: "dataclass", "type": "os.system", "fields": {}}
+    node = {sf.TAG: "dataclass", "type": "os.system", "fields": {}}
     with pytest.raises(CorruptFileError, match="os.system"):
         from_plain({"x": node})
 

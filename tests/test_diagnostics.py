@@ -5,7 +5,7 @@ import pytest
 
 from uav_torchrl.analysis.diagnostics import saturation_report
 from uav_torchrl.pipeline import train
-from uav_torchrl.pipeline.checkpoint import load_file, save_file
+from uav_torchrl.pipeline.safe_files import load_file, save_file
 
 FAST = {"env": {"world": {"num_threats": 4, "max_steps": 40}},
         "trainer": {"learning_episodes": 3, "exploiting_episodes": 0, "progress": False},

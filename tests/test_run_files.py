@@ -11,7 +11,8 @@ import torch
 from _configs import compose_config, fast_overrides, resume
 
 from uav_torchrl.pipeline import load_policy, train
-from uav_torchrl.pipeline.checkpoint import CorruptFileError, NoGoodCheckpointError
+from uav_torchrl.pipeline.checkpoint import NoGoodCheckpointError
+from uav_torchrl.pipeline.safe_files import CorruptFileError
 
 FAST = fast_overrides(max_steps=30, learning_episodes=4, attack_point=2)
 

@@ -13,9 +13,9 @@ from omegaconf import DictConfig
 
 from uav_torchrl.config_dir import require_config_dir
 from uav_torchrl.pipeline import register_configs, train
-from uav_torchrl.pipeline.checkpoint import FileError
 from uav_torchrl.pipeline.guard import NonFiniteError
 from uav_torchrl.pipeline.help import register_help
+from uav_torchrl.pipeline.safe_files import FileError
 from uav_torchrl.pipeline.validation import ConfigError
 
 CONFIG_DIR = require_config_dir()

@@ -13,7 +13,7 @@ from omegaconf import DictConfig
 from uav_torchrl.config_dir import require_config_dir
 from uav_torchrl.evaluate.app import MissingExtraError, evaluate
 from uav_torchrl.evaluate.world import EvalConfigError
-from uav_torchrl.pipeline.checkpoint import FileError
+from uav_torchrl.pipeline.safe_files import FileError
 
 CONFIG_DIR = require_config_dir()
 

@@ -19,9 +19,10 @@ from omegaconf import DictConfig
 
 from uav_torchrl.envs import UAVWorldConfig, UAVWorldEnv
 from uav_torchrl.pipeline.agent import Agent, build_agent
-from uav_torchrl.pipeline.checkpoint import CorruptFileError, FileError, load_file, read_json, read_run_config
 from uav_torchrl.pipeline.export import CRITIC_FILE, export_critic
 from uav_torchrl.pipeline.run import RUN_FORMAT, resolve_config, world_config
+from uav_torchrl.pipeline.run_dir import read_json, read_run_config
+from uav_torchrl.pipeline.safe_files import CorruptFileError, FileError, load_file
 
 __all__ = ["agent_from_checkpoint", "critic_from_checkpoint", "main"]
 
@@ -32,7 +33,7 @@ def agent_from_checkpoint(run_dir: str | os.PathLike,
 
     ``world``: the world whose specs the networks are built for (default: the run's). Returns
     ``(agent, cfg)``. Errors name the file: ``FileNotFoundError``, or a
-    :class:`~uav_torchrl.pipeline.checkpoint.FileError` for a damaged or foreign one.
+    :class:`~uav_torchrl.pipeline.safe_files.FileError` for a damaged or foreign one.
     """
     run_dir = Path(run_dir)
     marker = run_dir / "run.json"

@@ -8,10 +8,10 @@ critic Q'(s, a), which the adversarial observation attack needs, with the same m
 state_action_value``). A checkpoint holds the critic too, but with the replay buffer it is
 hundreds of MB; ``critic.pt`` is 60-120 kB.
 
-Both are safe, digest-checked files of :mod:`uav_torchrl.pipeline.checkpoint`: loading one runs
+Both are safe, digest-checked files of :mod:`uav_torchrl.pipeline.safe_files`: loading one runs
 no code named by the file (a file carrying pickled objects is refused with
-:class:`~uav_torchrl.pipeline.checkpoint.UnsafeFileError`) and a damaged one, or one of another
-kind, raises :class:`~uav_torchrl.pipeline.checkpoint.CorruptFileError`, both naming it.
+:class:`~uav_torchrl.pipeline.safe_files.UnsafeFileError`) and a damaged one, or one of another
+kind, raises :class:`~uav_torchrl.pipeline.safe_files.CorruptFileError`, both naming it.
 
 For runs that finished before training wrote ``critic.pt``, ``python -m
 uav_torchrl.pipeline.critic RUN_DIR...`` (:mod:`uav_torchrl.pipeline.critic`) writes it from
@@ -33,8 +33,8 @@ from tensordict.nn import TensorDictModuleBase, TensorDictParams
 from torchrl.data import TensorSpec
 
 from uav_torchrl.envs import UAVWorldConfig, UAVWorldEnv
-from uav_torchrl.pipeline.checkpoint import CorruptFileError, _first_line, load_raw, save_file, unwrap
 from uav_torchrl.pipeline.models import ACTION_KEY, OBS_KEY, deterministic_actor, q_critic, q_network, stochastic_actor
+from uav_torchrl.pipeline.safe_files import CorruptFileError, _first_line, load_raw, save_file, unwrap
 from uav_torchrl.pipeline.schema import Algorithm, NetworkConf
 
 __all__ = ["export_policy", "load_policy", "POLICY_FORMAT", "export_critic", "load_critic",

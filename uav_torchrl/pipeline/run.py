@@ -28,22 +28,15 @@ from torchrl.envs.utils import ExplorationType
 
 from uav_torchrl.envs import UAVWorldConfig, UAVWorldEnv
 from uav_torchrl.pipeline.agent import Agent, build_agent
-from uav_torchrl.pipeline.checkpoint import (
-    CorruptFileError,
-    atomic_write_text,
-    load_latest_checkpoint,
-    read_json,
-    read_run_config,
-    reconcile_metrics_csv,
-    save_checkpoint,
-    text_digest,
-)
+from uav_torchrl.pipeline.checkpoint import load_latest_checkpoint, reconcile_metrics_csv, save_checkpoint
 from uav_torchrl.pipeline.episodes import CSV_FIELDS, EpisodeLog
 from uav_torchrl.pipeline.evaluator import EvalLog, EvalRow, ValidationWorlds
 from uav_torchrl.pipeline.export import CRITIC_FILE, export_critic, export_policy
 from uav_torchrl.pipeline.figures import plot_eval_curve, plot_learning_curves
 from uav_torchrl.pipeline.guard import FiniteGuard, NonFiniteError, StopSignals
 from uav_torchrl.pipeline.guard import describe as describe_nonfinite
+from uav_torchrl.pipeline.run_dir import read_json, read_run_config, text_digest
+from uav_torchrl.pipeline.safe_files import CorruptFileError, atomic_write_text
 from uav_torchrl.pipeline.schema import LoggerBackend, TrainConfig
 from uav_torchrl.pipeline.validation import ConfigError, validate
 from uav_torchrl.trainers import DelayedLearning, TransitionReplay, Update
