@@ -6,7 +6,7 @@ import torch
 from tensordict import TensorDict
 
 from tests.test_update import agent_for, transitions
-from uav_torchrl.pipeline.run import resolve_config
+from uav_torchrl.pipeline.config import resolve_config
 from uav_torchrl.trainers import make_objective
 
 LAMBDA = 0.3

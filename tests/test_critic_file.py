@@ -13,8 +13,8 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from uav_torchrl.envs import UAVWorldEnv
 from uav_torchrl.pipeline import export_critic, export_policy, load_critic, resolve_config
 from uav_torchrl.pipeline.agent import build_agent
+from uav_torchrl.pipeline.config import world_config
 from uav_torchrl.pipeline.export import critic_companion
-from uav_torchrl.pipeline.run import world_config
 from uav_torchrl.pipeline.safe_files import FILE_VERSION, CorruptFileError, UnsafeFileError
 from uav_torchrl.transforms import AdversarialObservation, TargetCritic
 

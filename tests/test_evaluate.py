@@ -244,8 +244,8 @@ def _run_without_training(run: Path, policy: Path) -> None:
 
     from uav_torchrl.pipeline import export, resolve_config
     from uav_torchrl.pipeline.agent import build_agent
-    from uav_torchrl.pipeline.checkpoint import save_checkpoint
-    from uav_torchrl.pipeline.run import RUN_FORMAT, world_config
+    from uav_torchrl.pipeline.checkpoint import RUN_FORMAT, save_checkpoint
+    from uav_torchrl.pipeline.config import world_config
 
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         cfg = resolve_config(compose(config_name="config", overrides=["+experiment=ddpg"]))

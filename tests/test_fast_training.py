@@ -11,6 +11,7 @@ import torch
 from _configs import CONF, compose_config, fast_overrides, resume
 
 from uav_torchrl.pipeline import load_policy, train
+from uav_torchrl.pipeline.config import resolve_config
 from uav_torchrl.pipeline.evaluator import (
     EVAL_FIELDS,
     EvalLog,
@@ -19,7 +20,7 @@ from uav_torchrl.pipeline.evaluator import (
     first_reaching,
     read_eval_csv,
 )
-from uav_torchrl.pipeline.run import _build, resolve_config
+from uav_torchrl.pipeline.factories import make_pipeline
 from uav_torchrl.pipeline.validation import ConfigError
 from uav_torchrl.trainers import DelayedLearning
 
@@ -117,7 +118,7 @@ class _ScriptedWorlds:
 
 def _scripted(monkeypatch, hits: list[float]) -> _ScriptedWorlds:
     worlds = _ScriptedWorlds(hits)
-    monkeypatch.setattr("uav_torchrl.pipeline.run.ValidationWorlds", lambda *a, **k: worlds)
+    monkeypatch.setattr("uav_torchrl.pipeline.factories.ValidationWorlds", lambda *a, **k: worlds)
     return worlds
 
 
@@ -236,7 +237,7 @@ def test_the_attack_perturbs_every_world_of_a_batch():
     cfg = resolve_config(compose_config("+experiment=robust_ddpg", "+settings=fast",
                                         *fast_overrides(max_steps=30, attack_point=1),
                                         "env.batch_size=16"))
-    p = _build(cfg)
+    p = make_pipeline(cfg)
     try:
         batch = p.env.rollout(4, p.agent.policy, break_when_any_done=False)
     finally:

@@ -278,7 +278,7 @@ def test_gaussian_noise_is_white_with_the_given_std_and_projected():
 
 def test_gaussian_choice_reaches_the_module_from_config():
     from uav_torchrl.pipeline.agent import _exploration
-    from uav_torchrl.pipeline.run import resolve_config
+    from uav_torchrl.pipeline.config import resolve_config
     from uav_torchrl.pipeline.schema import Algorithm
 
     cfg = resolve_config({"algo": {"exploration_noise": "gaussian"},

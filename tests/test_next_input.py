@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from uav_torchrl.bench.train import experiment_config
-from uav_torchrl.pipeline.run import _build
+from uav_torchrl.pipeline.factories import make_pipeline
 from uav_torchrl.transforms import NextInput
 
 
@@ -17,7 +17,7 @@ def test_next_input_is_the_collectors_next_input(batch_size, max_steps, steps):
     cfg = experiment_config("robust_ddpg", "attack.attack_point=1", f"env.batch_size={batch_size}",
                             "algo.exploration_noise=ou", f"env.world.max_steps={max_steps}",
                             "env.world.compile_step=false")
-    p = _build(cfg)
+    p = make_pipeline(cfg)
     batches = iter(p.collector)
     seen = set()
     for _ in range(steps):
@@ -54,7 +54,7 @@ def test_reset_input_keeps_every_entry(collector):
     # before the attack stage, the fresh collector's carrier starts from unattacked worlds
     cfg = experiment_config("robust_ddpg", "attack.attack_point=4", "env.batch_size=3",
                             "env.world.max_steps=10", "env.world.compile_step=false")
-    p = _build(cfg)
+    p = make_pipeline(cfg)
     batches = iter(p.collector)
     for _ in range(15):
         next(batches)
@@ -65,7 +65,7 @@ def test_reset_input_keeps_every_entry(collector):
             next(batches)
         target = p
     else:
-        target = _build(cfg)
+        target = make_pipeline(cfg)
     target.collector.reset(tensordict=NextInput.as_reset_input(saved))
     carrier = target.collector._carrier.exclude("collector")
     for key in saved.keys(True, True):

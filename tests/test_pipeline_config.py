@@ -16,7 +16,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from uav_torchrl.envs import UAVWorldEnv
 from uav_torchrl.pipeline import resolve_config
 from uav_torchrl.pipeline.agent import build_agent
-from uav_torchrl.pipeline.run import world_config
+from uav_torchrl.pipeline.config import world_config
 
 EXPERIMENTS = sorted(p.stem for p in (CONF / "experiment").glob("*.yaml"))
 

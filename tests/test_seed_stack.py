@@ -5,7 +5,7 @@ from test_update import BATCH, KEYS, N_ROWS, TAU, K, all_tensors, transitions
 
 from uav_torchrl.envs import UAVWorldEnv
 from uav_torchrl.pipeline.agent import build_agent
-from uav_torchrl.pipeline.run import resolve_config
+from uav_torchrl.pipeline.config import resolve_config
 from uav_torchrl.trainers import SeedStack, TransitionReplay, Update
 
 S = 2

@@ -11,7 +11,7 @@ from torchrl.objectives import SoftUpdate
 
 from uav_torchrl.envs import UAVWorldEnv
 from uav_torchrl.pipeline.agent import build_agent
-from uav_torchrl.pipeline.run import resolve_config
+from uav_torchrl.pipeline.config import resolve_config
 from uav_torchrl.trainers import (
     DDPGObjective,
     LossModuleObjective,

@@ -83,7 +83,8 @@ def test_a_failing_compiler_falls_back_to_eager(compile_on, monkeypatch, caplog)
 
 def test_pipeline_passes_compile_update_to_the_update(compile_on, monkeypatch):
     """``algo.compile_update`` reaches the pipeline's update (torch.compile stubbed: no compile)."""
-    from uav_torchrl.pipeline.run import _build, resolve_config
+    from uav_torchrl.pipeline.config import resolve_config
+    from uav_torchrl.pipeline.factories import make_pipeline
 
     calls = []
     monkeypatch.setattr(objectives_module.torch, "compile",
@@ -91,7 +92,7 @@ def test_pipeline_passes_compile_update_to_the_update(compile_on, monkeypatch):
     for flag in (True, False):
         cfg = resolve_config({"algo": {"name": "td3", "compile_update": flag},
                               "env": {"world": {"compile_step": False}}})
-        p = _build(cfg)
+        p = make_pipeline(cfg)
         p.collector.shutdown()
         assert p.learner.update.compiled is flag
     assert len(calls) == 1

@@ -72,7 +72,7 @@ def _transitions(n: int, device) -> TensorDict:
 def _agent(algo: str, device):
     from uav_torchrl.envs import UAVWorldEnv
     from uav_torchrl.pipeline.agent import build_agent
-    from uav_torchrl.pipeline.run import resolve_config
+    from uav_torchrl.pipeline.config import resolve_config
 
     cfg = resolve_config({"algo": {"name": algo}, "device": str(device)})
     spec = UAVWorldEnv(batch_size=1, device=device).action_spec_unbatched

@@ -140,7 +140,7 @@ def soak_env(world_steps: int, batch_size: int, world_config, *, sample_every: i
     """Step ``batch_size`` worlds for ``world_steps`` world-steps as training does.
 
     ``world_config`` is a :class:`~uav_torchrl.envs.UAVWorldConfig` (the experiment's, from
-    :func:`uav_torchrl.pipeline.run.world_config`). ``on_step(step, tensordict)`` is called
+    :func:`uav_torchrl.pipeline.config.world_config`). ``on_step(step, tensordict)`` is called
     after every step, before the checks (tests inject a leak or a NaN through it). Returns
     the RSS samples (``x``: world-steps, ``rss_mib``), :func:`memory_summary`'s figures over
     world-steps, ``nonfinite`` (entries
@@ -356,7 +356,7 @@ def format_table(figures: dict[str, Any]) -> str:
 
 def run(args: argparse.Namespace) -> tuple[str, dict[str, Any]]:
     from uav_torchrl.bench.train import experiment_config
-    from uav_torchrl.pipeline.run import world_config
+    from uav_torchrl.pipeline.config import world_config
 
     torch.set_num_threads(1)  # as training runs (threads=1)
     overrides = tuple(args.overrides)

@@ -94,7 +94,7 @@ def experiment_config(name: str, *overrides: str):
     from hydra import compose, initialize_config_dir
 
     from uav_torchrl.pipeline import register_configs
-    from uav_torchrl.pipeline.run import resolve_config
+    from uav_torchrl.pipeline.config import resolve_config
 
     register_configs()
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
@@ -135,12 +135,12 @@ def measure_collection(frames: int, attack: bool, seed: int = 0,
                        overrides: tuple[str, ...] = ()) -> dict[str, float]:
     """Milliseconds per collected frame at ``B = 1`` (robust_ddpg's pipeline, no learning):
     ``{"wall": .., "cpu": ..}`` (process CPU time, less sensitive to a shared machine's load)."""
-    from uav_torchrl.pipeline.run import _build
+    from uav_torchrl.pipeline.factories import make_pipeline
 
     cfg = experiment_config("robust_ddpg", "env.batch_size=1", "attack.attack_point=1",
                             f"tricks.adversarial_attack={str(attack).lower()}", f"seed={seed}",
                             *overrides)
-    p = _build(cfg)
+    p = make_pipeline(cfg)
     try:
         batches = iter(p.collector)
         for _ in range(max(frames // 10, 20)):  # warm-up (compiled step, first calls)
@@ -183,8 +183,8 @@ def measure_time_to_quality(args: argparse.Namespace, overrides: tuple[str, ...]
     from dataclasses import asdict
 
     from uav_torchrl.pipeline import train
+    from uav_torchrl.pipeline.config import world_config
     from uav_torchrl.pipeline.evaluator import ValidationWorlds
-    from uav_torchrl.pipeline.run import world_config
 
     levels, curves = [], []
     runs = [("fast", s, args.ttq_fast_cap_s) for s in args.ttq_seeds]

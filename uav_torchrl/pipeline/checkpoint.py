@@ -1,7 +1,9 @@
-"""A run's checkpoints: ``last.pt`` and the one before it, ``prev.pt``; ``metrics.csv`` checked
-against them.
+"""A run's checkpoints: what one holds, ``last.pt`` and the one before it, ``prev.pt``;
+``metrics.csv`` checked against them.
 
-Each checkpoint is a safe, digest-checked file of :mod:`uav_torchrl.pipeline.safe_files`.
+:func:`checkpoint_state` gathers everything an exact resume needs (weights, optimisers, replay
+buffer, generators, the collector's next input); :func:`restore_checkpoint` puts it back. Each
+checkpoint is a safe, digest-checked file of :mod:`uav_torchrl.pipeline.safe_files`.
 :func:`save_checkpoint` keeps the previous good checkpoint as ``prev.pt`` beside ``last.pt``;
 :func:`load_latest_checkpoint` falls back to it (and says so) when ``last.pt`` is missing,
 truncated or corrupt.
@@ -14,7 +16,7 @@ import io
 import logging
 import os
 from pathlib import Path
-from typing import Any, Iterable
+from typing import TYPE_CHECKING, Any, Iterable
 
 import torch
 
@@ -26,12 +28,20 @@ from uav_torchrl.pipeline.safe_files import (
     load_file,
     write_temp,
 )
+from uav_torchrl.transforms import NextInput
 
-__all__ = ["NoGoodCheckpointError", "save_checkpoint", "load_latest_checkpoint",
-           "check_metrics_csv", "reconcile_metrics_csv", "LAST", "PREV"]
+if TYPE_CHECKING:
+    from uav_torchrl.pipeline.episodes import EpisodeLog
+    from uav_torchrl.pipeline.factories import Pipeline
+
+__all__ = ["NoGoodCheckpointError", "RUN_FORMAT", "checkpoint_state", "restore_checkpoint",
+           "save_checkpoint", "load_latest_checkpoint", "check_metrics_csv",
+           "reconcile_metrics_csv", "LAST", "PREV"]
 
 log = logging.getLogger(__name__)
 
+#: The format of a run directory's ``run.json`` and of its checkpoints.
+RUN_FORMAT = "uav_torchrl.run/1"
 LAST, PREV = "last.pt", "prev.pt"
 
 
@@ -39,7 +49,53 @@ class NoGoodCheckpointError(FileError):
     """No checkpoint of a run directory could be loaded."""
 
 
-# -- checkpoints of a run --------------------------------------------------------------------------
+# ---- what a checkpoint holds -------------------------------------------------------------------
+def checkpoint_state(p: Pipeline, episodes: EpisodeLog, stage: str, extra: dict) -> dict:
+    """Everything an exact resume needs, with the run's own ``extra`` entries (wall clock...)."""
+    return {
+        "format": RUN_FORMAT,
+        "stage": stage,
+        "episodes": episodes.state_dict(),
+        "loss": p.agent.loss.state_dict(),
+        "optimizers": {k: o.state_dict() for k, o in p.agent.optimizers.items()},
+        "exploration": None if p.agent.exploration is None else p.agent.exploration.state_dict(),
+        "attack": None if p.attack is None else p.attack.state_dict(),
+        "learner": p.learner.state_dict(),
+        "buffer": p.buffer.state_dict(),
+        "buffer_rng": p.buffer_rng.get_state(),
+        "env": p.base.state_dict(),  # generators, deployment pool, disturbances
+        # What the collector steps next: the observation the policy acts on, the worlds
+        # ("state"), step counts, returns, the attack's episode numbers and the OU noise.
+        "next_input": p.carry.next_input(),
+        "collector": p.collector.state_dict(),
+        "torch_rng": torch.get_rng_state(),
+        **extra,
+    }
+
+
+def restore_checkpoint(p: Pipeline, state: dict, episodes: EpisodeLog) -> str:
+    """Put ``state`` (of :func:`checkpoint_state`) back into the pipeline; return its stage."""
+    p.agent.loss.load_state_dict(state["loss"])
+    for k, o in p.agent.optimizers.items():
+        o.load_state_dict(state["optimizers"][k])
+    p.collector.load_state_dict(state["collector"], strict=False)
+    # the collector's public reset puts the saved next input in place (an all-false "_reset"
+    # keeps every entry); the transforms' and the env's own state are restored after it
+    p.collector.reset(tensordict=NextInput.as_reset_input(state["next_input"]))
+    if p.agent.exploration is not None:
+        p.agent.exploration.load_state_dict(state["exploration"])
+    if p.attack is not None:
+        p.attack.load_state_dict(state["attack"])
+    p.learner.load_state_dict(state["learner"])
+    p.buffer.load_state_dict(state["buffer"])
+    p.buffer_rng.set_state(state["buffer_rng"])
+    p.base.load_state_dict(state["env"])
+    torch.set_rng_state(state["torch_rng"])
+    episodes.load_state_dict(state["episodes"])
+    return state["stage"]
+
+
+# ---- last.pt and prev.pt --------------------------------------------------------------------------
 CHECKPOINT = "checkpoint"
 
 
@@ -103,7 +159,7 @@ def _set_aside(path: Path) -> Path:
     return target
 
 
-# -- metrics.csv -----------------------------------------------------------------------------------
+# ---- metrics.csv -----------------------------------------------------------------------------------
 def check_metrics_csv(path: str | os.PathLike, fields: list[str],
                       records: Iterable[dict]) -> str | None:
     """Compare ``metrics.csv`` with the episode ``records`` of a checkpoint.

@@ -19,8 +19,9 @@ from omegaconf import DictConfig
 
 from uav_torchrl.envs import UAVWorldConfig, UAVWorldEnv
 from uav_torchrl.pipeline.agent import Agent, build_agent
+from uav_torchrl.pipeline.checkpoint import RUN_FORMAT
+from uav_torchrl.pipeline.config import resolve_config, world_config
 from uav_torchrl.pipeline.export import CRITIC_FILE, export_critic
-from uav_torchrl.pipeline.run import RUN_FORMAT, resolve_config, world_config
 from uav_torchrl.pipeline.run_dir import read_json, read_run_config
 from uav_torchrl.pipeline.safe_files import CorruptFileError, FileError, load_file
 
