@@ -18,8 +18,9 @@ import torch
 from omegaconf import OmegaConf
 from tensordict import TensorDict
 
-from uav_torchrl.pipeline.checkpoint import load_file
-from uav_torchrl.pipeline.run import _build, resolve_config
+from uav_torchrl.pipeline.config import resolve_config
+from uav_torchrl.pipeline.factories import make_pipeline
+from uav_torchrl.pipeline.safe_files import load_file
 
 __all__ = ["saturation_report", "main"]
 
@@ -29,7 +30,7 @@ def saturation_report(run_dir: str | Path, *, samples: int = 4096) -> dict[str, 
     run_dir = Path(run_dir)
     cfg = resolve_config(OmegaConf.load(run_dir / "config.yaml"))
     state = load_file(run_dir / "checkpoints" / "last.pt", kind="checkpoint")  # read-only
-    pipe = _build(cfg)
+    pipe = make_pipeline(cfg)
     pipe.agent.loss.load_state_dict(state["loss"])
     pipe.buffer.load_state_dict(state["buffer"])
     obs = pipe.buffer.sample(samples)["observation"]

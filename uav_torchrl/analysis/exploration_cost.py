@@ -26,9 +26,9 @@ from torchrl.envs.utils import ExplorationType
 from uav_torchrl.config_dir import CONFIG_DIR
 from uav_torchrl.controllers import heuristic_policy
 from uav_torchrl.envs import UAVWorldEnv
-from uav_torchrl.pipeline.agent import _exploration
+from uav_torchrl.pipeline.agent import make_exploration
+from uav_torchrl.pipeline.config import resolve_config, world_config
 from uav_torchrl.pipeline.flights import fly_policy
-from uav_torchrl.pipeline.run import resolve_config, world_config
 from uav_torchrl.pipeline.schema import Algorithm
 
 __all__ = ["exploration_cost", "main"]
@@ -50,7 +50,7 @@ def exploration_cost(overrides: list[str], *, num_worlds: int, seed: int,
     controller = heuristic_policy(env)
     name = Algorithm(getattr(cfg.algo.name, "value", cfg.algo.name))
     torch.manual_seed(seed + 1)  # exploration modules draw from torch's global generator
-    explore = _exploration(cfg, name, env.action_spec_unbatched, device="cpu")
+    explore = make_exploration(cfg, name, env.action_spec_unbatched, device="cpu")
     policy = controller if explore is None else (lambda td: explore(controller(td)))
     res = fly_policy(policy, world, num_worlds=num_worlds, seed=seed,
                      exploration=ExplorationType.RANDOM)

@@ -19,7 +19,7 @@ from uav_torchrl.pipeline.models import deterministic_actor, q_critic, q_network
 from uav_torchrl.pipeline.schema import Algorithm, Noise, TrainConfig
 from uav_torchrl.transforms.target_critic import TargetCritic
 
-__all__ = ["Agent", "build_agent"]
+__all__ = ["Agent", "build_agent", "make_exploration"]
 
 
 @dataclass
@@ -114,12 +114,12 @@ def build_agent(cfg: TrainConfig, obs_dim: int, action_spec: TensorSpec, *, seed
         target_critic = TargetCritic(loss)
     loss.make_value_estimator(ValueEstimators.TD0, gamma=algo.gamma)
 
-    exploration = _exploration(cfg, name, action_spec, device=device)
+    exploration = make_exploration(cfg, name, action_spec, device=device)
     policy = actor if exploration is None else TensorDictSequential(actor, exploration)
     return Agent(name, actor, policy, exploration, loss, optimizers, target_critic)
 
 
-def _exploration(cfg: TrainConfig, name: Algorithm, action_spec: TensorSpec, *,
+def make_exploration(cfg: TrainConfig, name: Algorithm, action_spec: TensorSpec, *,
                  device) -> MixedExploration | None:
     """The exploration module: mixed (paper) if the trick is on, else the algorithm's own.
 

@@ -3,8 +3,9 @@
 Env (``UAVWorldEnv`` + ``StepCounter``, ``RewardSum``, ``InitTracker`` [+ ``AdversarialObservation``]
 + ``NextInput``) -> ``Collector`` -> ``TransitionReplay`` ->
 :class:`~uav_torchrl.trainers.DelayedLearning`; the validation worlds, the logger and the progress
-bar beside them. :func:`~uav_torchrl.pipeline.train` calls the factories in the order of
-:func:`make_pipeline`, which builds the same pieces without a run directory.
+bar beside them. :func:`make_pipeline` calls the factories in their one order (the attack and ``NextInput`` need
+the agent; the collector needs the attack); :func:`~uav_torchrl.pipeline.train` builds its run
+with it, and so do the tools that need a run's pieces without a run directory.
 """
 
 from __future__ import annotations
@@ -52,7 +53,8 @@ class Pipeline:
 
 
 def make_pipeline(cfg: DictConfig) -> Pipeline:
-    """Every piece of a run of ``cfg`` (resolved), built in the order :func:`train` builds them."""
+    """Every piece of a run of ``cfg`` (resolved). The order is the random streams' order: a
+    change of it changes every run."""
     env = make_environment(cfg)
     agent = make_agent(cfg, env)
     attack = make_attack(cfg, env, agent)

@@ -30,22 +30,13 @@ from uav_torchrl.pipeline.checkpoint import (
     save_checkpoint,
 )
 from uav_torchrl.pipeline.config import resolve_config
-from uav_torchrl.pipeline.config import world_config as world_config  # re-exported, see _build
 from uav_torchrl.pipeline.episodes import CSV_FIELDS, EpisodeLog
 from uav_torchrl.pipeline.evaluator import EvalLog, EvalRow
 from uav_torchrl.pipeline.factories import (
     Pipeline,
-    make_agent,
-    make_attack,
-    make_collector,
-    make_environment,
-    make_learner,
     make_logger,
-    make_next_input,
     make_pipeline,
     make_progress_bar,
-    make_replay_buffer,
-    make_validation_worlds,
 )
 from uav_torchrl.pipeline.guard import FiniteGuard, NonFiniteError, StopSignals
 from uav_torchrl.pipeline.guard import describe as describe_nonfinite
@@ -56,11 +47,6 @@ from uav_torchrl.pipeline.schema import TrainConfig
 __all__ = ["train", "RunResult", "resolve_config"]
 
 log = logging.getLogger(__name__)
-
-#: The analysis modules (diagnostics, exploration cost) build a run's pipeline and world through
-#: ``run._build`` and ``run.world_config``.
-_build = make_pipeline
-
 
 @dataclass
 class RunResult:
@@ -91,32 +77,18 @@ def train(cfg: DictConfig | TrainConfig | dict, *, stop_after_episodes: int | No
     if cfg.threads is not None:
         torch.set_num_threads(cfg.threads)
 
-    # 2. Create the environment: UAVWorldEnv with StepCounter, RewardSum, InitTracker
-    env = make_environment(cfg)
+    # 2. Create the pieces (pipeline/factories.py, one make_* each, in this order): the env
+    #    (UAVWorldEnv with StepCounter, RewardSum, InitTracker); the agent, then the env
+    #    transforms that use it (the adversarial attack, and NextInput last: it sees every key,
+    #    for checkpoints); the replay buffer and the learner (the update and its schedule); the
+    #    collector (the attack's clean observations and the exploration schedule are its
+    #    postproc and post-collect hook); the validation worlds
+    p = make_pipeline(cfg)
 
-    # 3. Create the agent, then the env transforms that use it: the adversarial attack on its
-    #    observations, and NextInput last (it sees every key, for checkpoints)
-    agent = make_agent(cfg, env)
-    attack = make_attack(cfg, env, agent)
-    carry = make_next_input(env)
-
-    # 4. Create the replay buffer and the learner (the update and its schedule)
-    buffer, buffer_rng = make_replay_buffer(cfg)
-    learner = make_learner(cfg, agent, buffer)
-
-    # 5. Create the collector (the attack's clean observations and the exploration schedule
-    #    are its postproc and post-collect hook)
-    collector = make_collector(cfg, env, agent, attack)
-
-    # 6. Create the validation worlds (evaluation during learning)
-    validation = make_validation_worlds(cfg, env.base_env)
-    p = Pipeline(env, env.base_env, agent, attack, buffer, buffer_rng, learner, collector, carry,
-                 validation)
-
-    # 7. Restore from the checkpoint (or start afresh)
+    # 3. Restore from the checkpoint (or start afresh)
     run = _restore_or_start(p, cfg, run_dir, resume_state, stop_after_episodes)
 
-    # 8. Create the logger, the progress bar and the NaN guard; plan checkpoints, snapshots
+    # 4. Create the logger, the progress bar and the NaN guard; plan checkpoints, snapshots
     #    and evaluations; catch SIGINT / SIGTERM
     _prepare_loop(p, run)
     run.start = started
@@ -154,7 +126,7 @@ def train(cfg: DictConfig | TrainConfig | dict, *, stop_after_episodes: int | No
             run.bar.close()
         p.collector.shutdown()
 
-    # 9. Finish: metrics.csv, figures, exported policy and critic, summary.json
+    # 5. Finish: metrics.csv, figures, exported policy and critic, summary.json
     return _finish(p, run)
 
 
