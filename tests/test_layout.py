@@ -114,3 +114,20 @@ def test_no_two_sub_packages_import_each_other():
 def test_every_module_stays_small(name):
     lines = len(_modules()[name].read_text().splitlines())
     assert lines <= MAX_LINES, f"{name}: {lines} lines (at most {MAX_LINES}: split it by job)"
+
+
+def _entry_points() -> list[str]:
+    """``python -m`` names of the modules that run as commands."""
+    names = []
+    for name, path in _modules().items():
+        if path.name == "__main__.py":
+            names.append(name.rpartition(".")[0])
+        elif 'if __name__ == "__main__":' in path.read_text():
+            names.append(name)
+    return sorted(names)
+
+
+@pytest.mark.parametrize("command", _entry_points())
+def test_every_command_is_listed_in_the_readme(command):
+    readme = (PACKAGE.parent / "README.md").read_text()
+    assert f"`python -m {command}" in readme, f"python -m {command} is missing from README's command table"
