@@ -131,7 +131,7 @@ def test_lean_update_equals_stock_torchrl(algo, fast, objective):
 
 def test_ddpg_lean_update_is_bitwise_the_stock_update_with_the_same_adam():
     """With torch's default (unfused) Adam on both sides, DDPG's fast objective, sampling and
-    foreach soft update reproduce the stock path bit for bit."""
+    ``SoftUpdate`` reproduce the stock path bit for bit."""
     data = transitions(N_ROWS)
     results = []
     for path in ("stock", "lean"):
@@ -299,3 +299,17 @@ def test_sac_actor_of_another_distribution_goes_through_the_loss_module():
                    action_spec=UAVWorldEnv(batch_size=1).action_spec_unbatched)
     loss.make_value_estimator(gamma=0.9)
     assert type(make_objective(loss)) is LossModuleObjective
+
+
+def test_sac_with_a_value_network_goes_through_the_loss_module():
+    """SACLoss version 1 (a state-value network V besides the Q-networks) is not fused."""
+    from torchrl.modules import MLP, ValueOperator
+    from torchrl.objectives import SACLoss
+
+    agent, _ = agent_for("sac")
+    value = ValueOperator(MLP(in_features=38, out_features=1, num_cells=[8]), ["observation"])
+    loss = SACLoss(agent.loss.actor_network, agent.loss.qvalue_network, value_network=value,
+                   num_qvalue_nets=2, action_spec=UAVWorldEnv(batch_size=1).action_spec_unbatched)
+    loss.make_value_estimator(gamma=0.9)
+    assert type(make_objective(loss)) is LossModuleObjective
+    assert type(make_objective(agent.loss)) is SACObjective

@@ -10,16 +10,17 @@ from __future__ import annotations
 
 import logging
 import re
+import warnings
 
 import pytest
 import torch
 from _messages import exact
 from tensordict import TensorDict
-from tensordict.nn import TensorDictModule, TensorDictSequential
+from tensordict.nn import TensorDictModule, TensorDictParams, TensorDictSequential
 from torch.optim import optimizer as optimizer_module
 from torchrl.data import Bounded
 from torchrl.modules import MLP, TanhModule, ValueOperator
-from torchrl.objectives import DDPGLoss, TD3Loss, ValueEstimators
+from torchrl.objectives import DDPGLoss, HardUpdate, LossModule, SoftUpdate, TD3Loss, ValueEstimators
 
 import uav_torchrl.trainers.fused_adam as fused_adam_module
 import uav_torchrl.trainers.objectives as objectives_module
@@ -28,7 +29,6 @@ from tests.test_update import transitions
 from uav_torchrl.modules.tensor_net import _Unsupported
 from uav_torchrl.trainers import DDPGObjective, LossModuleObjective, TransitionReplay, Update
 from uav_torchrl.trainers.fused_adam import _FusedAdamStep
-from uav_torchrl.trainers.update import target_pairs
 
 
 class Quadratic:
@@ -80,6 +80,41 @@ class Numbered:
         return TensorDict({"x": x}, [n])
 
 
+class _Vector(torch.nn.Module):
+    def __init__(self) -> None:
+        super().__init__()
+        self.v = torch.nn.Parameter(torch.zeros(2))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x + self.v
+
+
+class Targeted(LossModule):
+    """A TorchRL loss holding a ``[2]`` critic ``c`` (``.critic``) and its target copy
+    (``.target``), for ``SoftUpdate``: a :class:`Quadratic` trains ``c`` through
+    ``Quadratic(critic=loss.critic)``."""
+
+    critic_network: TensorDictModule
+    critic_network_params: TensorDictParams
+    target_critic_network_params: TensorDictParams
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.convert_to_functional(TensorDictModule(_Vector(), ["x"], ["y"]), "critic_network",
+                                   create_target_params=True)
+
+    @property
+    def critic(self) -> torch.nn.Parameter:
+        return self.critic_network_params["module", "v"]
+
+    @property
+    def target(self) -> torch.Tensor:
+        return self.target_critic_network_params["module", "v"]
+
+    def forward(self, td):  # pragma: no cover - the objective is the Quadratic
+        raise NotImplementedError
+
+
 def sgd(obj: Quadratic, lr: float = 0.1) -> dict[str, torch.optim.Optimizer]:
     return {"actor": torch.optim.SGD([obj.actor], lr=lr), "critic": torch.optim.SGD([obj.critic], lr=lr)}
 
@@ -111,9 +146,9 @@ def test_bad_settings_are_refused_naming_the_value(kwargs, message):
 
 
 def test_settings_at_their_bounds_are_accepted():
-    obj = Quadratic()
-    u = make(obj, batch_size=1, tau=1.0, targets=([torch.zeros(2)], [obj.critic.data]),
-             clip_grad_norm=0.5, target_update_interval=1, policy_delay=1)
+    loss = Targeted()
+    obj = Quadratic(critic=loss.critic)
+    u = make(obj, batch_size=1, tau=1.0, loss=loss, clip_grad_norm=0.5, target_update_interval=1, policy_delay=1)
     assert (u.batch_size, u.tau, u.clip_grad_norm, u.policy_delay) == (1, 1.0, 0.5, 1)
     assert make(batch_size=None).batch_size is None
 
@@ -134,10 +169,13 @@ def test_optimizers_are_named_by_mapping_key_or_position():
 # ---------------------------------------------------------------- target networks
 def test_soft_update_follows_every_kth_update():
     """theta' <- theta' + tau (theta - theta') after updates K, 2K, ... only."""
-    obj = Quadratic()
-    target = torch.full((2,), 4.0)
-    u = make(obj, source=Numbered(constant=3.0), tau=0.25, targets=([target], [obj.critic.data]),
-             target_update_interval=2)
+    loss = Targeted()
+    obj = Quadratic(critic=loss.critic)
+    u = make(obj, source=Numbered(constant=3.0), tau=0.25, loss=loss, target_update_interval=2)
+    assert isinstance(u.target_updater, SoftUpdate) and u.target_updater.eps == pytest.approx(0.75)
+    with torch.no_grad():
+        loss.target.fill_(4.0)
+    target = loss.target
     want = target.clone()
     for n in range(1, 6):
         u.run(1)
@@ -151,14 +189,18 @@ def test_soft_update_follows_every_kth_update():
 def test_without_tau_or_updater_no_target_moves():
     u = make(source=Numbered(constant=3.0))
     u.run(3)
-    assert (u.target_updates, u._targets, u.target_updater) == (0, [], None)
+    assert (u.target_updates, u.target_updater) == (0, None)
 
 
-def test_a_soft_update_needs_the_loss_or_the_targets():
-    with pytest.raises(ValueError, match="^a soft update \\(tau\\) needs the loss module or the targets$"):
+def test_a_soft_update_needs_a_torchrl_loss_with_targets():
+    with pytest.raises(ValueError, match="^a soft update \\(tau\\) needs the loss module$"):
         make(tau=0.1)
-    with pytest.raises(ValueError, match="^tau is set but the loss has no distinct target parameters$"):
+    with pytest.raises(ValueError, match="^The loss_module must be a LossModule instance.$"):
         make(tau=0.1, loss=torch.nn.Module())
+    net = _ddpg_loss()
+    loss = DDPGLoss(net.actor_network, net.value_network, delay_actor=False, delay_value=False)
+    with pytest.raises(RuntimeError, match="^Did not find any target parameters or buffers in the loss module.$"):
+        make(tau=0.1, loss=loss)
 
 
 class CountingUpdater:
@@ -316,11 +358,12 @@ def _adam_update(obj: Quadratic, **kw) -> Update:
 
 
 def test_state_round_trip_restores_counters_and_optimizers():
-    a = Quadratic()
-    u = _adam_update(a, tau=0.5, targets=([torch.zeros(2)], [a.critic.data]))
+    loss = Targeted()
+    u = _adam_update(Quadratic(critic=loss.critic), tau=0.5, loss=loss)
     u.run(3)
     state = u.state_dict()
-    assert set(state) == {"updates_done", "target_updates", "optimizers"}
+    assert set(state) == {"updates_done", "target_updates", "optimizers", "target_updater"}
+    assert state["target_updater"] == {"initialized": True}  # SoftUpdate's own state
     assert set(u.state_dict(optimizers=False)) == {"updates_done", "target_updates"}
     b = Quadratic()
     v = _adam_update(b)
@@ -368,24 +411,46 @@ def _loss_opts(loss):
             "critic": torch.optim.SGD(loss.value_network_params.values(True, True), lr=0.1)}
 
 
-def test_a_soft_update_from_the_loss_tells_the_loss_its_targets_are_updated():
-    loss = _ddpg_loss()
-    assert not any(loss._has_update_associated.values())
-    Update(objectives_module.make_objective(loss), _loss_opts(loss), source=Numbered(), tau=0.1, loss=loss)
-    assert all(loss._has_update_associated.values())
+def _warns_of_no_updater(loss: LossModule) -> bool:
+    """Whether reading the loss's target parameters warns that no target updater owns them."""
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        loss.target_value_network_params  # noqa: B018 - the read is what may warn
+    return any(str(w.message) == loss.TARGET_NET_WARNING for w in seen)
 
 
-def test_for_loss_marks_the_targets_only_for_its_own_soft_update():
+def test_a_soft_update_from_the_loss_is_torchrls_soft_update_of_it():
     loss = _ddpg_loss()
-    Update.for_loss(loss, _loss_opts(loss), source=Numbered())
-    assert not any(loss._has_update_associated.values())  # no tau: nothing updates them
+    assert _warns_of_no_updater(loss)
+    u = Update(objectives_module.make_objective(loss), _loss_opts(loss), source=Numbered(), tau=0.1,
+               loss=loss)
+    assert not _warns_of_no_updater(loss)
+    assert isinstance(u.target_updater, SoftUpdate) and u.target_updater.loss_module is loss
+    assert u.target_updater.eps == pytest.approx(0.9)
+
+
+def test_for_loss_builds_the_soft_update_before_the_objective_reads_the_targets():
     loss = _ddpg_loss()
-    Update.for_loss(loss, _loss_opts(loss), source=Numbered(), tau=0.1, targets=target_pairs(loss))
-    assert all(loss._has_update_associated.values())
+    u = Update.for_loss(loss, _loss_opts(loss), source=Numbered())
+    assert u.target_updater is None and _warns_of_no_updater(loss)  # no tau: nothing updates them
     loss = _ddpg_loss()
-    u = Update.for_loss(loss, _loss_opts(loss), source=Numbered(), tau=0.1, actor_logit_penalty=0.2)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("error", message=re.escape(loss.TARGET_NET_WARNING))
+        u = Update.for_loss(loss, _loss_opts(loss), source=Numbered(), tau=0.1,
+                            actor_logit_penalty=0.2)
     assert u.objective.logit_penalty == pytest.approx(0.2)
-    assert len(u._targets) == len(target_pairs(loss)[0]) > 0
+    assert isinstance(u.target_updater, SoftUpdate) and u.target_updater.loss_module is loss
+    hard = HardUpdate(loss, value_network_update_interval=1)
+    assert Update.for_loss(loss, _loss_opts(loss), source=Numbered(), tau=0.1,
+                           target_updater=hard).target_updater is hard
+
+
+def test_a_tau_over_one_half_is_taken_as_tau_without_torchrls_eps_note():
+    loss = Targeted()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        u = make(Quadratic(critic=loss.critic), tau=0.75, loss=loss)
+    assert u.target_updater.eps == pytest.approx(0.25)
 
 
 def test_compile_asks_the_compiler_about_the_parameters_device(monkeypatch):

@@ -8,7 +8,7 @@ them with the same ``torch.randint`` call from identically seeded generators):
   ``TD3Loss``) -> one backward of the summed losses -> ``torch.optim.Adam`` (default
   implementation) -> ``SoftUpdate.step()`` every ``K`` updates;
 - *ours*: :class:`~uav_torchrl.trainers.Update` on a :class:`~uav_torchrl.trainers.TransitionReplay`
-  with fused Adam and ``torch._foreach_lerp_`` soft updates, eager and under ``torch.compile``.
+  with fused Adam and TorchRL's ``SoftUpdate``, eager and under ``torch.compile``.
 
 Rounds of each variant are interleaved and the median per-update time is reported, with the
 ratio stock / ours. The largest parameter difference to the stock path at the end shows the

@@ -9,7 +9,7 @@ from uav_torchrl.trainers.objectives import (
 )
 from uav_torchrl.trainers.replay import TransitionReplay
 from uav_torchrl.trainers.seed_stack import SeedStack
-from uav_torchrl.trainers.update import Update, target_pairs
+from uav_torchrl.trainers.update import Update
 
 __all__ = [
     "DelayedLearning",
@@ -21,5 +21,4 @@ __all__ = [
     "SACObjective",
     "TD3Objective",
     "LossModuleObjective",
-    "target_pairs",
 ]

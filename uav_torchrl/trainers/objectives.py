@@ -274,7 +274,7 @@ class SACObjective(_FastObjective):
     metric_names = ("loss_actor", "loss_qvalue", "loss_alpha")
 
     def __init__(self, loss: SACLoss) -> None:
-        if loss._version != 2:
+        if getattr(loss, "value_network_params", None) is not None:  # None without a V network
             raise _Unsupported("SACLoss with a value network (version 1)")
         if loss.skip_done_states:
             raise _Unsupported("SACLoss(skip_done_states=True)")

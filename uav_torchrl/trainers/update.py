@@ -13,20 +13,22 @@ update:
    optimiser every ``policy_delay`` updates, and on the other updates the actor loss is not
    even computed;
 5. one ``zero_grad`` (gradients set to ``None``);
-6. every ``target_update_interval`` updates, the soft target update
-   ``theta' <- theta' + tau (theta - theta')`` as one ``torch._foreach_lerp_`` over all the
-   target tensors.
+6. every ``target_update_interval`` updates, the target networks' update: TorchRL's
+   ``SoftUpdate(loss, tau=tau)`` (``theta' <- theta' + tau (theta - theta')``, one foreach
+   ``lerp_`` per network) or any other ``TargetNetUpdater`` passed in (``HardUpdate``).
 
 Loss values accumulate on the device; :meth:`Update.run` returns them for the whole burst and
 the caller reads them once. Nothing in a step synchronises with the host.
 """
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
 
 import torch
 from tensordict import TensorDict
+from torchrl.objectives import LossModule, SoftUpdate
 from torchrl.objectives.utils import TargetNetUpdater
 
 from uav_torchrl.compiler import compiler_available
@@ -34,35 +36,28 @@ from uav_torchrl.trainers.fused_adam import _FusedAdamStep
 from uav_torchrl.trainers.objectives import make_objective
 from uav_torchrl.trainers.replay import TransitionReplay
 
-__all__ = ["Update", "target_pairs"]
+__all__ = ["Update", "soft_update"]
 
 
 # ----------------------------------------------------------------- target networks
-def target_pairs(loss: torch.nn.Module) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
-    """``(targets, sources)``: the loss's target tensors and their online parameters.
+def soft_update(loss: LossModule, tau: float) -> SoftUpdate:
+    """TorchRL's ``SoftUpdate`` of ``loss``'s target networks, built before anything reads them.
 
-    Pairs ``target_<name>_params`` with ``<name>_params`` as TorchRL's ``TargetNetUpdater``
-    does, keeping the trainable leaves that have a distinct target (buffers such as action
-    bounds are skipped).
+    Building it tells the loss that its targets have an updater (no "target network updater"
+    warning when the objective reads ``loss.target_*_params``) and copies the online parameters
+    into the targets (``init_``), which equal them on a freshly built loss. A checkpoint loaded
+    after this restores the targets it holds.
     """
-    targets, sources = [], []
-    for name, child in loss.named_children():
-        if not (name.startswith("target_") and name.endswith("_params")):
-            continue
-        source = getattr(loss, name[len("target_"):])
-        for key, p in source.items(True, True):
-            t = child.get(key)
-            if p.requires_grad and not t.is_set_to(p.data):
-                targets.append(t.data)
-                sources.append(p.data)
-    return targets, sources
+    _check_tau(tau)
+    with warnings.catch_warnings():
+        # TorchRL notes eps = 1 - tau < 0.5 in case eps was meant; tau is what is given here
+        warnings.filterwarnings("ignore", message="Found an eps value < 0.5", category=UserWarning)
+        return SoftUpdate(loss, tau=tau)
 
 
-def _own_targets(loss: torch.nn.Module) -> None:
-    """Tell the loss its targets are updated (as TorchRL's ``TargetNetUpdater`` does), which
-    silences its "no target network updater" warning."""
-    for k in getattr(loss, "_has_update_associated", {}):
-        loss._has_update_associated[k] = True
+def _check_tau(tau: float | None) -> None:
+    if tau is not None and not 0.0 < tau <= 1.0:
+        raise ValueError(f"tau must be in (0, 1], got {tau}")
 
 
 def _compiler_works(device) -> bool:
@@ -93,11 +88,11 @@ class Update:
             for a whole burst drawn at once on its device and generator) or any TorchRL
             replay buffer with ``sample(batch_size)`` and ``len()``.
         batch_size: mini-batch size ``N``.
-        tau: soft-update factor; ``None`` with no ``target_updater``: no target update.
-        targets: ``(target_tensors, source_tensors)`` for the soft update (default: from
-            ``loss`` with :func:`target_pairs`).
-        loss: the TorchRL loss whose targets are soft-updated (when ``targets`` is not given).
-        target_updater: a TorchRL ``TargetNetUpdater`` (e.g. ``HardUpdate``) stepped instead.
+        tau: soft-update factor: the update steps ``SoftUpdate(loss, tau=tau)``; ``None`` with
+            no ``target_updater``: no target update.
+        loss: the TorchRL loss whose targets are soft-updated (needed with ``tau``).
+        target_updater: a TorchRL ``TargetNetUpdater`` (``SoftUpdate``, ``HardUpdate``)
+            stepped instead of the one ``tau`` builds.
         target_update_interval: ``K``: the target update follows every ``K``-th update.
         policy_delay: TD3's delayed policy update: the optimizers named in
             ``policy_optimizers`` step on updates ``d, 2d, ...`` only.
@@ -105,10 +100,11 @@ class Update:
         clip_grad_norm: max global gradient norm (``None``: off).
         device: where mini-batches from a TorchRL buffer are moved.
         compile: evaluate the objective through ``torch.compile`` (its forward and backward
-            graphs; the optimiser steps and the soft update are single fused / foreach kernels
-            already). Only the tensor-level DDPG / TD3 / SAC objectives compile (they have a
-            ``compile()`` method); any other objective runs eagerly. :attr:`compiled` tells
-            which ran. Where no compiler works, or ``UAV_TORCHRL_COMPILE=0``, it stays eager.
+            graphs; the optimiser steps are single fused kernels already, and the target
+            update runs after the compiled region). Only the tensor-level DDPG / TD3 / SAC
+            objectives compile (they have a ``compile()`` method); any other objective runs
+            eagerly. :attr:`compiled` tells which ran. Where no compiler works, or
+            ``UAV_TORCHRL_COMPILE=0``, it stays eager.
     """
 
     def __init__(
@@ -119,8 +115,7 @@ class Update:
         source: Any,
         batch_size: int | None = 256,
         tau: float | None = None,
-        targets: tuple[Sequence[torch.Tensor], Sequence[torch.Tensor]] | None = None,
-        loss: torch.nn.Module | None = None,
+        loss: LossModule | None = None,
         target_updater: TargetNetUpdater | None = None,
         target_update_interval: int = 1,
         policy_delay: int = 1,
@@ -133,8 +128,7 @@ class Update:
             raise ValueError(f"batch_size must be >= 1 or None, got {batch_size}")
         if isinstance(target_update_interval, bool) or target_update_interval < 1:
             raise ValueError(f"target_update_interval must be >= 1, got {target_update_interval}")
-        if tau is not None and not 0.0 < tau <= 1.0:
-            raise ValueError(f"tau must be in (0, 1], got {tau}")
+        _check_tau(tau)
         if isinstance(policy_delay, bool) or int(policy_delay) != policy_delay or policy_delay < 1:
             raise ValueError(f"policy_delay must be an integer >= 1, got {policy_delay!r}")
         if clip_grad_norm is not None and not clip_grad_norm > 0:
@@ -155,18 +149,11 @@ class Update:
         self.batch_size = batch_size
         self.device = device
         self.tau = tau
-        self.target_updater = target_updater
         if target_updater is None and tau is not None:
-            if targets is None:
-                if loss is None:
-                    raise ValueError("a soft update (tau) needs the loss module or the targets")
-                _own_targets(loss)
-                targets = target_pairs(loss)
-            self._targets, self._sources = list(targets[0]), list(targets[1])
-            if not self._targets:
-                raise ValueError("tau is set but the loss has no distinct target parameters")
-        else:
-            self._targets, self._sources = [], []
+            if loss is None:
+                raise ValueError("a soft update (tau) needs the loss module")
+            target_updater = soft_update(loss, tau)
+        self.target_updater = target_updater
         self.target_update_interval = int(target_update_interval)
         self.policy_delay = int(policy_delay)
         self.clip_grad_norm = clip_grad_norm
@@ -179,12 +166,13 @@ class Update:
         return bool(getattr(self.objective, "compiled", False))
 
     @classmethod
-    def for_loss(cls, loss: torch.nn.Module, optimizers, *, fast: bool = True,
+    def for_loss(cls, loss: LossModule, optimizers, *, fast: bool = True,
                  actor_logit_penalty: float = 0.0, **kwargs) -> Update:
         """The update of a TorchRL ``loss`` (objective from :func:`make_objective`)."""
         kwargs.setdefault("loss", loss)
         if kwargs.get("tau") is not None and kwargs.get("target_updater") is None:
-            _own_targets(loss)  # before the objective reads the targets
+            # built before the objective reads the loss's target parameters (no warning)
+            kwargs["target_updater"] = soft_update(loss, kwargs["tau"])
         return cls(make_objective(loss, fast=fast, actor_logit_penalty=actor_logit_penalty),
                    optimizers, **kwargs)
 
@@ -221,13 +209,9 @@ class Update:
         for p in self.params:
             p.grad = None
         self.updates_done = u
-        if u % self.target_update_interval == 0:
-            if self._targets:
-                torch._foreach_lerp_(self._targets, self._sources, self.tau)
-                self.target_updates += 1
-            elif self.target_updater is not None:
-                self.target_updater.step()
-                self.target_updates += 1
+        if self.target_updater is not None and u % self.target_update_interval == 0:
+            self.target_updater.step()
+            self.target_updates += 1
         return values
 
     def run(self, n: int) -> dict[str, torch.Tensor]:
