@@ -15,8 +15,7 @@ ratio stock / ours. The largest parameter difference to the stock path at the en
 results are equal: to the last bit for DDPG when our update uses the stock's (unfused) Adam,
 to rounding with fused Adam (whose rounding Adam amplifies where a gradient is near zero).
 ``stock_core_ms`` is the stock loss + backward + Adam on a batch
-sampled once (no sampling, no soft update). ``ours_S_seeds`` is :class:`~uav_torchrl.trainers.SeedStack`:
-S independent DDPG learners updated as one on stacked parameters (DDPG only).
+sampled once (no sampling, no soft update).
 
 ``floor`` (DDPG only) is the arithmetic of one DDPG update and nothing else: the 28 matrix
 products of :func:`floor_gemms` (forward and backward passes of both losses, with the
@@ -52,8 +51,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--no-compile", action="store_true", help="skip the torch.compile variant")
     parser.add_argument("--device", default="cpu")
-    parser.add_argument("--seeds", type=int, default=4,
-                        help="S for the stacked-seeds variant (S DDPG learners as one update); 0: skip")
 
 
 def _transitions(n: int, device) -> TensorDict:
@@ -175,23 +172,6 @@ def _ours(algo: str, data: TensorDict, args, device, compile: bool, fused: bool 
     return variant
 
 
-def _stacked(data: TensorDict, args, device) -> _Variant:
-    from uav_torchrl.trainers import SeedStack, TransitionReplay
-
-    losses, replays = [], []
-    for s in range(args.seeds):
-        agent, cfg = _agent("ddpg", device)
-        losses.append(agent.loss)
-        replay = TransitionReplay(args.buffer_size, keys=KEYS, device=device,
-                                  generator=torch.Generator(device=device).manual_seed(1 + s))
-        replay.extend(data)
-        replays.append(replay)
-    stack = SeedStack(losses, replays, actor_lr=cfg.algo.actor_lr, critic_lr=cfg.algo.critic_lr,
-                      adam_eps=cfg.algo.adam_eps, batch_size=args.batch_size, tau=cfg.algo.tau,
-                      target_update_interval=args.target_update_interval)
-    return _Variant(f"ours_{args.seeds}_seeds", stack.run, None)
-
-
 def _linears(module: torch.nn.Module) -> list[torch.nn.Linear]:
     layers = [m for m in module.modules() if isinstance(m, torch.nn.Linear)]
     if not layers:
@@ -280,8 +260,6 @@ def run(args: argparse.Namespace) -> tuple[str, dict]:
             variants.append(compiled)
     core = _stock_core(args.algo, data, args, device)
     extra = [core]
-    if args.seeds and args.algo == "ddpg":
-        extra.append(_stacked(data, args, device))
     floor = _floor(args, device) if args.algo == "ddpg" else None
     if floor is not None:
         extra.append(floor)
@@ -322,10 +300,6 @@ def run(args: argparse.Namespace) -> tuple[str, dict]:
                             "gemms": floor.gemms, "mflop": floor.mflop,
                             "gflop_per_s": floor.mflop / ms["floor"],
                             "ours_over_floor": best / ms["floor"]}
-    stacked = f"ours_{args.seeds}_seeds"
-    if stacked in ms:
-        figures["seeds"] = {"S": args.seeds, "stacked_ms": ms[stacked], "one_seed_ms": ms["ours"],
-                            "cost_ratio": ms[stacked] / ms["ours"]}
     lines = [f"learner update, {args.algo}, batch {args.batch_size}, paper networks, "
              f"{args.threads} thread(s), K={args.target_update_interval}, device {device}",
              f"{'variant':<16}{'ms/update':>10}{'stock/x':>9}{'cpu ms':>9}{'stock/x':>9}"]
@@ -338,9 +312,6 @@ def run(args: argparse.Namespace) -> tuple[str, dict]:
         lines.append(f"{'floor':<16}{ms['floor']:>10.3f}   (the bare arithmetic: {f['gemms']} "
                      f"matrix products, {f['mflop']:.1f} MFLOP, {f['gflop_per_s']:.1f} GFLOP/s; "
                      f"our best update is {f['ours_over_floor']:.2f}x it)")
-    if stacked in ms:
-        lines.append(f"{stacked:<16}{ms[stacked]:>10.3f}   ({ms[stacked] / ms['ours']:.2f}x the cost "
-                     f"of one seed, for {args.seeds} seeds)")
     lines.append(f"max |param difference| vs stock after {figures['updates_per_variant']} "
                  f"updates: {diff:.2e} (fused Adam rounding), {diff_same_adam:.2e} with the "
                  f"stock's Adam")

@@ -8,13 +8,11 @@ from uav_torchrl.trainers.objectives import (
     make_objective,
 )
 from uav_torchrl.trainers.replay import TransitionReplay
-from uav_torchrl.trainers.seed_stack import SeedStack
 from uav_torchrl.trainers.update import Update
 
 __all__ = [
     "DelayedLearning",
     "TransitionReplay",
-    "SeedStack",
     "Update",
     "make_objective",
     "DDPGObjective",
