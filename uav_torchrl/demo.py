@@ -4,6 +4,8 @@ Run::
 
     python -m uav_torchrl.demo [--out outputs/demo] [--seed 0] [--policy {heuristic,random}]
 
+or ``uav-demo`` with the same options (the console script of :func:`cli`).
+
 writes ``frame.png`` (the world at the start, like the paper's Figure 6), ``trajectory.png``
 (the flown path coloured by speed, like Figure 8) and ``episode.gif`` into ``--out`` and prints
 the outcome, path length and flight time.
@@ -15,13 +17,14 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 
 from uav_torchrl.controllers import heuristic_policy, random_policy
 from uav_torchrl.envs import Outcome, UAVWorldEnv
 from uav_torchrl.envs.recording import fly_episode, write_gif
 from uav_torchrl.envs.render import plot_trajectory
 
-__all__ = ["main"]
+__all__ = ["main", "cli"]
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -70,5 +73,14 @@ def main(argv: list[str] | None = None) -> dict:
     return result
 
 
-if __name__ == "__main__":
+def cli() -> int:
+    """The ``uav-demo`` console script: :func:`main` on ``sys.argv``, exit status 0.
+
+    A console script exits with what its function returns, so this returns the status rather
+    than :func:`main`'s result dict (which ``sys.exit`` would print and exit 1 on)."""
     main()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(cli())

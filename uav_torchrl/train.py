@@ -1,4 +1,5 @@
-"""Command line: ``python -m uav_torchrl.train +experiment=robust_ddpg [key=value ...]``.
+"""Command line: ``python -m uav_torchrl.train +experiment=robust_ddpg [key=value ...]``, or the
+console script ``uav-train`` with the same arguments.
 
 A thin ``@hydra.main`` around :func:`uav_torchrl.pipeline.train`; see ``conf/`` and README.
 """

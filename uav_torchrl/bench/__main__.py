@@ -1,4 +1,5 @@
-"""``python -m uav_torchrl.bench {env,throughput,learner,train,soak} [--json FILE] [options]``.
+"""``python -m uav_torchrl.bench {env,throughput,learner,train,soak} [--json FILE] [options]``
+(or the console script ``uav-bench`` with the same arguments).
 
 Dispatches to the subcommand's module (see :data:`uav_torchrl.bench.SUBCOMMANDS`), imported
 only when that subcommand runs. A subcommand module defines:
@@ -62,8 +63,9 @@ def write_json(path: str, key: str, figures) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m uav_torchrl.bench",
-                                     description="uav_torchrl benchmarks")
+    # the usage line names the command that started it: the console script or the module
+    prog = "uav-bench" if os.path.basename(sys.argv[0]) == "uav-bench" else "python -m uav_torchrl.bench"
+    parser = argparse.ArgumentParser(prog=prog, description="uav_torchrl benchmarks")
     sub = parser.add_subparsers(dest="command", required=True, metavar="{" + ",".join(SUBCOMMANDS) + "}")
     modules = {}
     for name in SUBCOMMANDS:

@@ -1,4 +1,5 @@
-"""Command line: ``python -m uav_torchrl.evaluate [key=value ...]`` (``conf/evaluate.yaml``).
+"""Command line: ``python -m uav_torchrl.evaluate [key=value ...]`` (``conf/evaluate.yaml``), or
+the console script ``uav-evaluate`` with the same arguments.
 
 A thin ``@hydra.main`` around :func:`uav_torchrl.evaluate.evaluate`; see docs/evaluation.md.
 """

@@ -91,6 +91,7 @@ def _first_comment(path: Path) -> str:
 def help_text() -> str:
     """The whole help: usage, groups with their options, presets, then every key."""
     lines = ["python -m uav_torchrl.train [+experiment=NAME] [+settings=PRESET] [key=value ...]",
+             "uav-train [+experiment=NAME] [+settings=PRESET] [key=value ...]  (the same)",
              "", "Runs (or with resume=RUN_DIR continues) a training run; -m sweeps "
              "comma-separated values (Hydra multirun).", "", "== Config groups =="]
     for group, options in _groups().items():
