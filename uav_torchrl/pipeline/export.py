@@ -2,7 +2,9 @@
 
 ``policy.pt`` holds the algorithm name, the network and env settings needed to rebuild the
 actor, and the actor's weights; :func:`load_policy` returns a ready TensorDict module
-(``observation -> action``) for evaluation. ``critic.pt`` (beside it) holds the agent's *target*
+(``observation -> action``) for evaluation and the world to fly it in: the evaluation world,
+which is the learning world without its motion disturbances (``world="learning"`` gives the
+world as learnt in, disturbances included). ``critic.pt`` (beside it) holds the agent's *target*
 critic Q'(s, a), which the adversarial observation attack needs, with the same metadata;
 :func:`load_critic` rebuilds it (a TensorDict module ``(observation, action) ->
 state_action_value``). A checkpoint holds the critic too, but with the replay buffer it is
@@ -22,7 +24,7 @@ from __future__ import annotations
 
 import os
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -37,7 +39,7 @@ from uav_torchrl.pipeline.models import ACTION_KEY, OBS_KEY, deterministic_actor
 from uav_torchrl.pipeline.safe_files import CorruptFileError, _first_line, load_raw, save_file, unwrap
 from uav_torchrl.pipeline.schema import Algorithm, NetworkConf
 
-__all__ = ["export_policy", "load_policy", "POLICY_FORMAT", "export_critic", "load_critic",
+__all__ = ["export_policy", "load_policy", "POLICY_FORMAT", "POLICY_WORLDS", "export_critic", "load_critic",
            "CRITIC_FORMAT", "CRITIC_FILE", "CriticInfo", "TargetQ", "critic_companion"]
 
 POLICY_FORMAT = "uav_torchrl.policy/1"
@@ -47,6 +49,11 @@ CRITIC_KIND = "critic"
 #: Name of the critic file in a run directory (beside ``policy.pt``).
 CRITIC_FILE = "critic.pt"
 VALUE_KEY = "state_action_value"
+#: The worlds :func:`load_policy` hands back: the evaluation world (no motion disturbances)
+#: or the learning world as recorded in the file.
+POLICY_WORLDS = ("evaluation", "learning")
+#: A world's motion disturbances: (sigma_xdot [m/s], sigma_ydot [m/s], sigma_psidot [deg/s]).
+_SIGMAS = ("sigma_xdot", "sigma_ydot", "sigma_psidot_deg")
 
 
 def _plain(cfg: Any) -> dict:
@@ -84,22 +91,34 @@ def export_policy(path: Path, actor: TensorDictModuleBase, *, algorithm: str,
     return save_file(path, payload, kind=POLICY_KIND)
 
 
-def load_policy(path: str | os.PathLike,
-                device: str | torch.device = "cpu") -> tuple[TensorDictModuleBase, UAVWorldConfig]:
+def load_policy(path: str | os.PathLike, device: str | torch.device = "cpu", *,
+                world: str = "evaluation") -> tuple[TensorDictModuleBase, UAVWorldConfig]:
     """Rebuild an exported policy. Returns ``(actor, world_config)``; the actor is greedy
-    under ``ExplorationType.DETERMINISTIC`` (SAC: the tanh-Gaussian mode)."""
+    under ``ExplorationType.DETERMINISTIC`` (SAC: the tanh-Gaussian mode).
+
+    ``world="evaluation"`` (the default): the world the policy learnt in with its motion
+    disturbances set to 0 (``sigma_xdot``, ``sigma_ydot``, ``sigma_psidot_deg``), so a policy
+    flown as loaded flies a clean world whatever it learnt in; disturb it on purpose with
+    ``fly_policy(..., disturbance=...)``. ``world="learning"``: the world as recorded in the
+    file, the learning disturbances included (e.g. 15 / 15 / 7.5 under
+    ``+settings=disturbed_learning``).
+    """
+    if world not in POLICY_WORLDS:
+        raise ValueError(f"world={world!r}: expected one of {POLICY_WORLDS}")
     path = Path(path)
     payload = _payload(path, POLICY_KIND, POLICY_FORMAT, device)
     try:
-        world, network, algo, spec = _interface(payload, device)
+        learnt, network, algo, spec = _interface(payload, device)
         builder = {Algorithm.dqn: q_network, Algorithm.sac: stochastic_actor}.get(algo, deterministic_actor)
-        actor = builder(world.observation_size, spec, network, device)
+        actor = builder(learnt.observation_size, spec, network, device)
         actor.load_state_dict(payload["state_dict"])
     except (KeyError, TypeError, ValueError, RuntimeError) as err:
         raise CorruptFileError(f"{path}: does not describe a policy this version can rebuild "
                                f"({type(err).__name__}: {_first_line(str(err))})") from None
     actor.eval()
-    return actor, world
+    if world == "learning":
+        return actor, learnt
+    return actor, replace(learnt, **dict.fromkeys(_SIGMAS, 0.0))
 
 
 # -- the target critic -------------------------------------------------------------------------

@@ -63,8 +63,9 @@ def fly_policy(
     Args:
         policy: ``td -> td`` writing ``"action"`` (an exported actor, or a hand-written
             controller); run under ``ExplorationType.DETERMINISTIC`` and ``torch.no_grad``.
-        world: the world's config (e.g. the one :func:`~uav_torchrl.pipeline.load_policy`
-            returns). Its own disturbance fields are replaced by ``disturbance`` when given.
+        world: the world's config (e.g. the clean evaluation world
+            :func:`~uav_torchrl.pipeline.load_policy` returns). Its own disturbance fields
+            are replaced by ``disturbance`` when given.
         num_worlds: ``N >= 1`` worlds, flown as one batch.
         seed: seed of the env's generator (deployments and disturbances).
         disturbance: ``(sigma_xdot, sigma_ydot, sigma_psidot_deg)``, e.g.
