@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import sys
 
 import pytest
 import torch
@@ -169,16 +170,13 @@ def test_schema_round_trip_through_yaml(tmp_path):
     assert OmegaConf.to_container(again) == OmegaConf.to_container(cfg)
 
 
-def test_tensorboard_backend_without_the_package_fails_before_work(tmp_path):
-    try:
-        import tensorboard  # noqa: F401
-    except ImportError:
-        pass
-    else:
-        pytest.skip("tensorboard is installed")
+@pytest.mark.parametrize("backend", ["tensorboard", "wandb", "mlflow"])
+def test_a_logger_backend_without_its_package_fails_before_work(tmp_path, monkeypatch, backend):
+    monkeypatch.setitem(sys.modules, backend, None)  # `import <backend>` raises ImportError
     from uav_torchrl.pipeline import train
 
-    cfg = compose_config("+experiment=ddpg", "logger.backend=tensorboard", f"output_dir={tmp_path / 'run'}")
-    with pytest.raises(ValueError, match="logger.backend=tensorboard"):
+    cfg = compose_config("+experiment=ddpg", f"logger.backend={backend}", f"output_dir={tmp_path / 'run'}")
+    with pytest.raises(ValueError, match=f"logger.backend={backend} needs the '{backend}' package: "
+                                         f"pip install 'uav_torchrl\\[{backend}\\]'"):
         train(cfg)
     assert not (tmp_path / "run").exists()

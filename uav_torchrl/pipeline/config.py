@@ -2,7 +2,7 @@
 
 :func:`resolve_config` is the first thing :func:`~uav_torchrl.pipeline.train` does;
 :func:`world_config` turns its ``env.world`` into the :class:`UAVWorldConfig` the env is built
-from; :func:`logger_backend` names the logger and checks that its package is installed.
+from. The logger's package is checked here too (:func:`~uav_torchrl.pipeline.run_logger.check_backend`).
 """
 
 from __future__ import annotations
@@ -10,10 +10,11 @@ from __future__ import annotations
 from omegaconf import DictConfig, OmegaConf
 
 from uav_torchrl.envs import UAVWorldConfig
-from uav_torchrl.pipeline.schema import LoggerBackend, TrainConfig
+from uav_torchrl.pipeline.run_logger import check_backend
+from uav_torchrl.pipeline.schema import TrainConfig
 from uav_torchrl.pipeline.validation import ConfigError, validate
 
-__all__ = ["resolve_config", "world_config", "logger_backend"]
+__all__ = ["resolve_config", "world_config"]
 
 
 def resolve_config(cfg: DictConfig | TrainConfig | dict) -> DictConfig:
@@ -29,7 +30,7 @@ def resolve_config(cfg: DictConfig | TrainConfig | dict) -> DictConfig:
         world_config(merged)  # UAVWorldConfig validates every world value
     except (TypeError, ValueError) as err:
         raise ConfigError(str(err).replace("UAVWorldConfig.", "env.world.", 1)) from None
-    logger_backend(merged)
+    check_backend(merged)
     discrete = merged.env.world.discrete_actions
     if (merged.algo.name.value == "dqn") != bool(discrete):
         raise ConfigError(f"algo.name={merged.algo.name.value} with env.world.discrete_actions="
@@ -42,14 +43,3 @@ def world_config(cfg: DictConfig) -> UAVWorldConfig:
     values = OmegaConf.to_container(cfg.env.world, resolve=True)
     values = {k: tuple(v) if isinstance(v, list) else v for k, v in values.items()}
     return UAVWorldConfig.from_overrides(None, **values)
-
-
-def logger_backend(cfg: DictConfig) -> LoggerBackend:
-    backend = LoggerBackend(getattr(cfg.logger.backend, "value", cfg.logger.backend))
-    if backend is LoggerBackend.tensorboard:
-        try:
-            import tensorboard  # noqa: F401
-        except ImportError as err:
-            raise ConfigError("logger.backend=tensorboard needs the 'tensorboard' package: "
-                             "pip install 'uav_torchrl[tensorboard]'") from err
-    return backend

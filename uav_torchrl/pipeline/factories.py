@@ -21,9 +21,9 @@ from torchrl.envs.utils import ExplorationType
 
 from uav_torchrl.envs import UAVWorldEnv
 from uav_torchrl.pipeline.agent import Agent, build_agent
-from uav_torchrl.pipeline.config import logger_backend, world_config
+from uav_torchrl.pipeline.config import world_config
 from uav_torchrl.pipeline.evaluator import ValidationWorlds
-from uav_torchrl.pipeline.schema import LoggerBackend
+from uav_torchrl.pipeline.run_logger import RunLogger, open_run_logger
 from uav_torchrl.trainers import DelayedLearning, TransitionReplay, Update
 from uav_torchrl.transforms import AdversarialObservation, NextInput
 
@@ -162,15 +162,11 @@ def make_validation_worlds(cfg: DictConfig, base: UAVWorldEnv) -> ValidationWorl
                             noise_seed=t.eval_noise_seed, device=torch.device(cfg.device))
 
 
-def make_logger(cfg: DictConfig, run_dir: Path):
-    """TorchRL's CSV logger, or TensorBoard with ``logger.backend=tensorboard``, under ``logs/``."""
-    if logger_backend(cfg) is LoggerBackend.tensorboard:
-        from torchrl.record.loggers import TensorboardLogger
-
-        return TensorboardLogger(exp_name="tensorboard", log_dir=str(run_dir / "logs"))
-    from torchrl.record.loggers import CSVLogger
-
-    return CSVLogger(exp_name="csv", log_dir=str(run_dir / "logs"))
+def make_logger(cfg: DictConfig, run_dir: Path, state: dict | None = None, *,
+                resumed: bool = False) -> RunLogger:
+    """The run's TorchRL logger (``logger.backend``; see :mod:`uav_torchrl.pipeline.run_logger`),
+    continuing the logged run ``state`` names (from the checkpoint) on a resume."""
+    return open_run_logger(cfg, run_dir, state, resumed=resumed)
 
 
 def make_progress_bar(cfg: DictConfig, total: int, initial: int):

@@ -124,6 +124,8 @@ def train(cfg: DictConfig | TrainConfig | dict, *, stop_after_episodes: int | No
         run.stop.uninstall()
         if run.bar is not None:
             run.bar.close()
+        if run.logger is not None:
+            run.logger.close()
         p.collector.shutdown()
 
     # 5. Finish: metrics.csv, figures, exported policy and critic, summary.json
@@ -154,6 +156,8 @@ class _Run:
     checked: int = 0  # episodes finished when the guard last found all finite
     metrics: dict = field(default_factory=dict)
     logger: Any = None
+    logger_state: dict | None = None  # the logged run to continue (from the checkpoint)
+    resumed: bool = False
     bar: Any = None
     guard: FiniteGuard | None = None
     stop: StopSignals = field(default_factory=StopSignals)
@@ -198,6 +202,8 @@ def _restore_or_start(p: Pipeline, cfg: DictConfig, run_dir: Path, resume_state:
                stop_after=stop_after_episodes)
     if resume_state is not None:
         run.stage = restore_checkpoint(p, resume_state, run.episodes)
+        run.resumed = True
+        run.logger_state = resume_state.get("logger")  # None: a checkpoint from before the logger's state
         run.wall_before = resume_state.get("wall_clock_s", 0.0)
         if resume_state.get("evals") is not None:
             run.evals.load_state_dict(resume_state["evals"])
@@ -217,7 +223,7 @@ def _restore_or_start(p: Pipeline, cfg: DictConfig, run_dir: Path, resume_state:
 
 def _prepare_loop(p: Pipeline, run: _Run) -> None:
     """The logger, the progress bar, the plans of checkpoints, snapshots and evaluations, the guard."""
-    run.logger = make_logger(run.cfg, run.run_dir)
+    run.logger = make_logger(run.cfg, run.run_dir, run.logger_state, resumed=run.resumed)
     run.bar = make_progress_bar(run.cfg, run.total, run.episodes.episodes)
     run.plan_next_checkpoint()
     run.plan_next_snapshot()
@@ -259,9 +265,8 @@ def _book_keep(p: Pipeline, run: _Run, batch: TensorDictBase) -> list:
     rates = episodes.rates()
     last = finished[-1]
     losses = {k: v for k, v in run.metrics.items() if k.startswith("loss")}
-    for name, value in {**{f"{k}_rate": v for k, v in rates.items()}, "return": last.ret,
-                        "epsilon": last.epsilon, **losses}.items():
-        run.logger.log_scalar(name, value, step=last.episode)
+    run.logger.log_scalars({**{f"{k}_rate": v for k, v in rates.items()}, "return": last.ret,
+                            "epsilon": last.epsilon, **losses}, step=last.episode)
     if run.bar is not None:
         run.bar.update(len(finished))
         run.bar.set_postfix(stage=run.stage, hit=f"{rates['hit']:.2f}", crash=f"{rates['crash']:.2f}",
@@ -291,8 +296,7 @@ def _evaluate(p: Pipeline, run: _Run) -> None:
     if run.evals.add(row):
         export_run_policy(run.run_dir / "best.pt", p, run.cfg)
     run.evals.write_csv(run.run_dir / "eval.csv")
-    for key, value in rates.items():
-        run.logger.log_scalar(f"eval/{key}", value, step=row.frames)
+    run.logger.log_scalars({f"eval/{key}": value for key, value in rates.items()}, step=row.frames)
     run.plan_next_eval(row.frames)
     if run.bar is not None:
         run.bar.write(f"eval at {row.frames} frames ({row.wall_s:.0f} s): hit clean "
@@ -354,7 +358,7 @@ def _write_checkpoint(run: _Run, p: Pipeline) -> None:
     """``checkpoints/last.pt`` (the former one kept as ``prev.pt``) and ``metrics.csv`` with it."""
     writing = time.perf_counter()
     extra = {"wall_clock_s": run.wall, "evals": run.evals.state_dict(),
-             "checkpoint_s": run.checkpoint_s}
+             "checkpoint_s": run.checkpoint_s, "logger": run.logger.state_dict()}
     save_checkpoint(run.run_dir / "checkpoints", checkpoint_state(p, run.episodes, run.stage, extra))
     run.episodes.write_csv(run.run_dir / "metrics.csv")
     run.checkpoint_s += time.perf_counter() - writing

@@ -40,6 +40,8 @@ class Noise(str, enum.Enum):
 class LoggerBackend(str, enum.Enum):
     csv = "csv"
     tensorboard = "tensorboard"
+    wandb = "wandb"
+    mlflow = "mlflow"
 
 
 class Activation(str, enum.Enum):
@@ -252,8 +254,17 @@ class TrainerConf:
 
 @dataclass
 class LoggerConf:
-    #: TorchRL logger: csv or tensorboard (logs/ of the run directory)
+    #: TorchRL logger (torchrl.record.loggers.get_logger): csv or tensorboard (under logs/ of
+    #: the run directory), wandb (extra wandb; WANDB_MODE=offline for an offline run) or mlflow
+    #: (extra mlflow); a resumed run continues the same logged run
     backend: LoggerBackend = LoggerBackend.csv
+    #: the W&B project, or the MLflow experiment
+    project: str = "uav_torchrl"
+    #: the logged run's name (null: <experiment_name>_seed<seed>_<start time>)
+    run_name: Optional[str] = None
+    #: MLflow tracking URI (a server or database) or a directory for MLflow's file store
+    #: (null: logs/mlruns of the run directory)
+    mlflow_uri: Optional[str] = None
 
 
 @dataclass
