@@ -1,6 +1,8 @@
 """``python -m uav_torchrl.bench learner``: the figures it reports (timings are not checked)."""
 import argparse
 
+import pytest
+
 from uav_torchrl.bench import learner
 
 
@@ -17,9 +19,61 @@ def test_bench_learner_reports_both_paths_and_equal_results():
     assert figures["max_abs_param_diff_same_adam"] == 0.0
     assert figures["max_abs_param_diff"] < 1e-5
     assert "stock" in table and "ours" in table
+    # the tuned stock update is timed beside them; asked not to compile, it says it ran eagerly
+    assert figures["stock_tuned_ms"] > 0 and figures["stock_tuned_compiled"] is False
+    assert figures["ours_best_over_stock_tuned"] == figures["ours_ms"] / figures["stock_tuned_ms"]
+    assert figures["stock_tuned_adam"] in ("fused", "foreach") and "stock_tuned" in figures["cpu_ms"]
+    assert "stock_tuned" in table and "EAGER" in table
     floor = figures["floor"]
     assert floor["gemms"] == 28 and floor["floor_ms"] > 0 and "floor" in table
     assert floor["ours_over_floor"] == figures["ours_ms"] / floor["floor_ms"]
+
+
+@pytest.mark.parametrize("algo", ["ddpg", "td3", "sac"])
+def test_stock_tuned_update_changes_parameters_and_targets(algo):
+    """A few tuned stock updates at tiny sizes move every optimiser's parameters and the soft
+    targets; TD3 leaves the actor and the targets alone until its first policy update. Asked to
+    compile under UAV_TORCHRL_COMPILE=0 (the test suite's), it runs eagerly and says why."""
+    import torch
+
+    from uav_torchrl.bench.stock_tuned import StockTunedUpdate
+    from uav_torchrl.trainers import target_pairs
+
+    agent, cfg = learner._agent(algo, "cpu")
+    update = StockTunedUpdate(algo, agent.loss, agent.optimizers, learner._transitions(64, "cpu"),
+                              batch_size=16, buffer_size=64, tau=cfg.algo.tau,
+                              adam_eps=cfg.algo.adam_eps, policy_delay=cfg.algo.policy_delay,
+                              compile=True)
+    assert update.compiled is False and "UAV_TORCHRL_COMPILE=0" in update.eager_reason
+    assert update.adam == "fused"
+    targets = target_pairs(agent.loss)[0]
+
+    def snapshot():
+        params = {k: [p.detach().clone() for g in o.param_groups for p in g["params"]
+                      if p.requires_grad]  # not the action bounds the actor holds
+                  for k, o in update.optimizers.items()}
+        return params, [t.clone() for t in targets]
+
+    def moved(before, after):  # every tensor changed
+        return all(not torch.equal(a, b) for a, b in zip(before, after))
+
+    def kept(before, after):  # no tensor changed
+        return all(torch.equal(a, b) for a, b in zip(before, after))
+
+    start = snapshot()
+    update.step()
+    one = snapshot()
+    assert moved(start[0]["critic"], one[0]["critic"])
+    if algo == "td3":  # a critic-only update: no actor step, no soft update
+        assert kept(start[0]["actor"], one[0]["actor"]) and kept(start[1], one[1])
+    else:
+        assert all(moved(start[0][k], one[0][k]) for k in update.optimizers)
+        assert moved(start[1], one[1])
+    update.step()
+    two = snapshot()
+    assert all(moved(one[0][k], two[0][k]) for k in update.optimizers)
+    # TD3's first soft update: the actor's targets had equalled the actor until now
+    assert moved(one[1], two[1])
 
 
 def test_floor_counts_every_product_of_a_ddpg_update_by_hand():

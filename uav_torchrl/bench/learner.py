@@ -15,7 +15,12 @@ ratio stock / ours. The largest parameter difference to the stock path at the en
 results are equal: to the last bit for DDPG when our update uses the stock's (unfused) Adam,
 to rounding with fused Adam (whose rounding Adam amplifies where a gradient is near zero).
 ``stock_core_ms`` is the stock loss + backward + Adam on a batch
-sampled once (no sampling, no soft update).
+sampled once (no sampling, no soft update). ``stock_tuned`` is the stock update as TorchRL's
+own training scripts tune it (:mod:`uav_torchrl.bench.stock_tuned`: compilable storage, fused
+Adam, the whole step through ``compile_with_warmup``), timed by ``torch.utils.benchmark.Timer``
+in the same interleaved rounds; ``ours_best / stock_tuned`` is our faster update (compiled where
+it compiled) over it. Its mini-batches come from TorchRL's own sampler, so its parameters are
+not compared.
 
 ``floor`` (DDPG only) is the arithmetic of one DDPG update and nothing else: the 28 matrix
 products of :func:`floor_gemms` (forward and backward passes of both losses, with the
@@ -151,6 +156,50 @@ def _stock_core(algo: str, data: TensorDict, args, device) -> _Variant:
     return _Variant("stock_core", step_n, loss)
 
 
+class _TimerVariant(_Variant):
+    """One update per ``step()`` call; a timed round is ``Timer.timeit(n)`` of
+    ``torch.utils.benchmark`` (its own warm-up of ``max(n // 100, 2)`` calls first)."""
+
+    def __init__(self, name: str, step, loss, threads: int) -> None:
+        from torch.utils.benchmark import Timer
+
+        super().__init__(name, None, loss)
+        self._step = step
+        self._timer = Timer(stmt="step()", globals={"step": step}, num_threads=threads)
+
+    def round(self, n: int, timed: bool = True) -> float:
+        torch.random.set_rng_state(self.rng)
+        start, cpu = time.perf_counter(), time.process_time()
+        if timed:
+            per_update = self._timer.timeit(n).median
+            calls = n + max(n // 100, 2)
+        else:
+            for _ in range(n):
+                self._step()
+            calls = n
+        elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu
+        self.rng = torch.random.get_rng_state()
+        if timed:
+            self.times.append(1e3 * per_update)
+            self.cpu_times.append(1e3 * cpu / calls)
+        return elapsed
+
+
+def _stock_tuned(algo: str, data: TensorDict, args, device) -> _TimerVariant:
+    from uav_torchrl.bench.stock_tuned import StockTunedUpdate
+
+    agent, cfg = _agent(algo, device)
+    update = StockTunedUpdate(algo, agent.loss, agent.optimizers, data,
+                              batch_size=args.batch_size, buffer_size=args.buffer_size,
+                              tau=cfg.algo.tau, adam_eps=cfg.algo.adam_eps,
+                              policy_delay=cfg.algo.policy_delay if algo == "td3" else 1,
+                              target_update_interval=args.target_update_interval,
+                              device=device, compile=not args.no_compile)
+    variant = _TimerVariant("stock_tuned", update.step, agent.loss, args.threads)
+    variant.update = update
+    return variant
+
+
 def _ours(algo: str, data: TensorDict, args, device, compile: bool, fused: bool = True) -> _Variant:
     from uav_torchrl.trainers import TransitionReplay, Update
 
@@ -259,7 +308,8 @@ def run(args: argparse.Namespace) -> tuple[str, dict]:
         if compiled.compiled:  # no compiler (or UAV_TORCHRL_COMPILE=0): no compiled variant
             variants.append(compiled)
     core = _stock_core(args.algo, data, args, device)
-    extra = [core]
+    tuned = _stock_tuned(args.algo, data, args, device)
+    extra = [core, tuned]
     floor = _floor(args, device) if args.algo == "ddpg" else None
     if floor is not None:
         extra.append(floor)
@@ -267,8 +317,10 @@ def run(args: argparse.Namespace) -> tuple[str, dict]:
         elapsed = v.round(20, timed=False)
         if v.name == "ours_compiled":
             compile_s = elapsed
-    for v in extra:
-        v.round(20, timed=False)
+    for v in extra:  # stock_tuned compiles here (compile_with_warmup: at its second call)
+        elapsed = v.round(20, timed=False)
+        if v is tuned:
+            tuned_s = elapsed
     for _ in range(args.rounds):
         for v in [*variants, *extra]:
             v.round(args.updates)
@@ -288,6 +340,11 @@ def run(args: argparse.Namespace) -> tuple[str, dict]:
         # this process's CPU time per update (less disturbed by other load than wall-clock)
         "cpu_ms": cpu_ms,
         "stock_core_ms": ms["stock_core"],
+        "stock_tuned_ms": ms["stock_tuned"],
+        "ours_best_over_stock_tuned": ms.get("ours_compiled", ms["ours"]) / ms["stock_tuned"],
+        "stock_tuned_compiled": tuned.update.compiled,
+        "stock_tuned_adam": tuned.update.adam,
+        "stock_tuned_warmup_s": tuned_s,
         "max_abs_param_diff": diff,
         "max_abs_param_diff_same_adam": diff_same_adam,
         "algo": args.algo, "batch_size": args.batch_size, "threads": args.threads,
@@ -302,11 +359,18 @@ def run(args: argparse.Namespace) -> tuple[str, dict]:
                             "ours_over_floor": best / ms["floor"]}
     lines = [f"learner update, {args.algo}, batch {args.batch_size}, paper networks, "
              f"{args.threads} thread(s), K={args.target_update_interval}, device {device}",
-             f"{'variant':<16}{'ms/update':>10}{'stock/x':>9}{'cpu ms':>9}{'stock/x':>9}"]
-    for name in ("stock", "stock_core", "ours", "ours_compiled"):
-        if name in ms:
+             f"{'variant':<16}{'ms/update':>10}{'stock/x':>9}{'x/tuned':>9}{'cpu ms':>9}"
+             f"{'stock/x':>9}"]
+    for name in ("stock", "stock_core", "stock_tuned", "ours", "ours_compiled"):
+        if name in ms:  # x/tuned: the variant's time over stock_tuned's (below 1: faster)
             lines.append(f"{name:<16}{ms[name]:>10.3f}{ms['stock'] / ms[name]:>9.2f}"
+                         f"{ms[name] / ms['stock_tuned']:>9.2f}"
                          f"{cpu_ms[name]:>9.3f}{cpu_ms['stock'] / cpu_ms[name]:>9.2f}")
+    best = "ours_compiled" if "ours_compiled" in ms else "ours"
+    how = (f"compiled, {tuned.update.adam} Adam" if tuned.update.compiled else
+           f"EAGER ({tuned.update.eager_reason}), {tuned.update.adam} Adam")
+    lines.append(f"ours_best / stock_tuned: {figures['ours_best_over_stock_tuned']:.2f} "
+                 f"({best} over stock_tuned, {how}; below 1: ours is faster)")
     if floor is not None:
         f = figures["floor"]
         lines.append(f"{'floor':<16}{ms['floor']:>10.3f}   (the bare arithmetic: {f['gemms']} "
@@ -317,4 +381,6 @@ def run(args: argparse.Namespace) -> tuple[str, dict]:
                  f"stock's Adam")
     if compile_s is not None:
         lines.append(f"compile + 20 warm-up updates: {compile_s:.1f} s")
+    lines.append(f"stock_tuned: 20 warm-up updates{' and its compile' * tuned.update.compiled}: "
+                 f"{tuned_s:.1f} s")
     return "\n".join(lines), figures
