@@ -18,8 +18,8 @@ to rounding with fused Adam (whose rounding Adam amplifies where a gradient is n
 sampled once (no sampling, no soft update). ``stock_tuned`` is the stock update as TorchRL's
 own training scripts tune it (:mod:`uav_torchrl.bench.stock_tuned`: compilable storage, fused
 Adam, the whole step through ``compile_with_warmup``), timed by ``torch.utils.benchmark.Timer``
-in the same interleaved rounds; ``ours_best / stock_tuned`` is our faster update (compiled where
-it compiled) over it. Its mini-batches come from TorchRL's own sampler, so its parameters are
+in the same interleaved rounds; ``ours_best / stock_tuned`` is the faster of ours and
+ours_compiled over it. Its mini-batches come from TorchRL's own sampler, so its parameters are
 not compared.
 
 ``floor`` (DDPG only) is the arithmetic of one DDPG update and nothing else: the 28 matrix
@@ -341,7 +341,8 @@ def run(args: argparse.Namespace) -> tuple[str, dict]:
         "cpu_ms": cpu_ms,
         "stock_core_ms": ms["stock_core"],
         "stock_tuned_ms": ms["stock_tuned"],
-        "ours_best_over_stock_tuned": ms.get("ours_compiled", ms["ours"]) / ms["stock_tuned"],
+        "ours_best_over_stock_tuned": min(ms["ours"], ms.get("ours_compiled", ms["ours"]))
+        / ms["stock_tuned"],
         "stock_tuned_compiled": tuned.update.compiled,
         "stock_tuned_adam": tuned.update.adam,
         "stock_tuned_warmup_s": tuned_s,
@@ -366,7 +367,7 @@ def run(args: argparse.Namespace) -> tuple[str, dict]:
             lines.append(f"{name:<16}{ms[name]:>10.3f}{ms['stock'] / ms[name]:>9.2f}"
                          f"{ms[name] / ms['stock_tuned']:>9.2f}"
                          f"{cpu_ms[name]:>9.3f}{cpu_ms['stock'] / cpu_ms[name]:>9.2f}")
-    best = "ours_compiled" if "ours_compiled" in ms else "ours"
+    best = min(("ours", "ours_compiled"), key=lambda k: ms.get(k, float("inf")))
     how = (f"compiled, {tuned.update.adam} Adam" if tuned.update.compiled else
            f"EAGER ({tuned.update.eager_reason}), {tuned.update.adam} Adam")
     lines.append(f"ours_best / stock_tuned: {figures['ours_best_over_stock_tuned']:.2f} "
