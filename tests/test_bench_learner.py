@@ -37,7 +37,6 @@ def test_stock_tuned_update_changes_parameters_and_targets(algo):
     import torch
 
     from uav_torchrl.bench.stock_tuned import StockTunedUpdate
-    from uav_torchrl.trainers import target_pairs
 
     agent, cfg = learner._agent(algo, "cpu")
     update = StockTunedUpdate(algo, agent.loss, agent.optimizers, learner._transitions(64, "cpu"),
@@ -46,7 +45,11 @@ def test_stock_tuned_update_changes_parameters_and_targets(algo):
                               compile=True)
     assert update.compiled is False and "UAV_TORCHRL_COMPILE=0" in update.eager_reason
     assert update.adam == "fused"
-    targets = target_pairs(agent.loss)[0]
+    # TorchRL's target copies (buffers "target_<net>_params.*") of the trained parameters
+    trained = {n for n, p in agent.loss.named_parameters() if p.requires_grad}
+    targets = [t for n, t in agent.loss.named_buffers()
+               if n.startswith("target_") and n.removeprefix("target_") in trained]
+    assert targets
 
     def snapshot():
         params = {k: [p.detach().clone() for g in o.param_groups for p in g["params"]

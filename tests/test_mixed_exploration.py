@@ -277,13 +277,13 @@ def test_gaussian_noise_is_white_with_the_given_std_and_projected():
 
 
 def test_gaussian_choice_reaches_the_module_from_config():
-    from uav_torchrl.pipeline.agent import _exploration
+    from uav_torchrl.pipeline.agent import make_exploration
     from uav_torchrl.pipeline.config import resolve_config
     from uav_torchrl.pipeline.schema import Algorithm
 
     cfg = resolve_config({"algo": {"exploration_noise": "gaussian"},
                           "exploration": {"gaussian_sigma": 0.25}})
-    m = _exploration(cfg, Algorithm.ddpg, Bounded(-1.0, 1.0, shape=(2,)), device="cpu")
+    m = make_exploration(cfg, Algorithm.ddpg, Bounded(-1.0, 1.0, shape=(2,)), device="cpu")
     assert m.noise == "gaussian" and float(m.ou.sigma) == pytest.approx(0.25)
     with pytest.raises(ValueError, match="noise must be 'ou' or 'gaussian', got 'pink'"):
         MixedExploration(SPEC, noise="pink")

@@ -12,10 +12,13 @@ from __future__ import annotations
 import csv
 import importlib.util
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
-from _configs import compose_config, fast_overrides, resume
+from _configs import ROOT, compose_config, fast_overrides
 from test_fault_injection import _child
 
 from uav_torchrl.pipeline import train
@@ -34,6 +37,9 @@ def _local_stores(monkeypatch):
     monkeypatch.setenv("WANDB_MODE", "offline")
     monkeypatch.setenv("WANDB_SILENT", "true")
     monkeypatch.setenv("MLFLOW_ALLOW_FILE_STORE", "true")
+    # the W&B service an earlier in-process run started: a child process would join it (and a
+    # resumed child would find the killed child's run id still in use there)
+    monkeypatch.delenv("WANDB_SERVICE", raising=False)
 
 
 def read_series(run_dir: Path, backend: str) -> dict[str, list[tuple[int, float]]]:
@@ -111,8 +117,12 @@ def test_a_run_killed_after_a_checkpoint_logs_each_step_once_after_resume(tmp_pa
                   overrides=[*OVERRIDES, "trainer.checkpoint_every=4", f"logger.backend={backend}"])
     assert code == -9, code
     before = read_series(run_dir, backend)["return"]
-    result = resume(run_dir)
-    assert result.summary["completed"]
+    # resumed as a user would, in a fresh process (W&B and MLflow keep per-process run state)
+    done = subprocess.run([sys.executable, "-m", "uav_torchrl.train", f"resume={run_dir}"], cwd=tmp_path,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True, text=True,
+                          timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert json.loads((run_dir / "summary.json").read_text())["completed"]
     series = read_series(run_dir, backend)
     if backend == "wandb":  # one W&B run, continued: the same id in both offline directories
         ids = {p.name.rsplit("-", 1)[1] for p in (run_dir / "logs" / "wandb").glob("offline-run-*")}

@@ -112,6 +112,10 @@ class RunLogger:
 
     def close(self) -> None:
         self.logger.shutdown()
+        if self.backend is LoggerBackend.mlflow:
+            import mlflow
+
+            mlflow.end_run()  # TorchRL's shutdown leaves MLflow's active run open
 
 
 def open_run_logger(cfg: DictConfig, run_dir: Path, state: Mapping[str, Any] | None = None, *,
