@@ -20,6 +20,7 @@ from tensordict import TensorDict
 
 from uav_torchrl.pipeline.config import resolve_config
 from uav_torchrl.pipeline.factories import make_pipeline
+from uav_torchrl.pipeline.replay_files import REPLAY_DIR, ReplayFiles
 from uav_torchrl.pipeline.safe_files import load_file
 
 __all__ = ["saturation_report", "main"]
@@ -32,7 +33,10 @@ def saturation_report(run_dir: str | Path, *, samples: int = 4096) -> dict[str, 
     state = load_file(run_dir / "checkpoints" / "last.pt", kind="checkpoint")  # read-only
     pipe = make_pipeline(cfg)
     pipe.agent.loss.load_state_dict(state["loss"])
-    pipe.buffer.load_state_dict(state["buffer"])
+    if ReplayFiles.holds_files(state["buffer"]):  # the rows are in the run's segment files
+        ReplayFiles(run_dir / REPLAY_DIR).load(pipe.buffer, state["buffer"])
+    else:
+        pipe.buffer.load_state_dict(state["buffer"])
     obs = pipe.buffer.sample(samples)["observation"]
     with torch.no_grad():
         td = pipe.agent.actor(TensorDict({"observation": obs}, [obs.shape[0]]))

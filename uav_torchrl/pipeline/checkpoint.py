@@ -2,7 +2,9 @@
 ``metrics.csv`` checked against them.
 
 :func:`checkpoint_state` gathers everything an exact resume needs (weights, optimisers, replay
-buffer, generators, the collector's next input); :func:`restore_checkpoint` puts it back. Each
+buffer, generators, the collector's next input); :func:`restore_checkpoint` puts it back. The
+replay rows stay in the run's segment files (:mod:`uav_torchrl.pipeline.replay_files`): a
+checkpoint names them with their digests. Each
 checkpoint is a safe, digest-checked file of :mod:`uav_torchrl.pipeline.safe_files`.
 :func:`save_checkpoint` keeps the previous good checkpoint as ``prev.pt`` beside ``last.pt``;
 :func:`load_latest_checkpoint` falls back to it (and says so) when ``last.pt`` is missing,
@@ -16,10 +18,11 @@ import io
 import logging
 import os
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Iterable
+from typing import TYPE_CHECKING, Any, Callable, Iterable
 
 import torch
 
+from uav_torchrl.pipeline.replay_files import ReplayFiles
 from uav_torchrl.pipeline.safe_files import (
     FileError,
     _first_line,
@@ -61,7 +64,7 @@ def checkpoint_state(p: Pipeline, episodes: EpisodeLog, stage: str, extra: dict)
         "exploration": None if p.agent.exploration is None else p.agent.exploration.state_dict(),
         "attack": None if p.attack is None else p.attack.state_dict(),
         "learner": p.learner.state_dict(),
-        "buffer": p.buffer.state_dict(),
+        "buffer": _buffer_state(p),  # the rows stay in run_dir/replay/ (replay_files)
         "buffer_rng": p.buffer_rng.get_state(),
         "env": p.base.state_dict(),  # generators, deployment pool, disturbances
         # What the collector steps next: the observation the policy acts on, the worlds
@@ -87,12 +90,26 @@ def restore_checkpoint(p: Pipeline, state: dict, episodes: EpisodeLog) -> str:
     if p.attack is not None:
         p.attack.load_state_dict(state["attack"])
     p.learner.load_state_dict(state["learner"])
-    p.buffer.load_state_dict(state["buffer"])
+    _load_buffer(p, state["buffer"])
     p.buffer_rng.set_state(state["buffer_rng"])
     p.base.load_state_dict(state["env"])
     torch.set_rng_state(state["torch_rng"])
     episodes.load_state_dict(state["episodes"])
     return state["stage"]
+
+
+def _buffer_state(p: Pipeline) -> dict:
+    return p.buffer.state_dict() if p.replay_files is None else p.replay_files.save(p.buffer)
+
+
+def _load_buffer(p: Pipeline, state: dict) -> None:
+    if not ReplayFiles.holds_files(state):  # a checkpoint holding the rows themselves
+        p.buffer.load_state_dict(state)
+    elif p.replay_files is None:
+        raise ValueError("the checkpoint's replay rows are in segment files: give the pipeline "
+                         "its run's ReplayFiles (run_dir/replay) to load them")
+    else:
+        p.replay_files.load(p.buffer, state)
 
 
 # ---- last.pt and prev.pt --------------------------------------------------------------------------
@@ -120,8 +137,12 @@ def save_checkpoint(directory: str | os.PathLike, payload: Any) -> Path:
     return last
 
 
-def load_latest_checkpoint(directory: str | os.PathLike, map_location=None) -> tuple[Any, Path]:
+def load_latest_checkpoint(directory: str | os.PathLike, map_location=None,
+                           check: Callable[[Any], None] | None = None) -> tuple[Any, Path]:
     """Load ``last.pt`` of ``directory``, or ``prev.pt`` when ``last.pt`` is missing or damaged.
+
+    ``check(payload)`` may verify the files a checkpoint names (its replay segments): a
+    :class:`FileError` it raises counts as damage of that checkpoint.
 
     A damaged ``last.pt`` is logged (one line naming it and why) and renamed
     ``last.pt.corrupt`` (kept for inspection, and so that the next save does not rotate it into
@@ -139,6 +160,8 @@ def load_latest_checkpoint(directory: str | os.PathLike, map_location=None) -> t
             continue
         try:
             payload = load_file(path, kind=CHECKPOINT, map_location=map_location)
+            if check is not None:
+                check(payload)
         except FileError as err:
             problems.append(str(err))
             continue

@@ -23,6 +23,7 @@ from uav_torchrl.envs import UAVWorldEnv
 from uav_torchrl.pipeline.agent import Agent, build_agent
 from uav_torchrl.pipeline.config import world_config
 from uav_torchrl.pipeline.evaluator import ValidationWorlds
+from uav_torchrl.pipeline.replay_files import ReplayFiles
 from uav_torchrl.pipeline.run_logger import RunLogger, open_run_logger
 from uav_torchrl.trainers import DelayedLearning, TransitionReplay, Update
 from uav_torchrl.transforms import AdversarialObservation, NextInput
@@ -50,6 +51,9 @@ class Pipeline:
     collector: Collector
     carry: NextInput
     validation: ValidationWorlds | None
+    #: where checkpoints keep the replay rows (``run_dir/replay/``, set by ``train``); without
+    #: it a checkpoint holds the rows themselves
+    replay_files: ReplayFiles | None = None
 
 
 def make_pipeline(cfg: DictConfig) -> Pipeline:

@@ -41,6 +41,7 @@ from uav_torchrl.pipeline.factories import (
 from uav_torchrl.pipeline.guard import FiniteGuard, NonFiniteError, StopSignals
 from uav_torchrl.pipeline.guard import describe as describe_nonfinite
 from uav_torchrl.pipeline.outputs import EXPLOITING, LEARNING, export_run_policy, write_outputs
+from uav_torchrl.pipeline.replay_files import REPLAY_DIR, ReplayFiles
 from uav_torchrl.pipeline.run_dir import open_run_dir
 from uav_torchrl.pipeline.schema import TrainConfig
 
@@ -84,6 +85,7 @@ def train(cfg: DictConfig | TrainConfig | dict, *, stop_after_episodes: int | No
     #    collector (the attack's clean observations and the exploration schedule are its
     #    postproc and post-collect hook); the validation worlds
     p = make_pipeline(cfg)
+    p.replay_files = ReplayFiles(run_dir / REPLAY_DIR)  # checkpoints keep the replay rows there
 
     # 3. Restore from the checkpoint (or start afresh)
     run = _restore_or_start(p, cfg, run_dir, resume_state, stop_after_episodes)
@@ -359,7 +361,9 @@ def _write_checkpoint(run: _Run, p: Pipeline) -> None:
     writing = time.perf_counter()
     extra = {"wall_clock_s": run.wall, "evals": run.evals.state_dict(),
              "checkpoint_s": run.checkpoint_s, "logger": run.logger.state_dict()}
-    save_checkpoint(run.run_dir / "checkpoints", checkpoint_state(p, run.episodes, run.stage, extra))
+    state = checkpoint_state(p, run.episodes, run.stage, extra)
+    save_checkpoint(run.run_dir / "checkpoints", state)
+    p.replay_files.commit(state["buffer"])  # segments no kept checkpoint names are deleted
     run.episodes.write_csv(run.run_dir / "metrics.csv")
     run.checkpoint_s += time.perf_counter() - writing
 

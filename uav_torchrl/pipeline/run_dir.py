@@ -16,6 +16,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from uav_torchrl.pipeline.checkpoint import RUN_FORMAT, load_latest_checkpoint
 from uav_torchrl.pipeline.config import resolve_config
+from uav_torchrl.pipeline.replay_files import REPLAY_DIR, ReplayFiles
 from uav_torchrl.pipeline.safe_files import CorruptFileError, _first_line, atomic_write_text
 
 __all__ = ["open_run_dir", "open_resume", "run_dir_for", "text_digest", "read_json",
@@ -72,7 +73,8 @@ def open_resume(run_dir: Path) -> tuple[DictConfig, dict]:
     cfg = resolve_config(read_run_config(run_dir / "config.yaml", info.get("config_sha256")))
     cfg.resume = None
     try:
-        state, ckpt = load_latest_checkpoint(run_dir / "checkpoints", map_location=cfg.device)
+        state, ckpt = load_latest_checkpoint(run_dir / "checkpoints", map_location=cfg.device,
+                                             check=lambda s: _check_replay(run_dir, s))
     except FileNotFoundError:
         raise FileNotFoundError(f"resume={run_dir}: the run has no checkpoint yet "
                                 f"({run_dir / 'checkpoints'})") from None
@@ -80,6 +82,13 @@ def open_resume(run_dir: Path) -> tuple[DictConfig, dict]:
         raise CorruptFileError(f"{ckpt}: not a uav_torchrl checkpoint of format {RUN_FORMAT}")
     log.info("resuming %s from %s", run_dir, ckpt)
     return cfg, state
+
+
+def _check_replay(run_dir: Path, state: Any) -> None:
+    """The replay segments a checkpoint names are intact (a damaged one rules the checkpoint out)."""
+    buffer = state.get("buffer") if isinstance(state, dict) else None
+    if isinstance(buffer, dict) and ReplayFiles.holds_files(buffer):
+        ReplayFiles(run_dir / REPLAY_DIR).check(buffer)
 
 
 # ---- the run's text files ---------------------------------------------------------------------

@@ -67,10 +67,17 @@ class TransitionReplay:
         self._storage: dict[NestedKey, torch.Tensor] = {}
         self._cursor = 0  # next row written
         self._len = 0
+        self._written = 0  # rows stored since creation: the write index of the next row
 
     # ------------------------------------------------------------------ writing
     def __len__(self) -> int:
         return self._len
+
+    @property
+    def rows_written(self) -> int:
+        """Rows stored since the buffer was created (the write index of the next row; row ``w``
+        sits in slot ``w % capacity``); the live rows are the last ``len(self)`` of them."""
+        return self._written
 
     def _allocate(self, data: TensorDictBase) -> None:
         if self.keys is None:
@@ -98,20 +105,39 @@ class TransitionReplay:
                              f"batch dim, got batch size {tuple(data.batch_size)}")
         if not self._storage:
             self._allocate(data)
-        nb = data.batch_dims
         n = data.batch_size.numel()
         first = max(n - self.capacity, 0)
         n -= first
-        rows = torch.arange(self._cursor, self._cursor + n, device=self.device) % self.capacity
+        rows = self._put(data, self._cursor, first)
+        self._cursor = (self._cursor + n) % self.capacity
+        self._len = min(self._len + n, self.capacity)
+        self._written += n
+        return rows
+
+    def _put(self, data: TensorDictBase, slot: int, first: int = 0) -> torch.Tensor:
+        """Write the rows ``first:`` of ``data`` (batch dims flattened) from ``slot`` on, wrapping."""
+        nb = data.batch_dims
+        n = data.batch_size.numel() - first
+        rows = torch.arange(slot, slot + n, device=self.device) % self.capacity
         for k, store in self._storage.items():
             v = data.get(k, None)
             if v is None:
                 raise KeyError(f"TransitionReplay.extend: the batch has no entry {k!r}")
             v = v.reshape(-1, *v.shape[nb:])[first:]
             store.index_copy_(0, rows, v.to(device=store.device, dtype=store.dtype))
-        self._cursor = (self._cursor + n) % self.capacity
-        self._len = min(self._len + n, self.capacity)
         return rows
+
+    def write_at(self, index: int, data: TensorDictBase) -> None:
+        """Put the ``[n]`` rows of ``data`` back as the rows of write indices ``index ..
+        index + n - 1`` (slots ``index % capacity`` on), leaving cursor and length as they are:
+        how rows saved elsewhere are restored after :meth:`load_state_dict` of a state
+        without rows."""
+        if not self._storage:
+            self._allocate(data)
+        if data.batch_size.numel() > self.capacity:
+            raise ValueError(f"TransitionReplay.write_at: {data.batch_size.numel()} rows do not "
+                             f"fit a capacity of {self.capacity}")
+        self._put(data, int(index) % self.capacity)
 
     # ------------------------------------------------------------------ reading
     def sample_indices(self, batch_size: int, num_batches: int | None = None) -> torch.Tensor:
@@ -143,17 +169,27 @@ class TransitionReplay:
         return view[index]
 
     # -------------------------------------------------------------------- state
-    def state_dict(self) -> dict[str, Any]:
+    def last_rows(self, n: int) -> TensorDict:
+        """The ``n`` rows written last (``n <= len(self)``), oldest first, as a ``[n]`` TensorDict copy."""
+        if not 0 <= n <= self._len:
+            raise ValueError(f"TransitionReplay.last_rows: {n} rows asked, {self._len} stored")
+        slots = torch.arange(self._written - n, self._written, device=self.device) % self.capacity
+        return TensorDict(self.gather(slots), batch_size=[n], device=self.device)
+
+    def state_dict(self, rows: bool = True) -> dict[str, Any]:
         """Filled rows (a TensorDict), cursor, length and generator state: enough to continue exactly.
 
         Plain values only (tensors, TensorDicts, ints, lists), so it fits a weights-only file.
+        ``rows=False`` leaves the rows out (``"storage": None``), for a caller that keeps them
+        elsewhere and puts them back with :meth:`write_at`.
         """
         return {
             "capacity": self.capacity,
             "keys": None if self.keys is None else list(self.keys),
-            "storage": None if not self._storage else self[:].clone(),
+            "storage": None if not (self._storage and rows) else self[:].clone(),
             "cursor": self._cursor,
             "len": self._len,
+            "written": self._written,
             "generator": self.generator.get_state(),
         }
 
@@ -177,6 +213,7 @@ class TransitionReplay:
                 self.extend(rows)
         self._cursor = int(state["cursor"])
         self._len = int(state["len"])
+        self._written = int(state.get("written", self._len + (self._cursor - self._len) % self.capacity))
         self.generator.set_state(state["generator"])
 
     def _load_torchrl_state(self, state: Mapping[str, Any]) -> None:
@@ -208,6 +245,7 @@ class TransitionReplay:
             self.extend(rows)
         self._cursor = cursor % self.capacity
         self._len = n
+        self._written = n + (self._cursor - n) % self.capacity
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(capacity={self.capacity}, len={self._len}, "
