@@ -2,7 +2,8 @@
 metrics and the policy of an uninterrupted run.
 
 Moments: mid-episode (an env step), mid-burst of delayed updates (an ``Update.step``), mid-
-checkpoint write (the temporary file half written), between the renames of a checkpoint
+checkpoint write (the temporary file half written), mid-write of a replay segment (with a ring
+that wraps between checkpoints), between the renames of a checkpoint
 rotation (``last.pt`` already moved to ``prev.pt``), and a random wall-clock instant. The child
 kills itself with SIGKILL at the ``at``-th such event after its first checkpoint: a real kill, at
 a moment drawn from ``UAV_FAULT_SEED`` (printed on failure; random when unset).
@@ -37,13 +38,17 @@ FAST_OVERRIDES = ["+experiment=robust_ddpg", "+settings=fast",
                                   checkpoint_every=3),
                   "env.batch_size=4", "trainer.eval_every_frames=40", "trainer.eval_worlds=4"]
 
+#: A replay of 40 transitions: the ring wraps between checkpoints (episodes of up to 25 steps,
+#: a checkpoint every 2), so rows a checkpoint saw are overwritten before the kill.
+WRAPPED_OVERRIDES = [*OVERRIDES, "algo.buffer_size=40"]
+
 CHILD = textwrap.dedent('''
     import json, os, signal, sys
     from pathlib import Path
     import torch
     from hydra import compose, initialize_config_dir
     from uav_torchrl.envs import UAVWorldEnv
-    from uav_torchrl.pipeline import register_configs, train
+    from uav_torchrl.pipeline import register_configs, replay_files, train
     from uav_torchrl.trainers import Update
 
     plan = json.loads(sys.argv[1])
@@ -85,7 +90,20 @@ CHILD = textwrap.dedent('''
             die()  # last.pt was already moved to prev.pt
         return replace(src, dst)
 
+    def _write_temp(path, write):
+        if not hit("replay_write"):
+            return write_temp(path, write)
+
+        def half(f):
+            write(f)
+            f.flush()
+            f.truncate(f.tell() // 2)  # half of the replay segment reaches the disk
+            os.fsync(f.fileno())
+            die()
+        return write_temp(path, half)
+
     UAVWorldEnv._step, Update.step, torch.save, os.replace = _step, _update, _save, _replace
+    write_temp, replay_files.write_temp = replay_files.write_temp, _write_temp
     register_configs()
     with initialize_config_dir(config_dir=plan["conf"], version_base="1.3"):
         cfg = compose(config_name="config", overrides=plan["overrides"])
@@ -144,6 +162,11 @@ def _reference(tmp_path_factory, overrides: list[str]):
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
     return _reference(tmp_path_factory, OVERRIDES)
+
+
+@pytest.fixture(scope="module")
+def wrapped_reference(tmp_path_factory):
+    return _reference(tmp_path_factory, WRAPPED_OVERRIDES)
 
 
 @pytest.fixture(scope="module")
@@ -209,3 +232,20 @@ def test_sigkill_then_resume_of_a_fast_run_equals_uninterrupted_run(tmp_path, fa
         ours = load_policy(run_dir / name)[0].state_dict()
         ref = load_policy(reference / name)[0].state_dict()
         assert all(torch.equal(ours[k], ref[k]) for k in ref), f"{where}: {name}"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["env_step", "replay_write", "checkpoint_write"])
+def test_sigkill_then_resume_with_a_wrapping_replay_equals_uninterrupted_run(tmp_path, wrapped_reference,
+                                                                            kind):
+    """Rows written to the ring after the last checkpoint overwrite rows it saw; the resumed run
+    reads the checkpoint's own segments and continues as the uninterrupted one."""
+    reference, counts = wrapped_reference
+    rng = random.Random(f"{SEED}-wrapped-{kind}")
+    at = {"env_step": rng.randint(1, counts["env_step"]), "replay_write": rng.randint(1, 3),
+          "checkpoint_write": rng.randint(1, 3)}[kind]
+    where = f"UAV_FAULT_SEED={SEED}: SIGKILL of the wrapping-replay run at {kind} #{at}"
+    run_dir = _kill_and_resume(tmp_path / "run", kind, at, where, reference, WRAPPED_OVERRIDES)
+    ours, ref = _policy(run_dir), _policy(reference)
+    assert all(torch.equal(ours[k], ref[k]) for k in ref), where
+    assert not list((run_dir / "replay").glob(".*.tmp")), f"{where}: stale temporary files"

@@ -343,3 +343,37 @@ def test_device_defaults_to_the_first_batch_and_to_the_saved_rows():
     back = TransitionReplay(4)  # no device given: the saved rows' device
     back.load_state_dict(state)
     assert back.device == meta and back._storage["obs"].device == meta and len(back) == 3
+
+
+def test_last_rows_write_at_and_rows_written_across_the_wrap():
+    rb = TransitionReplay(10)
+    for start, n in [(0, 7), (7, 6), (13, 9)]:
+        rb.extend(rows(start, n))
+        for k in range(len(rb) + 1):
+            got = rb.last_rows(k)["next", "reward"].squeeze(-1).tolist()
+            assert got == list(range(rb.rows_written - k, rb.rows_written)), (start, k)
+    assert rb.rows_written == 22
+    rb.extend(rows(22, 25))  # more than the capacity: only the last 10 are written
+    assert rb.rows_written == 32 and ids(rb) == [45, 46, 37, 38, 39, 40, 41, 42, 43, 44]
+    with pytest.raises(ValueError, match="11 rows asked, 10 stored"):
+        rb.last_rows(11)
+    # rows kept elsewhere go back into their slots; cursor and length stay
+    back = TransitionReplay(10)
+    back.load_state_dict(rb.state_dict(rows=False))
+    back.write_at(25, rb.last_rows(7))
+    back.write_at(22, rb.last_rows(10)[:3])
+    assert ids(back) == ids(rb) and back.rows_written == 32
+    assert back.extend(rows(0, 1)).tolist() == rb.extend(rows(0, 1)).tolist() == [2]
+    with pytest.raises(ValueError, match="do not fit"):
+        back.write_at(0, rows(0, 11))
+
+
+def test_state_of_an_older_buffer_without_a_write_count():
+    rb = TransitionReplay(4)
+    rb.extend(rows(0, 3))
+    rb.extend(rows(3, 3))
+    state = rb.state_dict()
+    del state["written"]
+    back = TransitionReplay(4)
+    back.load_state_dict(state)
+    assert back.rows_written == 6 and back.last_rows(4)["next", "reward"].squeeze(-1).tolist() == [2, 3, 4, 5]

@@ -12,7 +12,7 @@ from _configs import compose_config, fast_overrides, resume
 
 from uav_torchrl.pipeline import load_policy, train
 from uav_torchrl.pipeline.checkpoint import NoGoodCheckpointError
-from uav_torchrl.pipeline.safe_files import CorruptFileError
+from uav_torchrl.pipeline.safe_files import CorruptFileError, load_file
 
 FAST = fast_overrides(max_steps=30, learning_episodes=4, attack_point=2)
 
@@ -112,3 +112,42 @@ def test_resume_refuses_a_config_yaml_naming_code(tmp_path):
     with pytest.raises(ConfigKeyError, match="payload"):
         resume(cut)
     assert not (tmp_path / "pwned").exists() and not (cut / "pwned").exists()
+
+
+def _segments(run_dir: Path, name: str) -> list[Path]:
+    state = load_file(run_dir / "checkpoints" / name, kind="checkpoint")
+    return [run_dir / "replay" / s["file"] for s in state["buffer"]["segments"]]
+
+
+def test_checkpoints_name_replay_segments_instead_of_holding_rows(tmp_path, full_run):
+    state = load_file(full_run / "checkpoints" / "last.pt", kind="checkpoint")
+    assert state["buffer"]["storage"] is None and state["buffer"]["len"] > 0
+    files = {p.name for p in (full_run / "replay").iterdir()}
+    assert files == {p.name for n in ("last.pt", "prev.pt") for p in _segments(full_run, n)}
+
+
+def test_damaged_newest_replay_segment_falls_back_to_prev(tmp_path, full_run, caplog):
+    cut = train(_cfg(tmp_path / "run"), stop_after_episodes=4).run_dir
+    [newest] = set(_segments(cut, "last.pt")) - set(_segments(cut, "prev.pt"))
+    newest.write_bytes(newest.read_bytes()[:-3])
+    with caplog.at_level(logging.WARNING):
+        resumed = resume(cut)
+    assert f"{newest}: truncated or damaged" in caplog.text
+    assert "resuming from the previous checkpoint" in caplog.text
+    assert resumed.summary["completed"] is True
+    _assert_same_run(full_run, cut)
+
+
+def test_damaged_shared_replay_segment_is_refused_naming_it(tmp_path):
+    cut = train(_cfg(tmp_path / "run"), stop_after_episodes=4).run_dir
+    [shared, *_] = sorted(set(_segments(cut, "last.pt")) & set(_segments(cut, "prev.pt")))
+    data = bytearray(shared.read_bytes())
+    data[len(data) // 2] ^= 0x10
+    shared.write_bytes(bytes(data))
+    with pytest.raises(NoGoodCheckpointError) as err:
+        resume(cut)
+    msg = str(err.value)
+    assert "\n" not in msg and msg.count(f"{shared}: corrupt: its content does not match") == 2
+    shared.unlink()
+    with pytest.raises(NoGoodCheckpointError, match=f"{shared}: missing"):
+        resume(cut)

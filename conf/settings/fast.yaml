@@ -14,4 +14,4 @@ algo:
 trainer:
   utd_ratio: 0.0625        # one update of 256 transitions per 16 frames (16 samples / frame)
   eval_every_frames: 50000 # 7-12 evaluations over the paper's protocol, ~1 s each
-  checkpoint_every: 1000   # episodes; a checkpoint holds the whole replay buffer
+  checkpoint_every: 1000   # episodes; a checkpoint writes only the replay rows added since the last (run_dir/replay/)

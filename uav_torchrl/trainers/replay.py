@@ -173,8 +173,13 @@ class TransitionReplay:
         """The ``n`` rows written last (``n <= len(self)``), oldest first, as a ``[n]`` TensorDict copy."""
         if not 0 <= n <= self._len:
             raise ValueError(f"TransitionReplay.last_rows: {n} rows asked, {self._len} stored")
-        slots = torch.arange(self._written - n, self._written, device=self.device) % self.capacity
-        return TensorDict(self.gather(slots), batch_size=[n], device=self.device)
+        start = (self._written - n) % self.capacity
+        end = start + n  # at most two contiguous slices: before and after the wrap
+        if end <= self.capacity:
+            data = {k: v[start:end].clone() for k, v in self._storage.items()}
+        else:
+            data = {k: torch.cat([v[start:], v[: end - self.capacity]]) for k, v in self._storage.items()}
+        return TensorDict(data, batch_size=[n], device=self.device)
 
     def state_dict(self, rows: bool = True) -> dict[str, Any]:
         """Filled rows (a TensorDict), cursor, length and generator state: enough to continue exactly.
