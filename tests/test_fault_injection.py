@@ -48,7 +48,7 @@ CHILD = textwrap.dedent('''
     import torch
     from hydra import compose, initialize_config_dir
     from uav_torchrl.envs import UAVWorldEnv
-    from uav_torchrl.pipeline import register_configs, replay_files, train
+    from uav_torchrl.pipeline import register_configs, safe_files, train
     from uav_torchrl.trainers import Update
 
     plan = json.loads(sys.argv[1])
@@ -91,7 +91,7 @@ CHILD = textwrap.dedent('''
         return replace(src, dst)
 
     def _write_temp(path, write):
-        if not hit("replay_write"):
+        if Path(path).parent.name != "replay" or not hit("replay_write"):
             return write_temp(path, write)
 
         def half(f):
@@ -103,7 +103,7 @@ CHILD = textwrap.dedent('''
         return write_temp(path, half)
 
     UAVWorldEnv._step, Update.step, torch.save, os.replace = _step, _update, _save, _replace
-    write_temp, replay_files.write_temp = replay_files.write_temp, _write_temp
+    write_temp, safe_files.write_temp = safe_files.write_temp, _write_temp  # segments are written through it
     register_configs()
     with initialize_config_dir(config_dir=plan["conf"], version_base="1.3"):
         cfg = compose(config_name="config", overrides=plan["overrides"])

@@ -108,10 +108,7 @@ class StockTunedUpdate:
         """``ddpg.py`` / ``sac.py``: every loss term in one backward, every optimiser."""
         out = self.loss(self.buffer.sample())
         total = sum(out[k] for k in out.keys() if k.startswith("loss"))
-        total.backward()
-        for opt in self.optimizers.values():
-            opt.step()
-            opt.zero_grad(set_to_none=True)
+        _descend(total, *self.optimizers.values())
         if update_target:
             self.updater.step()
         return total.detach()
@@ -120,16 +117,10 @@ class StockTunedUpdate:
         """``td3.py``: the critic on every update; actor and targets on policy updates."""
         batch = self.buffer.sample()
         q_loss, _ = self.loss.value_loss(batch)
-        q_loss.backward()
-        critic = self.optimizers["critic"]
-        critic.step()
-        critic.zero_grad(set_to_none=True)
+        _descend(q_loss, self.optimizers["critic"])
         if update_actor:
             actor_loss, _ = self.loss.actor_loss(batch)
-            actor_loss.backward()
-            actor = self.optimizers["actor"]
-            actor.step()
-            actor.zero_grad(set_to_none=True)
+            _descend(actor_loss, self.optimizers["actor"])
             if update_target:
                 self.updater.step()
         return q_loss.detach()
@@ -142,3 +133,11 @@ class StockTunedUpdate:
         if self.device.type == "cuda":
             torch.compiler.cudagraph_mark_step_begin()
         return self._update(update_actor, update_target)
+
+
+def _descend(loss: torch.Tensor, *optimizers: torch.optim.Optimizer) -> None:
+    """One gradient step of ``optimizers`` on ``loss`` (TorchRL's scripts: backward, step, zero)."""
+    loss.backward()
+    for opt in optimizers:
+        opt.step()
+        opt.zero_grad(set_to_none=True)

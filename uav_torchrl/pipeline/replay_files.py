@@ -46,7 +46,7 @@ from typing import Any
 import torch
 from tensordict import MemoryMappedTensor, TensorDict
 
-from uav_torchrl.pipeline.safe_files import CorruptFileError, fsync_dir, write_temp
+from uav_torchrl.pipeline.safe_files import CorruptFileError, atomic_write_bytes
 from uav_torchrl.trainers import TransitionReplay
 
 __all__ = ["ReplayFiles", "REPLAY_DIR"]
@@ -126,14 +126,7 @@ class ReplayFiles:
                     digest.update(chunk)
                 at = offset + data.nbytes
 
-        path = self.directory / _segment_name(first)
-        tmp = write_temp(path, write)
-        try:
-            os.replace(tmp, path)
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
-        fsync_dir(self.directory)
+        path = atomic_write_bytes(self.directory / _segment_name(first), write)
         return {"file": path.name, "first": first, "rows": n, "bytes": size,
                 "sha256": digest.hexdigest()}
 

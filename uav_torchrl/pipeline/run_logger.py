@@ -230,6 +230,8 @@ def _csv_floors(directory: Path) -> dict[str, int]:
 
 
 def _write_json(path: Path, data: dict) -> None:
+    # renamed into place but not fsync-ed (safe_files.atomic_write_text would): it is written
+    # after every logged batch, and a lost update only repeats rows of the kill's last moments
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(data))
     os.replace(tmp, path)
