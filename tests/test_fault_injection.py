@@ -26,7 +26,7 @@ import torch
 from _configs import CONF, ROOT, compose_config, fast_overrides, resume
 
 from uav_torchrl.envs import UAVWorldEnv
-from uav_torchrl.pipeline import load_policy, train
+from uav_torchrl.pipeline import load_policy, safe_files, train
 from uav_torchrl.pipeline.evaluator import read_eval_csv
 from uav_torchrl.trainers import Update
 
@@ -140,8 +140,8 @@ def _reference(tmp_path_factory, overrides: list[str]):
     """The uninterrupted run, and how many env steps and updates it makes after its first
     checkpoint (the range the kills are drawn from)."""
     run_dir = tmp_path_factory.mktemp("ref") / "run"
-    counts = {"env_step": 0, "update": 0}
-    env_step, update_step = UAVWorldEnv._step, Update.step
+    counts = {"env_step": 0, "update": 0, "replay_write": 0}
+    env_step, update_step, write_temp = UAVWorldEnv._step, Update.step, safe_files.write_temp
 
     def counted(kind, fn):
         def wrapper(self, *args):
@@ -150,11 +150,17 @@ def _reference(tmp_path_factory, overrides: list[str]):
             return fn(self, *args)
         return wrapper
 
+    def counted_write(path, write):  # the child's hit("replay_write") counts the same events
+        if Path(path).parent.name == "replay" and any((run_dir / "checkpoints").glob("*.pt")):
+            counts["replay_write"] += 1
+        return write_temp(path, write)
+
     UAVWorldEnv._step, Update.step = counted("env_step", env_step), counted("update", update_step)
+    safe_files.write_temp = counted_write
     try:
         train(compose_config(*overrides, f"output_dir={run_dir}"))
     finally:
-        UAVWorldEnv._step, Update.step = env_step, update_step
+        UAVWorldEnv._step, Update.step, safe_files.write_temp = env_step, update_step, write_temp
     assert counts["env_step"] > 0 and counts["update"] > 0, counts
     return run_dir, counts
 
@@ -241,8 +247,9 @@ def test_sigkill_then_resume_with_a_wrapping_replay_equals_uninterrupted_run(tmp
     """Rows written to the ring after the last checkpoint overwrite rows it saw; the resumed run
     reads the checkpoint's own segments and continues as the uninterrupted one."""
     reference, counts = wrapped_reference
+    assert counts["replay_write"] > 0, counts  # segments are written after the first checkpoint
     rng = random.Random(f"{SEED}-wrapped-{kind}")
-    at = {"env_step": rng.randint(1, counts["env_step"]), "replay_write": rng.randint(1, 3),
+    at = {"env_step": rng.randint(1, counts["env_step"]), "replay_write": rng.randint(1, counts["replay_write"]),
           "checkpoint_write": rng.randint(1, 3)}[kind]
     where = f"UAV_FAULT_SEED={SEED}: SIGKILL of the wrapping-replay run at {kind} #{at}"
     run_dir = _kill_and_resume(tmp_path / "run", kind, at, where, reference, WRAPPED_OVERRIDES)
