@@ -29,13 +29,18 @@ class MaybeCompiled:
     :func:`compiled_once`): dynamo keeps one entry per (shapes, ``static`` values) and at most
     ``torch._dynamo.config.recompile_limit`` (8) entries per function; past that the env
     warns and steps eagerly.
+
+    ``dynamic=True`` compiles one graph for every batch size (a planner's number of running
+    worlds changes every step); ``owner`` names who compiles in the warning.
     """
 
-    def __init__(self, fn: Callable, static: dict, enabled: bool, name: str) -> None:
+    def __init__(self, fn: Callable, static: dict, enabled: bool, name: str, *,
+                 dynamic: bool = False, owner: str = "UAVWorldEnv") -> None:
         self.eager = functools.partial(fn, **static)
-        self.name = name
+        self.name, self.owner = name, owner
         self.compiled = enabled
-        self._fn = functools.partial(compiled_once(fn), **static) if enabled else self.eager
+        self._fn = (functools.partial(compiled_once(fn, dynamic), **static) if enabled
+                    else self.eager)
 
     def __call__(self, *args):
         if not self.compiled:
@@ -43,13 +48,13 @@ class MaybeCompiled:
         try:
             return self._fn(*args)
         except Exception as err:  # noqa: BLE001 - any compiler failure: warn, go on eagerly
-            log.warning("UAVWorldEnv: torch.compile of the %s failed (%s); running eagerly",
-                        self.name, first_line(err))
+            log.warning("%s: torch.compile of the %s failed (%s); running eagerly",
+                        self.owner, self.name, first_line(err))
             self.compiled = False
             return self.eager(*args)
 
 
 @functools.lru_cache(maxsize=None)
-def compiled_once(fn: Callable) -> Callable:
-    """``torch.compile(fn)``, made once per function for the whole process."""
-    return torch.compile(fn, fullgraph=True, dynamic=False)
+def compiled_once(fn: Callable, dynamic: bool = False) -> Callable:
+    """``torch.compile(fn)``, made once per function (and ``dynamic``) for the whole process."""
+    return torch.compile(fn, fullgraph=True, dynamic=dynamic)

@@ -15,6 +15,7 @@ from uav_torchrl.compiler import compiler_available
 from uav_torchrl.envs.config import Scenario, UAVWorldConfig
 from uav_torchrl.envs.deploy import STATE_KEYS, deploy_random, fixed_worlds, place_worlds, placement_constants
 from uav_torchrl.envs.maybe_compiled import MaybeCompiled
+from uav_torchrl.envs.params import world_params
 from uav_torchrl.envs.specs import parse_batch_size, world_specs
 from uav_torchrl.envs.transition import (
     Outputs,
@@ -113,7 +114,7 @@ class UAVWorldEnv(EnvBase):
             scenario.validate(self.config)
             scenarios = [scenario] * b
         self.scenario = scenario
-        self.params = self._make_params()
+        self.params = world_params(self.config, self.device)
         self._param_tensors = dict(self.params.items())
         self._fixed = (fixed_worlds(scenarios, b, self.config, self.params, self.device)
                        if scenarios is not None else None)
@@ -157,37 +158,6 @@ class UAVWorldEnv(EnvBase):
     def compiled(self) -> bool:
         """Whether the step and reset run compiled (False after a fall-back to eager)."""
         return self._step_fn.compiled and self._reset_fn.compiled and self._step_reset_fn.compiled
-
-    def _make_params(self) -> TensorDict:
-        c = self.config
-        kw = dict(device=self.device, dtype=torch.float32)
-        half = math.radians(c.sensor_half_angle_deg)
-        offsets = torch.linspace(-half, half, c.num_rays, **kw) if c.num_rays > 1 else torch.zeros(1, **kw)
-        x_mid, y_mid = sum(c.x_range) / 2, sum(c.y_range) / 2
-        x_half, y_half = (c.x_range[1] - c.x_range[0]) / 2, (c.y_range[1] - c.y_range[0]) / 2
-        offset = [x_mid, y_mid, 0, 0, 0, 0] + [0] * c.num_rays + [x_mid, y_mid]
-        scale = ([x_half, y_half, c.v_max, c.v_max, math.pi, c.phi_max] + [c.sensor_range] * c.num_rays
-                 + [x_half, y_half])
-        t = lambda v: torch.as_tensor(v, **kw)  # noqa: E731
-        return TensorDict(
-            {
-                "g": t(c.g), "v_max": t(c.v_max), "phi_max": t(c.phi_max),
-                "lambda_v": t(c.lambda_v), "lambda_phi": t(c.lambda_phi),
-                "roll_limit": t(c.roll_limit), "min_turn_speed": t(c.min_turn_speed),
-                "min_speed": t(c.min_speed),
-                "fixed_speed": t(c.discrete_speed),
-                "sensor_range": t(c.sensor_range), "ray_offsets": offsets,
-                "front_rays": offsets.abs() <= math.radians(c.front_half_angle_deg) + 1e-6,
-                "bounds": t([c.x_range[0], c.x_range[1], c.y_range[0], c.y_range[1]]),
-                "reward_weights": t(c.reward_weights), "reward_hit": t(c.reward_hit),
-                "reward_crash": t(c.reward_crash), "reward_lost": t(c.reward_lost),
-                "target_radius": t(c.target_radius),
-                "max_steps": torch.as_tensor(c.max_steps, device=self.device),
-                "obs_offset": t(offset), "obs_scale": t(scale),
-            },
-            batch_size=[],
-            device=self.device,
-        )
 
     def _make_specs(self) -> None:
         (self.observation_spec, self.action_spec, self.reward_spec,

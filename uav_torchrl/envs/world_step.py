@@ -17,7 +17,7 @@ from uav_torchrl.envs.dynamics import integrate_uav, low_pass, move_threats, wra
 from uav_torchrl.envs.lidar import cast_rays_xy, ray_components
 from uav_torchrl.envs.reward import heading_error, reward_terms, shaped_reward
 
-__all__ = ["Outcome", "world_step", "observe", "sense", "front_distance", "OBS_LAYOUT"]
+__all__ = ["Outcome", "advance_worlds", "world_step", "observe", "sense", "front_distance", "OBS_LAYOUT"]
 
 
 class Outcome(enum.IntEnum):
@@ -46,6 +46,66 @@ def front_distance(ranges: torch.Tensor, params) -> torch.Tensor:
     is ahead."""
     front = torch.where(params["front_rays"], ranges, torch.full_like(ranges, math.inf)).amin(-1)
     return torch.minimum(front, params["sensor_range"])
+
+
+def advance_worlds(
+    state: TensorDict,
+    a_v: torch.Tensor,
+    a_phi: torch.Tensor,
+    eta_xy: torch.Tensor,
+    eta_psi: torch.Tensor,
+    params: TensorDict,
+    *,
+    dt: float,
+    substeps: int,
+    fixed_speed: bool,
+) -> tuple[TensorDict, torch.Tensor]:
+    """The next world state of one control period, with its ``outcome``, but no sensing and
+    no reward: what :func:`world_step` computes before the LiDAR, and all a planner's rollout
+    needs (the next state of both is the same, bit for bit).
+
+    Arguments as :func:`world_step`; every function here broadcasts over leading dims, so a
+    planner may give the UAV entries dims ``[n, K]`` and the threats and target ``[n, 1]``
+    (``K`` rollouts sharing one world's threats). Returns ``(next_state, clearance)``: the next
+    state (a ``dict`` or TensorDict, as ``state``) and the distance (m) from the UAV to the
+    nearest threat edge or border (negative inside).
+    """
+    p = params
+    if fixed_speed:
+        speed = torch.full_like(state["speed"], 1.0) * p["fixed_speed"]
+    else:
+        speed = low_pass(state["speed"], (1 - a_v) * p["v_max"], p["lambda_v"])
+        speed = torch.maximum(speed, p["min_speed"])
+    roll = low_pass(state["roll"], a_phi * p["phi_max"], p["lambda_phi"])
+    roll = torch.clamp(roll, -p["roll_limit"], p["roll_limit"])
+    position, heading, path, velocity = integrate_uav(
+        state["position"], state["heading"], speed, roll, eta_xy, eta_psi,
+        g=p["g"], dt=dt, substeps=substeps, min_turn_speed=p["min_turn_speed"],
+    )
+    bounds = p["bounds"]
+    low, high = bounds[0::2], bounds[1::2]
+    centres, t_vel = move_threats(state["threat_centres"], state["threat_velocities"], low, high, dt)
+    dist = torch.linalg.vector_norm(state["target"] - position, dim=-1)
+    gap = torch.linalg.vector_norm(centres - position.unsqueeze(-2), dim=-1) - state["threat_radii"]
+    inside_threat = (gap <= 0).any(-1) if gap.shape[-1] else torch.zeros_like(dist, dtype=torch.bool)
+    outside = ((position < low) | (position > high)).any(-1)
+    crash = inside_threat | outside
+    clearance = torch.minimum(position - low, high - position).amin(-1)
+    if gap.shape[-1]:
+        clearance = torch.minimum(clearance, gap.amin(-1))
+    hit = (dist <= p["target_radius"]) & ~crash
+    steps = state["steps"] + 1
+    lost = (steps >= p["max_steps"]) & ~crash & ~hit
+    outcome = torch.where(crash, int(Outcome.CRASH), torch.where(hit, int(Outcome.HIT), torch.where(
+        lost, int(Outcome.LOST), int(Outcome.RUNNING))))
+    nxt = state.copy()  # a dict or a TensorDict, shallow
+    nxt.update({
+        "position": position, "heading": heading, "roll": roll, "speed": speed,
+        "velocity": velocity, "threat_centres": centres, "threat_velocities": t_vel,
+        "dist_target": dist, "steps": steps, "outcome": outcome,
+        "path_length": state["path_length"] + path,
+    })
+    return nxt, clearance
 
 
 def world_step(
@@ -78,47 +138,20 @@ def world_step(
         ``outcome`` says whether and how each episode ended at this step.
     """
     p = params
-    if fixed_speed:
-        speed = torch.full_like(state["speed"], 1.0) * p["fixed_speed"]
-    else:
-        speed = low_pass(state["speed"], (1 - a_v) * p["v_max"], p["lambda_v"])
-        speed = torch.maximum(speed, p["min_speed"])
-    roll = low_pass(state["roll"], a_phi * p["phi_max"], p["lambda_phi"])
-    roll = torch.clamp(roll, -p["roll_limit"], p["roll_limit"])
-    position, heading, path, velocity = integrate_uav(
-        state["position"], state["heading"], speed, roll, eta_xy, eta_psi,
-        g=p["g"], dt=dt, substeps=substeps, min_turn_speed=p["min_turn_speed"],
-    )
-    bounds = p["bounds"]
-    low, high = bounds[0::2], bounds[1::2]
-    centres, t_vel = move_threats(state["threat_centres"], state["threat_velocities"], low, high, dt)
-    nxt = state.copy()  # a dict or a TensorDict, shallow
-    nxt.update({
-        "position": position, "heading": heading, "roll": roll, "speed": speed,
-        "velocity": velocity, "threat_centres": centres, "threat_velocities": t_vel,
-    })
-
+    nxt, _ = advance_worlds(state, a_v, a_phi, eta_xy, eta_psi, p, dt=dt, substeps=substeps,
+                            fixed_speed=fixed_speed)
+    position, speed, dist = nxt["position"], nxt["speed"], nxt["dist_target"]
     ranges = sense(nxt, p, sense_border)
     front = front_distance(ranges, p)
-    dist = torch.linalg.vector_norm(state["target"] - position, dim=-1)
     terms = reward_terms(state["dist_target"], dist, speed,
-                         heading_error(position, heading, state["target"]), front,
+                         heading_error(position, nxt["heading"], state["target"]), front,
                          p["v_max"], p["sensor_range"])
     reward = shaped_reward(terms, p["reward_weights"])
-
-    gap = torch.linalg.vector_norm(centres - position.unsqueeze(-2), dim=-1) - state["threat_radii"]
-    inside_threat = (gap <= 0).any(-1) if gap.shape[-1] else torch.zeros_like(dist, dtype=torch.bool)
-    outside = ((position < low) | (position > high)).any(-1)
-    crash = inside_threat | outside
-    hit = (dist <= p["target_radius"]) & ~crash
-    steps = state["steps"] + 1
-    lost = (steps >= p["max_steps"]) & ~crash & ~hit
-    outcome = torch.where(crash, int(Outcome.CRASH), torch.where(hit, int(Outcome.HIT), torch.where(
-        lost, int(Outcome.LOST), int(Outcome.RUNNING))))
+    outcome = nxt["outcome"]
+    crash, hit = outcome == int(Outcome.CRASH), outcome == int(Outcome.HIT)
+    lost = outcome == int(Outcome.LOST)
     reward = (reward + torch.where(crash, p["reward_crash"], 0.0)
               + torch.where(hit, p["reward_hit"], 0.0) + torch.where(lost, p["reward_lost"], 0.0))
-    nxt.update({"dist_target": dist, "steps": steps, "outcome": outcome,
-                "path_length": state["path_length"] + path})
     return nxt, ranges, reward, terms
 
 
