@@ -19,6 +19,12 @@ experiments:
   sac: sac
   robust_td3: robust_td3
 heuristic: true        # the hand-written controller (uav_torchrl.controllers) as the row `heuristic`
+# The planner that knows the world (uav_torchrl.planners.MPPIPlanner) as the row `planner`: the
+# task's ceiling. Its settings are PlannerConfig fields (chosen on validation worlds by
+# python -m uav_torchrl.analysis.planner_compute); null: no planner row.
+planner:
+  samples: 64
+  horizon: 20
 only: null             # a name or a list: evaluate these agents only (grid jobs)
 
 out_dir: ${root}

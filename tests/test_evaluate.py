@@ -37,8 +37,10 @@ TINY = [
     "world={num_threats: 4, max_steps: 40}", "table1.worlds=3", "sweeps.worlds=3",
     "attacked.worlds=3", "table2.num_threats=4", "sweeps.density.values=[0.1,0.2]",
     "sweeps.moving.values=[0.0]", "sweeps.noise.values=[0.0]", "attacked.sigmas=[0.5]",
-    "stats.bootstrap_reps=50",
+    "stats.bootstrap_reps=50", "planner=null",
 ]
+#: A small planner for the tiny worlds (its own row in the tests that ask for it).
+TINY_PLANNER = "planner={samples: 8, horizon: 5, compile: false}"
 
 
 def _eval_cfg(root: Path, *overrides: str):
@@ -323,7 +325,9 @@ def test_results_have_the_documented_schema_and_a_rerun_is_a_no_op(policy_root, 
     cfg = _eval_cfg(policy_root, f"out_dir={tmp_path}", "parts=[table1,table2,sweeps]")
     res = evaluate(cfg)
     r = json.loads((tmp_path / "results.json").read_text())
-    assert set(r) == {"table1", "table2", "sweeps", "friedman", "attacked", "seeds", "commit"}
+    assert set(r) == {"table1", "table2", "sweeps", "friedman", "attacked", "ceiling", "seeds",
+                      "commit"}
+    assert r["ceiling"] == []  # no planner row, no ceiling
     assert set(r["table1"]) == {"ddpg", "dqn", "heuristic"}
     for algo in r["table1"].values():
         assert set(algo) == {"learning", "exploiting"}
@@ -413,6 +417,34 @@ def test_the_attack_uses_the_agents_own_critic_file_or_checkpoint(policy_root, t
 
     assert not any(isinstance(t.critic, TargetCritic) for t in seen[False])
     assert not isinstance(seen[True][0].critic, TargetQ)
+
+
+@pytest.mark.slow
+def test_the_planner_is_a_row_of_every_condition_but_the_attack(policy_root, tmp_path):
+    cfg = _eval_cfg(policy_root, f"out_dir={tmp_path}", TINY_PLANNER,
+                    "parts=[table1,table2,sweeps,attacked]", "attacked.heuristic_critic=ddpg")
+    r = evaluate(cfg).results
+    assert "planner" in r["table1"] and "planner" in r["table2"]
+    assert all("planner" in sweep["hit"] for sweep in r["sweeps"].values())
+    assert "planner" not in r["attacked"] and "ddpg" in r["attacked"]
+    conditions = [row["condition"] for row in r["ceiling"]]
+    assert conditions[:2] == ["disturbed", "clean"] and "density=0.1" in conditions
+    fresh = json.loads((tmp_path / "details.json").read_text())["fresh"]["planner"]
+    for row in r["ceiling"][:2]:
+        point = "exploiting" if row["condition"] == "disturbed" else "clean"
+        assert row["planner"] == fresh[point]["hit"]["mean"]
+        assert row["best_learner"] in ("ddpg", "dqn")
+        assert row["gap_points"] == pytest.approx(100 * (row["planner"] - row["best"]))
+    report = (tmp_path / "REPORT.md").read_text()
+    assert "## The ceiling" in report and "8 sampled sequences x 5 steps = 40 world steps" in report
+    assert (tmp_path / "ceiling.png").stat().st_size > 1000
+
+
+def test_bad_planner_settings_are_named(tmp_path):
+    with pytest.raises(app.EvalConfigError, match=r"planner\.horizon=0"):
+        evaluate(_eval_cfg(tmp_path, "planner={samples: 8, horizon: 0}"))
+    with pytest.raises(app.EvalConfigError, match="planner: unknown key 'horizn'"):
+        evaluate(_eval_cfg(tmp_path, "planner={horizn: 3}"))
 
 
 @pytest.mark.slow

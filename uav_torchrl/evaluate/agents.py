@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import json
 import logging
 import re
 from dataclasses import dataclass, field
@@ -24,8 +25,8 @@ from tensordict import TensorDictBase
 from uav_torchrl.controllers import observation_heuristic
 from uav_torchrl.envs import UAVWorldConfig
 
-__all__ = ["AGENT_FIELDS", "HEURISTIC", "EvalAgent", "discover_agents", "heuristic_agent",
-           "file_digest", "pattern_regex"]
+__all__ = ["AGENT_FIELDS", "HEURISTIC", "PLANNER", "EvalAgent", "discover_agents",
+           "heuristic_agent", "planner_agent", "file_digest", "pattern_regex"]
 
 log = logging.getLogger(__name__)
 
@@ -33,6 +34,11 @@ log = logging.getLogger(__name__)
 AGENT_FIELDS = ("observation_encoding", "discrete_actions", "discrete_speed")
 #: Row name of the hand-written controller.
 HEURISTIC = "heuristic"
+#: Row name of the planner that knows the world (:mod:`uav_torchrl.planners`).
+PLANNER = "planner"
+#: The sources a planner's flights depend on (their digests are its cache identity).
+_PLANNER_SOURCES = ("planners/mppi.py", "planners/cost_to_go.py", "envs/world_step.py",
+                    "envs/dynamics.py", "envs/params.py")
 
 
 def file_digest(path: str | Path) -> str:
@@ -57,18 +63,27 @@ def pattern_regex(pattern: str, experiment: str) -> re.Pattern:
 class EvalAgent:
     """One row of the evaluation: ``name`` (experiment or ``heuristic``) and ``seed``.
 
-    ``policy_path`` is ``None`` for the controller; ``run_dir`` is the training run (metrics,
-    critic, checkpoint) when it exists.
+    ``policy_path`` is ``None`` for the controller and the planner; ``planner`` holds the
+    planner's settings (:class:`~uav_torchrl.planners.PlannerConfig` fields); ``run_dir`` is
+    the training run (metrics, critic, checkpoint) when it exists.
     """
 
     name: str
     seed: int
     policy_path: Path | None = None
     run_dir: Path | None = None
+    planner: dict | None = None
     _loaded: tuple | None = field(default=None, repr=False)
 
     @property
     def digest(self) -> str:
+        """What its flights depend on: the policy file's bytes; for the planner its settings and
+        the sources of its rollouts."""
+        if self.planner is not None:
+            root = Path(__file__).resolve().parents[1]
+            blob = json.dumps({"settings": self.planner, "sources": [
+                file_digest(root / f) for f in _PLANNER_SOURCES]}, sort_keys=True).encode()
+            return f"{PLANNER}:{hashlib.sha256(blob).hexdigest()}"
         return file_digest(self.policy_path) if self.policy_path else HEURISTIC
 
     @property
@@ -109,7 +124,13 @@ class EvalAgent:
         return dataclasses.replace(eval_world, **{k: getattr(trained, k) for k in AGENT_FIELDS})
 
     def policy(self, world: UAVWorldConfig) -> Callable[[TensorDictBase], TensorDictBase]:
-        """``td -> td`` writing ``"action"`` from ``"observation"`` (batch ``[*B]``)."""
+        """``td -> td`` writing ``"action"`` from ``"observation"`` (batch ``[*B]``); the planner
+        reads the true world state ``"state"`` instead, and the disturbances of ``world`` size
+        its margin."""
+        if self.planner is not None:
+            from uav_torchrl.planners import MPPIPlanner
+
+            return MPPIPlanner(world, self.planner)
         if self.policy_path is None:
             return observation_heuristic(world)
         return self._load()[0]
@@ -143,6 +164,14 @@ class EvalAgent:
 def heuristic_agent() -> EvalAgent:
     """The hand-written controller of :mod:`uav_torchrl.controllers` (one row, seed 0)."""
     return EvalAgent(HEURISTIC, 0)
+
+
+def planner_agent(settings: dict) -> EvalAgent:
+    """The planner of :mod:`uav_torchrl.planners` with ``settings`` (one row, its seed)."""
+    from uav_torchrl.planners import PlannerConfig
+
+    cfg = PlannerConfig.from_mapping(settings)  # bad settings are refused here, by name
+    return EvalAgent(PLANNER, cfg.seed, planner=dataclasses.asdict(cfg))
 
 
 def discover_agents(experiments: dict[str, str], policies: str, runs: str | None) -> list[EvalAgent]:

@@ -27,7 +27,15 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
-from uav_torchrl.evaluate.agents import HEURISTIC, EvalAgent, discover_agents, file_digest, heuristic_agent
+from uav_torchrl.evaluate.agents import (
+    HEURISTIC,
+    PLANNER,
+    EvalAgent,
+    discover_agents,
+    file_digest,
+    heuristic_agent,
+    planner_agent,
+)
 from uav_torchrl.evaluate.learning_world import run_disturbances
 from uav_torchrl.evaluate.report import write_report
 from uav_torchrl.evaluate.work_units import Unit, fixed_scenario, run_unit
@@ -78,9 +86,26 @@ def _check(cfg: DictConfig) -> None:
     for s in cfg.attacked.sigmas:
         if not (isinstance(s, (int, float)) and math.isfinite(s) and s > 0):
             raise EvalConfigError(f"attacked.sigmas: {s!r} is not a number > 0")
-    if cfg.only is not None and not set(_as_list(cfg.only)) <= set(cfg.experiments) | {HEURISTIC}:
+    if cfg.only is not None and not set(_as_list(cfg.only)) <= set(cfg.experiments) | {HEURISTIC,
+                                                                                        PLANNER}:
         raise EvalConfigError(f"only={cfg.only!r}: expected names among "
-                              f"{sorted(cfg.experiments) + [HEURISTIC]}")
+                              f"{sorted(cfg.experiments) + [HEURISTIC, PLANNER]}")
+    if cfg.get("planner") is not None:
+        from uav_torchrl.planners import PlannerConfigError
+
+        try:
+            planner_agent(_planner_settings(cfg))
+        except PlannerConfigError as err:
+            raise EvalConfigError(str(err).splitlines()[0]) from None
+
+
+def _planner_settings(cfg: DictConfig) -> dict:
+    """``cfg.planner`` as :class:`~uav_torchrl.planners.PlannerConfig` fields."""
+    settings = OmegaConf.to_container(cfg.planner, resolve=True)
+    if not isinstance(settings, dict):
+        raise EvalConfigError(f"planner={settings!r}: expected a mapping of planner settings "
+                              "or null")
+    return settings
 
 
 def _as_list(v) -> list:
@@ -203,6 +228,8 @@ def evaluate(cfg: DictConfig, overrides: list[str] = ()) -> EvaluationResult:
     agents = discover_agents(experiments, cfg.policies, cfg.runs)
     if cfg.heuristic:
         agents.append(heuristic_agent())
+    if cfg.get("planner") is not None:
+        agents.append(planner_agent(_planner_settings(cfg)))
     if cfg.only is not None:
         keep = set(_as_list(cfg.only))
         agents = [a for a in agents if a.name in keep]
@@ -219,21 +246,22 @@ def evaluate(cfg: DictConfig, overrides: list[str] = ()) -> EvaluationResult:
 
     units = _units(cfg)
     flights: dict[str, dict[str, dict[int, dict]]] = defaultdict(lambda: defaultdict(dict))
-    bar = tqdm(total=len(units) * len(agents), desc="evaluate", unit="flight", dynamic_ncols=True)
-    for agent in agents:
-        for unit in units:
-            bar.set_postfix_str(f"{agent.name} s{agent.seed} {unit.kind} {unit.point}")
-            critic_agent = _critic_agent(agent, agents, cfg) if unit.attack else None
-            res = run_unit(unit, agent, Path(cfg.cache_dir), force=bool(cfg.force),
-                           critic_agent=critic_agent)
-            if res is None:
-                log.warning("%s seed %d: no critic (critic.pt or checkpoints/last.pt) in %s; "
-                            "its attacked rows are absent",
-                            agent.name, agent.seed,
-                            (critic_agent.run_dir if critic_agent else None) or "no run directory")
-            else:
-                flights[f"{unit.kind}:{unit.point}"][agent.name][agent.seed] = res
-            bar.update()
+    # the planner reads the true state, not the observation: the attack cannot reach it
+    work = [(a, u) for a in agents for u in units if not (u.attack and a.planner is not None)]
+    bar = tqdm(total=len(work), desc="evaluate", unit="flight", dynamic_ncols=True)
+    for agent, unit in work:
+        bar.set_postfix_str(f"{agent.name} s{agent.seed} {unit.kind} {unit.point}")
+        critic_agent = _critic_agent(agent, agents, cfg) if unit.attack else None
+        res = run_unit(unit, agent, Path(cfg.cache_dir), force=bool(cfg.force),
+                       critic_agent=critic_agent)
+        if res is None:
+            log.warning("%s seed %d: no critic (critic.pt or checkpoints/last.pt) in %s; "
+                        "its attacked rows are absent",
+                        agent.name, agent.seed,
+                        (critic_agent.run_dir if critic_agent else None) or "no run directory")
+        else:
+            flights[f"{unit.kind}:{unit.point}"][agent.name][agent.seed] = res
+        bar.update()
     bar.close()
     if not cfg.report:
         print(f"flights cached in {cfg.cache_dir}; a run with report=true gathers them")

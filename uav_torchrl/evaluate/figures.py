@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 import uav_torchrl.evaluate.paper as paper
-from uav_torchrl.evaluate.agents import HEURISTIC
+from uav_torchrl.evaluate.agents import HEURISTIC, PLANNER
 from uav_torchrl.evaluate.world import eval_world
 from uav_torchrl.pipeline.figures import plot_learning_curves
 
@@ -51,7 +51,8 @@ def write_figures(cfg, out_dir: Path, names, results, details, flights, training
                 ax.bar(x, v, bottom=bottom, color=colour, label=k)
                 bottom += v
             ax.set_xticks(x, rows, rotation=30, ha="right")
-            ax.set_title(f"{stage} stage" + (" (controller: fresh worlds)" if HEURISTIC in rows else ""))
+            fresh = {HEURISTIC, PLANNER} & set(rows)
+            ax.set_title(f"{stage} stage" + (" (controller, planner: fresh worlds)" if fresh else ""))
             ax.set_ylabel("% of episodes")
         axes[0].legend(loc="lower left")
         fig.savefig(out_dir / "table1_rates.png", dpi=110)
@@ -70,7 +71,8 @@ def write_figures(cfg, out_dir: Path, names, results, details, flights, training
             mean = np.array([100 * x["mean"] for x in s])
             lo = np.array([100 * x["lo"] for x in s])
             hi = np.array([100 * x["hi"] for x in s])
-            style = dict(linestyle="--", color="k") if n == HEURISTIC else {}
+            style = ({"linestyle": "--", "color": "k"} if n == HEURISTIC else
+                     {"linestyle": ":", "color": "0.3"} if n == PLANNER else {})
             (line,) = ax.plot(vals, mean, marker="o", label=n, **style)
             ax.fill_between(vals, lo, hi, alpha=0.2, color=line.get_color())
         for v, row in paper.SWEEP_TEXT.get(name, {}).items():

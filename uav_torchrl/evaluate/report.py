@@ -22,7 +22,8 @@ import numpy as np
 from omegaconf import DictConfig
 
 import uav_torchrl.evaluate.paper as paper
-from uav_torchrl.evaluate.agents import HEURISTIC, EvalAgent
+from uav_torchrl.evaluate.agents import HEURISTIC, PLANNER, EvalAgent
+from uav_torchrl.evaluate.ceiling import ceiling_figure, ceiling_markdown, ceiling_rows
 from uav_torchrl.evaluate.figures import write_figures
 from uav_torchrl.evaluate.learning_world import worlds_line
 from uav_torchrl.evaluate.stats import friedman_p, iqm_interval, min_friedman_p, nemenyi
@@ -111,7 +112,8 @@ def write_report(cfg: DictConfig, out_dir: Path, agents: list[EvalAgent],
     seeds = {n: sorted(a.seed for a in agents if a.name == n) for n in names}
     commit = git_commit()
     results: dict[str, Any] = {"table1": {}, "table2": {}, "sweeps": {}, "friedman": {},
-                               "attacked": {}, "seeds": seeds, "commit": commit}
+                               "attacked": {}, "ceiling": ceiling_rows(flights), "seeds": seeds,
+                               "commit": commit}
     details: dict[str, Any] = {"table1": {}, "fresh": {}, "table2": {}, "sweeps": {},
                                "iqm": {}, "nemenyi": {}, "attacked": {}, "training_worlds": {}}
     for n, per_seed in training.items():
@@ -121,7 +123,7 @@ def write_report(cfg: DictConfig, out_dir: Path, agents: list[EvalAgent],
 
     # -- Table 1 ------------------------------------------------------------------------
     for n in names:
-        if n == HEURISTIC:
+        if n in (HEURISTIC, PLANNER):
             src = {"learning": flights.get("fresh:clean", {}).get(n, {}),
                    "exploiting": flights.get("fresh:exploiting", {}).get(n, {})}
         elif n in training:
@@ -187,12 +189,17 @@ def write_report(cfg: DictConfig, out_dir: Path, agents: list[EvalAgent],
     (out_dir / "results.json").write_text(json.dumps(_no_nan(results), indent=2, allow_nan=False))
     (out_dir / "details.json").write_text(json.dumps(_no_nan(details), indent=2, allow_nan=False))
     figures = write_figures(cfg, out_dir, names, results, details, flights, training)
-    (out_dir / "REPORT.md").write_text(_markdown(cfg, results, details, figures, overrides))
+    ceiling = ceiling_figure(results["ceiling"], out_dir / "ceiling.png")
+    if ceiling:
+        figures["ceiling"] = ceiling
+    planner = next((a.planner for a in agents if a.planner is not None), None)
+    (out_dir / "REPORT.md").write_text(_markdown(cfg, results, details, figures, overrides,
+                                                 planner))
     return results
 
 
 # -- REPORT.md ------------------------------------------------------------------------------
-def _markdown(cfg, results, details, figures, overrides) -> str:
+def _markdown(cfg, results, details, figures, overrides, planner=None) -> str:
     cmd = "python -m uav_torchrl.evaluate " + " ".join(overrides)
     L: list[str] = []
     add = L.append
@@ -214,13 +221,16 @@ def _markdown(cfg, results, details, figures, overrides) -> str:
                 [tuple(v["exploiting"]) for w in worlds.values() for v in w.values()]) + "\n")
     add("The hand-written reactive controller (`uav_torchrl.controllers.heuristic_policy`, reading "
         "only the observation) is the row `heuristic`: the baseline a learner must beat.\n")
+    if planner is not None:
+        add("The planner that knows the world (`uav_torchrl.planners.MPPIPlanner`, reading the "
+            "true state) is the row `planner`: the task's ceiling (its section below).\n")
 
     # Table 1
     if results["table1"]:
         add("## Table 1 — hit / crash / lost (Experiment I)\n")
         add(f"Learning stage: the last {cfg.table1.learning_window} learning episodes of each "
             "training run's `metrics.csv`; exploiting stage: all its exploiting episodes. The "
-            "controller has no training run: its rows are fresh flights on "
+            "controller and the planner have no training run: their rows are fresh flights on "
             f"{cfg.table1.worlds} paired worlds, clean (learning column) and with the "
             "exploiting disturbances (exploiting column).\n")
         add("| agent | stage | hit % | crash % | lost % | paper hit / crash / lost % |")
@@ -350,6 +360,11 @@ def _markdown(cfg, results, details, figures, overrides) -> str:
         add("")
         if "attacked" in figures:
             add(f"![attacked]({figures['attacked']})\n")
+
+    if planner is not None and results["ceiling"]:
+        L.extend(ceiling_markdown(results["ceiling"], planner))
+        if "ceiling" in figures:
+            add(f"![ceiling]({figures['ceiling']})\n")
 
     add("## Where the paper's claims hold in our world\n")
     L.extend(_claims(results, details) or ["No claim could be checked: the paper's agents are "

@@ -98,6 +98,11 @@ def run_unit(unit: Unit, agent: EvalAgent, cache_dir: Path, *, force: bool = Fal
     if path.is_file() and not force:
         return json.loads(path.read_text())["result"]
     world = agent.world(world_from_fields(unit.world))
+    # the unit's disturbances are part of the world the agent flies (the planner sizes its
+    # margin from them; a policy reads only its observation)
+    world = dataclasses.replace(world, sigma_xdot=unit.disturbance[0],
+                                sigma_ydot=unit.disturbance[1],
+                                sigma_psidot_deg=unit.disturbance[2])
     if unit.attack is not None and critic_agent is not None and agent.policy_path is None:
         # The controller attacked through a learner's critic observes what that learner does
         # (it decodes only eq. (3)'s part, so any encoding serves it).

@@ -78,6 +78,17 @@ class PlannerConfig:
     #: batch sizes); eager otherwise, with the same results
     compile: bool = True
 
+    @classmethod
+    def from_mapping(cls, settings) -> "PlannerConfig":
+        """A config from a mapping of its fields (lists become tuples); an unknown key is
+        refused by name."""
+        fields = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(settings) - fields)
+        if unknown:
+            raise PlannerConfigError(f"planner: unknown key {unknown[0]!r} (known: "
+                                     f"{sorted(fields)})")
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in settings.items()})
+
     def __post_init__(self) -> None:
         def bad(key, why):
             raise PlannerConfigError(f"planner.{key}={getattr(self, key)!r}: {why}")
@@ -119,15 +130,8 @@ class MPPIPlanner:
 
     def __init__(self, world: UAVWorldConfig, config: PlannerConfig | dict | None = None,
                  device: torch.device | str | None = None) -> None:
-        if config is None:
-            config = PlannerConfig()
-        elif not isinstance(config, PlannerConfig):
-            fields = {f.name for f in dataclasses.fields(PlannerConfig)}
-            unknown = sorted(set(config) - fields)
-            if unknown:
-                raise PlannerConfigError(f"planner: unknown key {unknown[0]!r} (known: "
-                                         f"{sorted(fields)})")
-            config = PlannerConfig(**dict(config))
+        if not isinstance(config, PlannerConfig):
+            config = PlannerConfig.from_mapping(config or {})
         if world.discrete_actions:
             raise PlannerConfigError("planner: world.discrete_actions=True, but the planner "
                                      "commands continuous (a_v, a_phi)")
