@@ -25,6 +25,7 @@ heuristic: true        # the hand-written controller (uav_torchrl.controllers) a
 planner:
   samples: 64
   horizon: 20
+  cost_to_go: grid
 only: null             # a name or a list: evaluate these agents only (grid jobs)
 
 out_dir: ${root}

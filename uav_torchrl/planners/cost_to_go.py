@@ -3,11 +3,11 @@
 A straight-line distance traps a short-horizon planner behind a wall of threats: every
 sequence that goes round first goes away from the target. :class:`GridCostToGo` gives it the
 distance a UAV would still have to fly: cells whose centre lies within a threat (radius plus
-the planner's margin plus half a cell) or outside the world are blocked, and the distance
+the planner's margin) are blocked, and the distance
 field is relaxed from the target's cells over the 8-neighbour grid (cost: the step's length)
 until it stops changing; every world is one slice of one ``[B, ny, nx]`` tensor.
 Positions between cell centres read the field bilinearly; a blocked or unreachable cell reads
-as the largest reachable distance plus the world's diagonal.
+as the largest reachable distance plus its straight-line distance to the target.
 """
 
 from __future__ import annotations
@@ -33,7 +33,6 @@ class GridCostToGo:
         self.cell, self.margin = float(cell), float(margin)
         self.origin = (x0, y0)
         self.nx, self.ny = max(2, math.ceil((x1 - x0) / cell)), max(2, math.ceil((y1 - y0) / cell))
-        self.diagonal = math.hypot(x1 - x0, y1 - y0)
         self.field: torch.Tensor | None = None  # [B, ny, nx] m
 
     def _centres(self, dev) -> tuple[torch.Tensor, torch.Tensor]:
@@ -49,7 +48,7 @@ class GridCostToGo:
         xs, ys = self._centres(dev)
         gx, gy = xs.view(1, 1, -1), ys.view(1, -1, 1)
         blocked = torch.zeros((b, self.ny, self.nx), dtype=torch.bool, device=dev)
-        reach = radii + self.margin + 0.5 * self.cell
+        reach = radii + self.margin
         for lo in range(0, b, _CHUNK):
             c, r = centres[lo:lo + _CHUNK], reach[lo:lo + _CHUNK]
             if c.shape[1] == 0:
@@ -64,7 +63,9 @@ class GridCostToGo:
         field = self._relax(field, blocked)
         finite = torch.isfinite(field)
         worst = torch.where(finite, field, torch.zeros_like(field)).amax((1, 2), keepdim=True)
-        self.field = torch.where(finite, field, worst + self.diagonal)
+        # cut off (or blocked): beyond every reachable cell, and still nearer where nearer the
+        # target in a straight line, so a UAV shut in waits on the side the way will open
+        self.field = torch.where(finite, field, worst + to_target)
 
     def _relax(self, field: torch.Tensor, blocked: torch.Tensor) -> torch.Tensor:
         """Bellman-Ford on the 8-neighbour grid, batched over worlds, until nothing changes."""

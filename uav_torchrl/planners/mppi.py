@@ -17,9 +17,10 @@ border are inflated by a margin that grows as the disturbances' spread over the 
 Score of a rollout (metres, higher is better): the progress towards the target, ``d_0 - d_t``;
 a hit at step ``t`` scores as if the remaining ``horizon - t`` steps were flown at ``v_max``
 towards it (sooner is better); a crash (or entering a margin) scores ``-crash_cost``, earlier
-crashes lower. Without a ``cost_to_go`` the distance is straight-line; with
-``cost_to_go="grid"`` it is the length of the shortest path around the threats (at their
-current positions) on a grid, so the planner is not trapped behind a wall of threats.
+crashes lower. With ``cost_to_go="grid"`` (the default) the distance is the length of the
+shortest path around the threats (at their current positions) on a grid, so the planner is not
+trapped behind a threat between it and the target (with ``"euclidean"``, the straight-line
+distance, it stops in front of one: 2 of 200 validation worlds lost or crashed that way).
 """
 
 from __future__ import annotations
@@ -67,7 +68,7 @@ class PlannerConfig:
     #: score (m) of a crash at the first look-ahead step (a crash at the last scores half of it)
     crash_cost: float = 1000.0
     #: cost-to-go of the distance: "euclidean" (straight line) or "grid" (around the threats)
-    cost_to_go: str = "euclidean"
+    cost_to_go: str = "grid"
     #: cell size (m) of the grid cost-to-go
     grid_cell: float = 5.0
     #: decisions between recomputations of the grid cost-to-go (the threats move)
