@@ -12,7 +12,8 @@ What it knows and what it does not: the dynamics, the threats' positions and vel
 so their future, bounces included), the target. Not the future disturbance draws: rollouts are
 nominal (no disturbance) and, to stay robust to what it cannot foresee, every threat and the
 border are inflated by a margin that grows as the disturbances' spread over the look-ahead
-(``margin + margin_sigmas * sqrt(t) * dt * sigma_xy`` metres at step ``t``).
+(``margin + margin_sigmas * sqrt(t) * dt * sigma_xy`` metres at step ``t``, ``t`` at most
+``margin_steps`` when set).
 
 Score of a rollout (metres, higher is better): the progress towards the target, ``d_0 - d_t``;
 a hit at step ``t`` scores as if the remaining ``horizon - t`` steps were flown at ``v_max``
@@ -65,6 +66,9 @@ class PlannerConfig:
     margin: float = 1.0
     #: extra clearance per standard deviation of the disturbances' displacement after t steps
     margin_sigmas: float = 2.0
+    #: the margin stops growing after this many look-ahead steps (0: it grows over the whole
+    #: horizon); replanning every step corrects the drift further out
+    margin_steps: int = 0
     #: score (m) of a crash at the first look-ahead step (a crash at the last scores half of it)
     crash_cost: float = 1000.0
     #: cost-to-go of the distance: "euclidean" (straight line) or "grid" (around the threats)
@@ -98,6 +102,9 @@ class PlannerConfig:
             v = getattr(self, key)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 bad(key, "expected an integer >= 1")
+        if not isinstance(self.margin_steps, int) or isinstance(self.margin_steps, bool) or \
+                self.margin_steps < 0:
+            bad("margin_steps", "expected an integer >= 0")
         for key in ("temperature", "crash_cost", "grid_cell"):
             v = getattr(self, key)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -232,7 +239,8 @@ class MPPIPlanner:
         s = state
         for t in range(h):
             # per-step constants as tensors: one compiled graph serves every step
-            margin = torch.tensor(c.margin + c.margin_sigmas * math.sqrt(t + 1) * self._step_spread,
+            grown = min(t + 1, c.margin_steps) if c.margin_steps else t + 1
+            margin = torch.tensor(c.margin + c.margin_sigmas * math.sqrt(grown) * self._step_spread,
                                   device=dev)
             crash_score = torch.tensor(-c.crash_cost * (1 - 0.5 * t / h), device=dev)
             hit_score = d0 + (h - t - 1) * w.v_max * w.dt
