@@ -24,7 +24,7 @@ heuristic: true        # the hand-written controller (uav_torchrl.controllers) a
 # python -m uav_torchrl.analysis.planner_compute); null: no planner row.
 planner:
   samples: 64
-  horizon: 20
+  horizon: 40
   cost_to_go: grid
 only: null             # a name or a list: evaluate these agents only (grid jobs)
 

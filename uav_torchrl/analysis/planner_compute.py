@@ -11,7 +11,9 @@ Run::
         --settings "samples=64,horizon=20" "samples=256,horizon=20" "samples=64,horizon=40"
 
 Writes ``compute.md`` (the table), ``compute.json`` (every row) and ``compute.png`` (hit %
-against ms per decision, one line per condition) into ``--out``. ``ms / decision`` is the wall
+against ms per decision, one line per condition) into ``--out``. ``--recheck SETTING`` flies
+every world a row failed again with a stronger setting and counts those it fails again (the
+worlds more compute does not solve). ``ms / decision`` is the wall
 time of one planner call for all the running worlds of the batch over the number of worlds
 planned, on this machine's threads (``--threads``).
 """
@@ -78,8 +80,10 @@ class _Timed:
 
 
 def measure(setting: dict, condition: str, *, worlds: int, world_seed: int, noise_seed: int,
-            warmup: bool = True) -> dict:
-    """One row: the planner with ``setting`` flown on ``worlds`` validation worlds."""
+            warmup: bool = True, recheck: dict | None = None) -> dict:
+    """One row: the planner with ``setting`` flown on ``worlds`` validation worlds; with
+    ``recheck`` (a stronger setting), the worlds it failed are flown again with that one
+    (same worlds, same disturbance seed) and the row counts those failed again."""
     extra, disturbance = CONDITIONS[condition]
     world = UAVWorldConfig(check_actions=False, compile_step=False, **extra)
     scen = deploy_from_seeds(range(world_seed, world_seed + worlds), world)
@@ -94,20 +98,36 @@ def measure(setting: dict, condition: str, *, worlds: int, world_seed: int, nois
     timed = _Timed(MPPIPlanner(planner_world, setting))
     res = fly_policy(timed, world, seed=noise_seed, scenarios=scen, disturbance=disturbance)
     cfg = PlannerConfig(**setting)
+    failed = (res.outcome != int(Outcome.HIT)).nonzero().squeeze(-1)
+    again = None
+    if recheck is not None and failed.numel():
+        second = fly_policy(MPPIPlanner(planner_world, recheck), world, seed=noise_seed,
+                            scenarios=scen[failed], disturbance=disturbance)
+        again = (world_seed + failed[second.outcome != int(Outcome.HIT)]).tolist()
+    elif recheck is not None:
+        again = []
     return {"condition": condition, **dataclasses.asdict(cfg), **res.rates(), "worlds": worlds,
-            "failed": int((res.outcome != int(Outcome.HIT)).sum()),
+            "failed": int(failed.numel()), "failed_seeds": (world_seed + failed).tolist(),
+            "recheck": recheck, "failed_again_seeds": again,
             "ms_per_decision": 1000 * timed.seconds / max(timed.planned, 1),
             "ms_per_batch_call": 1000 * timed.seconds / max(timed.calls, 1),
             "mean_length": float(res.length.float().mean())}
 
 
 def _table(rows: list[dict]) -> str:
+    again = any(r.get("failed_again_seeds") is not None for r in rows)
     lines = ["| condition | samples | horizon | cost-to-go | hit % | crash % | lost % | "
-             "ms / decision | ms / call (all worlds) |", "|---|---:|---:|---|---:|---:|---:|---:|---:|"]
+             "ms / decision | ms / call (all worlds) |" + (" failed | failed again |" if again else ""),
+             "|---|---:|---:|---|---:|---:|---:|---:|---:|" + ("---:|---:|" if again else "")]
     for r in rows:
+        extra = ""
+        if again:
+            re = r.get("recheck") or {}
+            extra = (f" {r['failed']} of {r['worlds']} | {len(r['failed_again_seeds'] or [])} "
+                     f"({re.get('samples', '?')} x {re.get('horizon', '?')}) |")
         lines.append(f"| {r['condition']} | {r['samples']} | {r['horizon']} | {r['cost_to_go']} | "
                      f"{100 * r['hit']:.1f} | {100 * r['crash']:.1f} | {100 * r['lost']:.1f} | "
-                     f"{r['ms_per_decision']:.2f} | {r['ms_per_batch_call']:.0f} |")
+                     f"{r['ms_per_decision']:.2f} | {r['ms_per_batch_call']:.0f} |" + extra)
     return "\n".join(lines) + "\n"
 
 
@@ -140,10 +160,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
     ap.add_argument("--noise-seed", type=int, default=7, help="seed of the disturbances")
     ap.add_argument("--threads", type=int, default=torch.get_num_threads(), help="torch threads")
     ap.add_argument("--out", type=Path, default=None, help="directory of compute.md/json/png")
+    ap.add_argument("--recheck", default=None,
+                    help="a stronger setting ('key=value,...') that re-flies every failed world")
     args = ap.parse_args(argv)
     if args.worlds < 1:
         raise SystemExit(f"--worlds={args.worlds}: expected an integer >= 1")
     settings = [parse_setting(s) for s in args.settings]
+    recheck = parse_setting(args.recheck) if args.recheck else None
     torch.set_num_threads(args.threads)
     rows: list[dict] = []
     if args.out is not None and (args.out / "compute.json").is_file():
@@ -153,7 +176,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     todo = [(c, s) for s in settings for c in args.conditions if (c, key(s)) not in done]
     for cond, setting in tqdm(todo, desc="planner compute", unit="row"):
         rows.append({**measure(setting, cond, worlds=args.worlds, world_seed=args.world_seed,
-                               noise_seed=args.noise_seed), "setting": key(setting)})
+                               noise_seed=args.noise_seed, recheck=recheck),
+                     "setting": key(setting)})
         if args.out is not None:  # every finished row is kept, so a killed run resumes
             args.out.mkdir(parents=True, exist_ok=True)
             meta = {"worlds": args.worlds, "world_seed": args.world_seed,

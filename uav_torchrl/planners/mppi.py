@@ -53,9 +53,9 @@ class PlannerConfig:
     """The planner's settings (its compute is ``samples * horizon`` world steps per decision)."""
 
     #: action sequences sampled per world and decision (K)
-    samples: int = 256
+    samples: int = 64
     #: control steps each sequence looks ahead (H, dt each)
-    horizon: int = 20
+    horizon: int = 40
     #: MPPI refinements per decision (each resamples around the last weighted mean)
     iterations: int = 1
     #: MPPI temperature (m of score): lower follows the best sequence, higher averages more
