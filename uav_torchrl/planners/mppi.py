@@ -151,13 +151,12 @@ class MPPIPlanner:
         self._decisions = 0
         sigma_xy = math.hypot(world.sigma_xdot, world.sigma_ydot) / math.sqrt(2)
         self._step_spread = world.dt * sigma_xy  # m: std of one step's displacement by eta
-        self._grid = (GridCostToGo(world, config.grid_cell, config.margin)
+        compile_ok = config.compile and compiler_available(
+            torch.device("cpu") if device is None else torch.device(device), warn=True)
+        self._grid = (GridCostToGo(world, config.grid_cell, config.margin, compile=compile_ok)
                       if config.cost_to_go == "grid" else None)
-        self._step = MaybeCompiled(
-            rollout_step, dict(dt=world.dt, substeps=world.substeps),
-            config.compile and compiler_available(torch.device("cpu") if device is None
-                                                  else torch.device(device), warn=True),
-            "rollout step", dynamic=True, owner="MPPIPlanner")
+        self._step = MaybeCompiled(rollout_step, dict(dt=world.dt, substeps=world.substeps),
+                                   compile_ok, "rollout step", dynamic=True, owner="MPPIPlanner")
 
     # -- public ---------------------------------------------------------------------------
     def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -186,12 +185,12 @@ class MPPIPlanner:
         state = {k: v.to(dev) for k, v in state.items()}
         fresh = state["steps"] == 0
         self._mean = torch.where(fresh.view(-1, 1, 1), self._default_plan(b, dev), self._mean)
+        running = (state["outcome"] == int(Outcome.RUNNING)).nonzero().squeeze(-1)
         if self._grid is not None and (self._decisions % self.config.grid_every == 0
                                        or bool(fresh.any())):
-            self._grid.update(state)
+            self._grid.update(state, running)  # a world that ended needs no field
         self._decisions += 1
         action = self._mean[:, 0].clone()
-        running = (state["outcome"] == int(Outcome.RUNNING)).nonzero().squeeze(-1)
         if running.numel():
             sub = {k: v.index_select(0, running) for k, v in state.items()}
             mean = self.plan(sub, self._mean.index_select(0, running), running)
