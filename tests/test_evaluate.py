@@ -420,10 +420,12 @@ def test_the_attack_uses_the_agents_own_critic_file_or_checkpoint(policy_root, t
 
 
 @pytest.mark.slow
-def test_the_planner_is_a_row_of_every_condition_but_the_attack(policy_root, tmp_path):
+def test_the_planner_is_a_row_of_every_condition_but_the_attack(policy_root, tmp_path, caplog):
     cfg = _eval_cfg(policy_root, f"out_dir={tmp_path}", TINY_PLANNER,
                     "parts=[table1,table2,sweeps,attacked]", "attacked.heuristic_critic=ddpg")
-    r = evaluate(cfg).results
+    with caplog.at_level(logging.WARNING):
+        r = evaluate(cfg).results
+    assert "planner seed" not in caplog.text  # the attack is not tried on it at all
     assert "planner" in r["table1"] and "planner" in r["table2"]
     assert all("planner" in sweep["hit"] for sweep in r["sweeps"].values())
     assert "planner" not in r["attacked"] and "ddpg" in r["attacked"]
