@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 import torch
+import yaml
 from _configs import CONF, compose_config, fast_overrides, resume
 
 from uav_torchrl.pipeline import load_policy, train
@@ -159,6 +160,22 @@ def test_max_wall_s_ends_the_run_cleanly_with_a_last_evaluation(tmp_path):
         assert (result.run_dir / artifact).is_file(), artifact
 
 
+def test_max_frames_ends_the_learning_stage_at_the_frame_budget(tmp_path):
+    result = train(_cfg(tmp_path / "run", "trainer.learning_episodes=500",
+                        "trainer.eval_every_frames=600000", "trainer.max_frames=300"))
+    s = result.summary
+    assert s["stopped"] == "max_frames" and s["completed"] is False
+    # it stops at the first collected batch that reaches the budget
+    cfg = yaml.safe_load((result.run_dir / "config.yaml").read_text())
+    per_batch = cfg["env"]["batch_size"] * cfg["trainer"]["steps_per_batch"]
+    assert 300 <= s["frames"] < 300 + per_batch
+    rows = read_eval_csv(result.run_dir / "eval.csv")
+    assert len(rows) == 1 and rows[0].frames == s["frames"]
+    assert s["exploiting"]["episodes"] == 0
+    for artifact in ("policy.pt", "best.pt", "checkpoints/last.pt"):
+        assert (result.run_dir / artifact).is_file(), artifact
+
+
 def test_a_cut_fast_run_resumes_to_the_same_run(tmp_path):
     full = train(_cfg(tmp_path / "full", "trainer.learning_episodes=20"))
     cut = train(_cfg(tmp_path / "cut", "trainer.learning_episodes=20"), stop_after_episodes=9)
@@ -259,6 +276,7 @@ def test_the_attack_perturbs_every_world_of_a_batch():
     ("trainer.eval_every_frames=5", "trainer.eval_every_frames=5"),
     ("trainer.eval_worlds=0", "trainer.eval_worlds=0"),
     ("trainer.max_wall_s=0", "trainer.max_wall_s=0"),
+    ("trainer.max_frames=0", "trainer.max_frames=0"),
     ("trainer.stop_at_hit=1.5", "trainer.stop_at_hit=1.5"),
 ])
 def test_bad_fast_settings_are_one_line_errors_before_anything_runs(tmp_path, override, key):

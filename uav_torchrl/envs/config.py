@@ -31,6 +31,15 @@ class UAVWorldConfig:
         ``threat_radius_range``: threat radii ~ U(low, high) (m).
         ``moving_fraction``: expected share of threats that move (each threat moves with this
         probability). ``threat_speed_range``: speeds ~ U(low, high) (m/s), heading U(-pi, pi].
+    Randomised worlds (a training distribution; both off by default, the paper's world)
+        ``threat_density_range``: ``(low, high)``: each world draws its density ~ U(low, high)
+        and holds the count of :func:`threats_for_density` for it; the world's tensors have
+        the count of ``high`` (``threat_count``), and the slots beyond a world's own count
+        repeat its first threat (same disc and motion, so the world is exactly one of that
+        many threats). Excludes ``threat_density``.
+        ``moving_fraction_range``: ``(low, high)``: each world draws its moving share
+        ~ U(low, high) in place of ``moving_fraction``.
+        :meth:`UAVWorldConfig.without_randomisation` gives the fixed world they widen.
     Deployment
         ``spawn_clearance``: free margin (m) between UAV start / target and any threat edge.
         ``border_margin``: start and target keep this distance (m) from the world border.
@@ -80,6 +89,8 @@ class UAVWorldConfig:
     threat_density: float | None = None
     threat_radius_range: tuple[float, float] = (10.0, 20.0)
     moving_fraction: float = 0.5
+    threat_density_range: tuple[float, float] | None = None
+    moving_fraction_range: tuple[float, float] | None = None
     threat_speed_range: tuple[float, float] = (1.0, 6.0)
 
     spawn_clearance: float = 10.0
@@ -139,6 +150,15 @@ class UAVWorldConfig:
             except (TypeError, ValueError) as err:
                 raise TypeError(f"UAVWorldConfig.{name}={value!r}: expected a sequence of "
                                 "numbers") from err
+        for name in ("threat_density_range", "moving_fraction_range"):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            try:
+                setattr(self, name, tuple(float(v) for v in value))
+            except (TypeError, ValueError) as err:
+                raise TypeError(f"UAVWorldConfig.{name}={value!r}: expected None or two "
+                                "numbers (low, high)") from err
         self._check_types()
         self.validate()
 
@@ -190,6 +210,18 @@ class UAVWorldConfig:
             bad("threat_density", "a covered fraction must lie in (0, 1)")
         if not 0.0 <= self.moving_fraction <= 1.0:
             bad("moving_fraction", "expected a probability in [0, 1]")
+        for name, low_ok, high_ok in (
+                ("threat_density_range", lambda v: v > 0.0, lambda v: v < 1.0),
+                ("moving_fraction_range", lambda v: v >= 0.0, lambda v: v <= 1.0)):
+            rng = getattr(self, name)
+            if rng is None:
+                continue
+            if len(rng) != 2 or not (low_ok(rng[0]) and high_ok(rng[1]) and rng[0] <= rng[1]):
+                bad(name, "expected (low, high) with low <= high inside "
+                          + ("(0, 1)" if name == "threat_density_range" else "[0, 1]"))
+        if self.threat_density_range is not None and self.threat_density is not None:
+            bad("threat_density_range", "set either threat_density or threat_density_range, "
+                                        "not both")
         for name in ("spawn_clearance", "border_margin", "min_start_target_distance",
                      "initial_speed", "sigma_xdot", "sigma_ydot", "sigma_psidot_deg",
                      "reward_lost"):
@@ -246,10 +278,24 @@ class UAVWorldConfig:
 
     @property
     def threat_count(self) -> int:
-        """Number of threats per world: from ``threat_density`` if set, else ``num_threats``."""
-        if self.threat_density is None:
+        """Threat slots per world: from ``threat_density`` (or the high end of
+        ``threat_density_range``) if set, else ``num_threats``."""
+        density = (self.threat_density_range[1] if self.threat_density_range is not None
+                   else self.threat_density)
+        if density is None:
             return self.num_threats
-        return threats_for_density(self.threat_density, self.world_area, self.threat_radius_range)
+        return threats_for_density(density, self.world_area, self.threat_radius_range)
+
+    @property
+    def randomised(self) -> bool:
+        """Whether each world draws its own density or moving share."""
+        return self.threat_density_range is not None or self.moving_fraction_range is not None
+
+    def without_randomisation(self) -> "UAVWorldConfig":
+        """This config with the per-world draws off (the fixed world of ``num_threats`` /
+        ``threat_density`` and ``moving_fraction``): the world a policy that learnt in the
+        randomised one is evaluated in."""
+        return dataclasses.replace(self, threat_density_range=None, moving_fraction_range=None)
 
     @property
     def roll_limit(self) -> float:
@@ -278,6 +324,17 @@ class UAVWorldConfig:
         return cls(**values)
 
 
+def threats_per_nat(area: float, radius_range: Sequence[float]) -> float:
+    """``area / (pi E[r^2])`` for radii ``r ~ U(radius_range)``: the threat count is this times
+    ``-ln(1 - density)`` (see :func:`threats_for_density`)."""
+    lo, hi = float(radius_range[0]), float(radius_range[1])
+    mean_r2 = (lo * lo + lo * hi + hi * hi) / 3.0  # E[r^2] for r ~ U(lo, hi)
+    if mean_r2 <= 0:
+        raise ValueError(f"threat_radius_range={tuple(radius_range)!r}: radii must be > 0 "
+                         "to reach a density")
+    return area / (math.pi * mean_r2)
+
+
 def threats_for_density(density: float, area: float, radius_range: Sequence[float]) -> int:
     """Number of threats whose expected covered fraction of ``area`` is ``density``.
 
@@ -287,12 +344,7 @@ def threats_for_density(density: float, area: float, radius_range: Sequence[floa
     """
     if not 0.0 < density < 1.0:
         raise ValueError(f"threat_density={density!r}: a covered fraction must lie in (0, 1)")
-    lo, hi = float(radius_range[0]), float(radius_range[1])
-    mean_r2 = (lo * lo + lo * hi + hi * hi) / 3.0  # E[r^2] for r ~ U(lo, hi)
-    if mean_r2 <= 0:
-        raise ValueError(f"threat_radius_range={tuple(radius_range)!r}: radii must be > 0 "
-                         "to reach a density")
-    return max(1, round(-area * math.log1p(-density) / (math.pi * mean_r2)))
+    return max(1, round(-math.log1p(-density) * threats_per_nat(area, radius_range)))
 
 
 @dataclass

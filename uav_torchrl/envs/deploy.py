@@ -13,7 +13,7 @@ from typing import Any, Callable, Mapping, Sequence
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from uav_torchrl.envs.config import Scenario, UAVWorldConfig
+from uav_torchrl.envs.config import Scenario, UAVWorldConfig, threats_per_nat
 from uav_torchrl.envs.dynamics import wrap_angle
 from uav_torchrl.envs.world_step import sense
 
@@ -91,7 +91,9 @@ def deploy_random(
     world, each the first of 16 candidates whose disc, grown by ``spawn_clearance``, leaves the
     start and the target free; a threat with no free candidate (probability < 1e-20 for the
     defaults) is given radius 0. Each threat moves with probability ``moving_fraction``, at a
-    speed ~ U(threat_speed_range) and a heading ~ U(-pi, pi).
+    speed ~ U(threat_speed_range) and a heading ~ U(-pi, pi). With ``threat_density_range``
+    or ``moving_fraction_range`` each world first draws its own density or moving share (two
+    more draws, after the others, so the fixed world's stream is unchanged).
 
     The random numbers are drawn first (:func:`deployment_draws`), then turned into worlds by
     the pure :func:`place_worlds`. ``place(draws)``, if given, replaces that step: it must be
@@ -110,10 +112,15 @@ def deployment_draws(n: int, config: UAVWorldConfig, generator: torch.Generator,
     """The U(0, 1) draws of ``n`` worlds, in the generator's order (float32)."""
     g, k = generator, config.threat_count
     rand = lambda *shape: torch.rand(shape, generator=g, device=device)  # noqa: E731
-    return {"start": rand(n, 2), "target_candidates": rand(n, _START_CANDIDATES, 2),
-            "heading": rand(n), "radii": rand(n, k),
-            "threat_candidates": rand(n, k, _THREAT_CANDIDATES, 2), "moving": rand(n, k),
-            "threat_speed": rand(n, k), "threat_heading": rand(n, k)}
+    draws = {"start": rand(n, 2), "target_candidates": rand(n, _START_CANDIDATES, 2),
+             "heading": rand(n), "radii": rand(n, k),
+             "threat_candidates": rand(n, k, _THREAT_CANDIDATES, 2), "moving": rand(n, k),
+             "threat_speed": rand(n, k), "threat_heading": rand(n, k)}
+    if config.threat_density_range is not None:
+        draws["density"] = rand(n)
+    if config.moving_fraction_range is not None:
+        draws["moving_share"] = rand(n)
+    return draws
 
 
 def placement_constants(config: UAVWorldConfig, device, dtype=torch.float32) -> dict:
@@ -128,15 +135,27 @@ def placement_constants(config: UAVWorldConfig, device, dtype=torch.float32) -> 
                 radius_range=tuple(float(r) for r in config.threat_radius_range),
                 spawn_clearance=float(config.spawn_clearance),
                 moving_fraction=float(config.moving_fraction),
-                speed_range=tuple(float(v) for v in config.threat_speed_range))
+                speed_range=tuple(float(v) for v in config.threat_speed_range),
+                density_range=config.threat_density_range,
+                threats_per_nat=(None if config.threat_density_range is None else
+                                 threats_per_nat(config.world_area, config.threat_radius_range)),
+                moving_range=config.moving_fraction_range)
 
 
 def place_worlds(draws: dict[str, torch.Tensor], *, start_low, start_high, world_low,
                  world_high, min_start_target_distance: float, initial_speed: float,
                  radius_range: tuple[float, float], spawn_clearance: float,
-                 moving_fraction: float, speed_range: tuple[float, float]) -> dict[str, torch.Tensor]:
+                 moving_fraction: float, speed_range: tuple[float, float],
+                 density_range: tuple[float, float] | None = None,
+                 threats_per_nat: float | None = None,
+                 moving_range: tuple[float, float] | None = None) -> dict[str, torch.Tensor]:
     """World states (:data:`STATE_KEYS`, ``[n, ...]``) from :func:`deployment_draws` (pure:
-    no generator, no host sync, no in-place write on an input)."""
+    no generator, no host sync, no in-place write on an input).
+
+    With ``density_range`` world ``i`` holds ``max(1, round(-ln(1 - d_i) threats_per_nat))``
+    threats, ``d_i ~ U(density_range)``; its other slots repeat its first threat. With
+    ``moving_range`` a threat of world ``i`` moves with probability ``f_i ~ U(moving_range)``.
+    """
     scale = lambda u, low, high: low + (high - low) * u  # noqa: E731
     start = scale(draws["start"], start_low, start_high)
     n = start.shape[0]
@@ -158,10 +177,21 @@ def place_worlds(draws: dict[str, torch.Tensor], *, start_low, start_high, world
     centres = torch.gather(cand, 2, pick.view(n, k, 1, 1).expand(n, k, 1, 2)).squeeze(2)
     radii = torch.where(valid.any(-1), radii, torch.zeros_like(radii))
 
+    if moving_range is not None:
+        moving_fraction = scale(draws["moving_share"], *moving_range).unsqueeze(-1)  # [n, 1]
     moving = draws["moving"] < moving_fraction
     t_speed = scale(draws["threat_speed"], *speed_range) * moving
     t_heading = scale(draws["threat_heading"], -math.pi, math.pi)
     velocities = torch.stack((t_speed * torch.cos(t_heading), t_speed * torch.sin(t_heading)), -1)
+    if density_range is not None:
+        density = scale(draws["density"], *density_range)
+        count = torch.clamp(torch.round(-torch.log1p(-density) * threats_per_nat), min=1.0)
+        # the slots beyond a world's count repeat its first threat: the same disc moving the
+        # same way adds nothing to the LiDAR, the crash test or the motion, and keeps [n, k]
+        used = torch.arange(k, device=radii.device, dtype=count.dtype) < count.unsqueeze(-1)
+        centres = torch.where(used.unsqueeze(-1), centres, centres[:, :1])
+        velocities = torch.where(used.unsqueeze(-1), velocities, velocities[:, :1])
+        radii = torch.where(used, radii, radii[:, :1])
     return _state(start, heading, speed, target, centres, velocities, radii)
 
 

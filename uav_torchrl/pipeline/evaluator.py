@@ -69,8 +69,10 @@ class ValidationWorlds:
                  device="cpu") -> None:
         if not isinstance(num_worlds, int) or num_worlds < 1:
             raise ValueError(f"trainer.eval_worlds={num_worlds!r}: expected an integer >= 1")
-        # the flights set their disturbance themselves; the deployment does not depend on it
-        self.world = dataclasses.replace(world, sigma_xdot=0.0, sigma_ydot=0.0, sigma_psidot_deg=0.0)
+        # the flights set their disturbance themselves; the deployment does not depend on it.
+        # A randomised learning world is validated in the fixed world it widens.
+        self.world = dataclasses.replace(world.without_randomisation(), sigma_xdot=0.0,
+                                         sigma_ydot=0.0, sigma_psidot_deg=0.0)
         self.num_worlds, self.seed, self.noise_seed, self.device = num_worlds, seed, noise_seed, device
         self.scenarios = deploy_from_seeds(range(seed, seed + num_worlds), self.world, device=device)
 

@@ -97,7 +97,8 @@ def load_policy(path: str | os.PathLike, device: str | torch.device = "cpu", *,
     under ``ExplorationType.DETERMINISTIC`` (SAC: the tanh-Gaussian mode).
 
     ``world="evaluation"`` (the default): the world the policy learnt in with its motion
-    disturbances set to 0 (``sigma_xdot``, ``sigma_ydot``, ``sigma_psidot_deg``), so a policy
+    disturbances set to 0 (``sigma_xdot``, ``sigma_ydot``, ``sigma_psidot_deg``) and its
+    per-world draws off (:meth:`UAVWorldConfig.without_randomisation`), so a policy
     flown as loaded flies a clean world whatever it learnt in; disturb it on purpose with
     ``fly_policy(..., disturbance=...)``. ``world="learning"``: the world as recorded in the
     file, the learning disturbances included (e.g. 15 / 15 / 7.5 under
@@ -118,7 +119,7 @@ def load_policy(path: str | os.PathLike, device: str | torch.device = "cpu", *,
     actor.eval()
     if world == "learning":
         return actor, learnt
-    return actor, replace(learnt, **dict.fromkeys(_SIGMAS, 0.0))
+    return actor, replace(learnt.without_randomisation(), **dict.fromkeys(_SIGMAS, 0.0))
 
 
 # -- the target critic -------------------------------------------------------------------------

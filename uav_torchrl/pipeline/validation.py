@@ -57,6 +57,7 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "trainer.eval_seed": ((lambda v: 0 <= v < 2**63), "an integer in [0, 2**63)"),
     "trainer.eval_noise_seed": ((lambda v: 0 <= v < 2**63), "an integer in [0, 2**63)"),
     "trainer.max_wall_s": _optional(_POSITIVE),
+    "trainer.max_frames": _optional(_int_at_least(1)),
     "trainer.stop_at_hit": _optional(((lambda v: 0 < v <= 1), "a hit rate in (0, 1]")),
     "algo.gamma": ((lambda v: 0 <= v <= 1), "a discount in [0, 1]"),
     "algo.actor_lr": _POSITIVE,
