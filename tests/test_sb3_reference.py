@@ -70,3 +70,29 @@ def test_sb3_sac_run_logs_every_finished_episode(tmp_path):
     assert {r["outcome"] for r in rows} <= {"hit", "crash", "lost"}
     assert summary["hyper_parameters"]["gamma"] == pytest.approx(0.99)
     assert set(summary["reflight"]) == {"worlds", "seed", "clean", "disturbed"}
+    assert (tmp_path / "policy.pt").is_file()  # the harness flies it as agent sb3_sac
+
+
+def test_the_exported_actor_acts_as_sb3s_deterministic_policy(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    import gymnasium as gym
+    from stable_baselines3 import SAC
+
+    import uav_torchrl.envs.gym  # noqa: F401
+    from uav_torchrl.analysis.sb3_reference import export_sb3_actor
+    from uav_torchrl.pipeline.export import load_policy
+
+    env = gym.make("uav_torchrl/UAVWorld-v0", observation_encoding="relative")
+    model = SAC("MlpPolicy", env, seed=3, verbose=0)
+    with torch.no_grad():  # weights away from SB3's init, so the mapping is visible
+        for p in model.actor.parameters():
+            p.add_(0.3 * torch.randn_like(p))
+    export_sb3_actor(model, tmp_path / "policy.pt", env.unwrapped.config)
+    actor, world = load_policy(tmp_path / "policy.pt")
+    assert world.observation_encoding == "relative"
+    obs = np.random.default_rng(0).normal(size=(64, world.observation_size)).astype(np.float32)
+    expected, _ = model.predict(obs, deterministic=True)  # the oracle: SB3 itself
+    with torch.no_grad():
+        got = actor(TensorDict({"observation": torch.from_numpy(obs)}, batch_size=[64]))["action"]
+    np.testing.assert_allclose(got.numpy(), expected, atol=1e-5)
+    assert float(np.abs(expected[:, 0] - 0.5).max()) > 0.1  # not a trivial constant action

@@ -10,7 +10,10 @@ hyper-parameter left at SB3's default -- on ``gymnasium.make("uav_torchrl/UAVWor
 - ``summary.json``: SB3's version and hyper-parameters, the episodes needed to reach a
   rolling hit rate (:func:`~uav_torchrl.analysis.ablation.episodes_to_reach`), and the final
   deterministic policy re-flown on fresh worlds, clean and disturbed, with
-  :func:`~uav_torchrl.pipeline.flights.fly_policy` (the worlds our policies are re-flown on).
+  :func:`~uav_torchrl.pipeline.flights.fly_policy` (the worlds our policies are re-flown on);
+- ``policy.pt``: SB3's deterministic actor (``tanh(mu(s))`` scaled to the action bounds) in our
+  policy format (:func:`export_sb3_actor`), so the evaluation harness, the re-flight and the
+  demo fly it as they fly ours (agent ``sb3_sac`` of ``conf/evaluate.yaml``).
 
 ``python -m uav_torchrl.analysis.sb3_reference --out DIR --steps 100000 --seed 0
 [--observation-encoding relative]``; needs the optional extra ``pip install -e '.[sb3]'``.
@@ -35,6 +38,7 @@ from uav_torchrl.analysis.ablation import episodes_to_reach, read_outcomes
 from uav_torchrl.envs import UAVWorldConfig
 from uav_torchrl.pipeline.episodes import CSV_FIELDS
 from uav_torchrl.pipeline.flights import EXPLOITING_DISTURBANCE, fly_policy
+from uav_torchrl.pipeline.schema import NetworkConf
 
 #: The pipeline's ``metrics.csv`` columns (SB3 rows leave ``epsilon`` empty).
 COLUMNS = tuple(CSV_FIELDS)
@@ -99,6 +103,41 @@ def _episode_logger(path: Path, total_steps: int, progress: bool):
     return EpisodeCSV()
 
 
+def export_sb3_actor(model, path: Path, world: UAVWorldConfig) -> Path:
+    """Write an SB3 SAC model's deterministic actor as a uav_torchrl ``policy.pt``.
+
+    SB3's deterministic action is ``tanh(mu(latent_pi(s)))`` rescaled from [-1, 1] to the
+    action bounds; ours (:func:`~uav_torchrl.pipeline.models.deterministic_actor`, exported as
+    a ``ddpg``-family actor) is the same MLP followed by the same tanh and rescaling, so the
+    weights copy over layer for layer. Only a ReLU ``MlpPolicy`` without gSDE fits; anything
+    else is refused naming what differs.
+    """
+    from torch import nn
+
+    from uav_torchrl.envs import UAVWorldEnv
+    from uav_torchrl.pipeline.export import export_policy
+    from uav_torchrl.pipeline.models import deterministic_actor
+
+    actor = model.actor
+    theirs = [m for m in actor.latent_pi if isinstance(m, nn.Linear)] + [actor.mu]
+    acts = {type(m).__name__ for m in actor.latent_pi if not isinstance(m, nn.Linear)}
+    if acts - {"ReLU"} or getattr(actor, "use_sde", False):
+        raise ValueError(f"{type(model).__name__}: only a ReLU MlpPolicy without gSDE converts "
+                         f"(activations {sorted(acts)}, use_sde={getattr(actor, 'use_sde', False)})")
+    network = NetworkConf(hidden=[m.out_features for m in theirs[:-1]])
+    spec = UAVWorldEnv(world, batch_size=1, seed=0).action_spec_unbatched
+    ours = deterministic_actor(world.observation_size, spec, network)
+    linear = [m for m in ours.modules() if isinstance(m, nn.Linear)]
+    if [tuple(m.weight.shape) for m in linear] != [tuple(m.weight.shape) for m in theirs]:
+        raise ValueError(f"{type(model).__name__}: layers {[tuple(m.weight.shape) for m in theirs]} "
+                         f"do not fit an actor of {world.observation_size} observations")
+    with torch.no_grad():
+        for mine, other in zip(linear, theirs):
+            mine.weight.copy_(other.weight.detach().cpu())
+            mine.bias.copy_(other.bias.detach().cpu())
+    return export_policy(path, ours, algorithm="ddpg", network=network, world=world)
+
+
 def train_sb3_sac(out: Path, *, steps: int, seed: int, world: dict[str, Any],
                   reflight_worlds: int = 500, reflight_seed: int = 10_000,
                   progress: bool = True) -> dict:
@@ -131,6 +170,7 @@ def train_sb3_sac(out: Path, *, steps: int, seed: int, world: dict[str, Any],
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     # beside it, as our runs have it, so the ablation tables read both alike
     (out / "reflight.json").write_text(json.dumps(summary["reflight"], indent=2))
+    export_sb3_actor(model, out / "policy.pt", config)
     return summary
 
 

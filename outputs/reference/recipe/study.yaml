@@ -1,0 +1,43 @@
+# The robust recipe's ablation (outputs/reference/LEARNING.md, "A robust recipe"). From the
+# repository root: python -m uav_torchrl.analysis.recipe outputs/reference/recipe/study.yaml --out outputs/reference/recipe
+runs_root: outputs/reference/recipe/runs
+worlds: 500
+world_seed: 300000
+rows:
+- name: base
+  setting: fast preset, clean learning (td3)
+  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast]' trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
+  seeds:
+  - 0
+  - 1
+  - 2
+- name: dist
+  setting: + disturbed learning (σ 15 / 15 m/s, 7.5°/s)
+  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,disturbed_learning]' trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
+  seeds:
+  - 0
+  - 1
+  - 2
+- name: rand_dist
+  setting: + randomised worlds (density U(0.1, 0.5), moving share U(0, 1)) + disturbed learning
+  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
+  seeds:
+  - 0
+  - 1
+  - 2
+- name: rand_dist_g97
+  setting: randomised + disturbed, γ 0.97
+  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0
+    seed=K
+  seeds:
+  - 0
+  - 1
+  - 2
+- name: rand_dist_w256
+  setting: randomised + disturbed, hidden 256 × 256
+  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' 'network.hidden=[256,256]' trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0
+    seed=K
+  seeds:
+  - 0
+  - 1
+  - 2
