@@ -84,8 +84,10 @@ def fly_conditions(policy_path: Path, *, worlds: int, seed: int, threads: int = 
     actor, world = load_policy(policy_path)
     rates = {}
     for name, (sigma, overrides) in CONDITIONS.items():
-        res = fly_policy(actor, dataclasses.replace(world, **overrides), num_worlds=worlds,
-                         seed=seed, disturbance=sigma)
+        # eager: each condition is a new world config, and compiling the step for each
+        # (30-95 s) costs more than the flights
+        res = fly_policy(actor, dataclasses.replace(world, compile_step=False, **overrides),
+                         num_worlds=worlds, seed=seed, disturbance=sigma)
         rates[name] = res.rates()
     tmp = cache.with_suffix(".tmp")
     tmp.write_text(json.dumps({"key": key, "rates": rates}, indent=2))
