@@ -162,18 +162,16 @@ def test_max_wall_s_ends_the_run_cleanly_with_a_last_evaluation(tmp_path):
 
 def test_max_frames_ends_the_learning_stage_at_the_frame_budget(tmp_path):
     result = train(_cfg(tmp_path / "run", "trainer.learning_episodes=500",
-                        "trainer.eval_every_frames=600000", "trainer.max_frames=300"))
+                        "trainer.exploiting_episodes=3", "trainer.eval_every_frames=600000",
+                        "trainer.max_frames=300"))
     s = result.summary
-    assert s["stopped"] == "max_frames" and s["completed"] is False
-    # it stops at the first collected batch that reaches the budget
+    assert s["completed"] and s["stopped"] is None
+    # the learning stage ends at the first collected batch that reaches the budget
     cfg = yaml.safe_load((result.run_dir / "config.yaml").read_text())
     per_batch = cfg["env"]["batch_size"] * cfg["trainer"]["steps_per_batch"]
-    assert 300 <= s["frames"] < 300 + per_batch
     rows = read_eval_csv(result.run_dir / "eval.csv")
-    assert len(rows) == 1 and rows[0].frames == s["frames"]
-    assert s["exploiting"]["episodes"] == 0
-    for artifact in ("policy.pt", "best.pt", "checkpoints/last.pt"):
-        assert (result.run_dir / artifact).is_file(), artifact
+    assert len(rows) == 1 and 300 <= rows[0].frames < 300 + per_batch
+    assert s["learning"]["episodes"] < 500 and s["exploiting"]["episodes"] == 3
 
 
 def test_a_cut_fast_run_resumes_to_the_same_run(tmp_path):

@@ -58,8 +58,7 @@ def main(cfg: DictConfig) -> dict:
     return summary
 
 
-_STOPS = {"max_wall_s": "trainer.max_wall_s", "max_frames": "trainer.max_frames",
-          "stop_at_hit": "trainer.stop_at_hit",
+_STOPS = {"max_wall_s": "trainer.max_wall_s", "stop_at_hit": "trainer.stop_at_hit",
           "on_eval": "the on_eval callback"}
 
 

@@ -105,10 +105,11 @@ def train(cfg: DictConfig | TrainConfig | dict, *, stop_after_episodes: int | No
             finished = _book_keep(p, run, batch)
             if finished:
                 _snapshot_if_due(p, run)
-            learning_ends = (bool(finished) and run.stage == LEARNING
-                             and run.episodes.episodes >= cfg.trainer.learning_episodes)
+            learning_ends = run.stage == LEARNING and (
+                (bool(finished) and run.episodes.episodes >= cfg.trainer.learning_episodes)
+                or _frame_budget_spent(p, cfg))
             _evaluate_if_due(p, run, learning_ends)
-            _stop_at_limits(p, run)
+            _stop_at_wall_limit(p, run)
             if learning_ends and run.stopped is None:
                 run.stage = EXPLOITING
                 run.count_exploiting_from(run.episodes.episodes)
@@ -152,7 +153,7 @@ class _Run:
     next_snapshot: int = 0
     next_eval: int = 0  # frames at which the next evaluation is due (0: none)
     evals: EvalLog = field(default_factory=EvalLog)
-    stopped: str | None = None  # why the run ended early: "max_wall_s", "max_frames", "stop_at_hit", "on_eval"
+    stopped: str | None = None  # why the run ended early: "max_wall_s", "stop_at_hit", "on_eval"
     on_eval: Callable[[EvalRow], bool] | None = None
     checkpoint_s: float = 0.0  # wall-clock spent writing checkpoints (resumes included)
     checked: int = 0  # episodes finished when the guard last found all finite
@@ -318,19 +319,19 @@ def _evaluate_if_due(p: Pipeline, run: _Run, learning_ends: bool) -> None:
         _evaluate(p, run)
 
 
-def _stop_at_limits(p: Pipeline, run: _Run) -> None:
-    """``trainer.max_wall_s`` / ``trainer.max_frames`` (learning stage): end the run now, with
-    a last evaluation of the policy."""
-    t = run.cfg.trainer
-    reason = None
-    if run.stopped is None and t.max_wall_s is not None and run.wall >= t.max_wall_s:
-        reason = "max_wall_s"
-    elif (run.stopped is None and t.max_frames is not None and run.stage == LEARNING
-          and p.learner.frames_seen >= t.max_frames):
-        reason = "max_frames"
-    if reason is not None:
+def _frame_budget_spent(p: Pipeline, cfg: DictConfig) -> bool:
+    """``trainer.max_frames``: the learning stage has collected its frames (it ends there, as
+    after ``trainer.learning_episodes``, and the exploiting stage follows)."""
+    budget = cfg.trainer.max_frames
+    return budget is not None and p.learner.frames_seen >= budget
+
+
+def _stop_at_wall_limit(p: Pipeline, run: _Run) -> None:
+    """``trainer.max_wall_s``: end the run now, with a last evaluation of the policy."""
+    limit = run.cfg.trainer.max_wall_s
+    if run.stopped is None and limit is not None and run.wall >= limit:
         _evaluate_if_due(p, run, learning_ends=True)
-        run.stopped = reason
+        run.stopped = "max_wall_s"
 
 
 def _switch_to_exploiting(p: Pipeline, cfg: DictConfig) -> None:

@@ -247,8 +247,9 @@ class TrainerConf:
     #: stop the run cleanly (checkpoint, policy.pt, best.pt, summary) after this many seconds
     #: of wall time (null: no limit)
     max_wall_s: Optional[float] = None
-    #: stop the run cleanly, as max_wall_s does, once the learning stage has collected this
-    #: many frames (a budget that does not depend on the machine's load; null: no limit)
+    #: end the learning stage once it has collected this many frames, as learning_episodes
+    #: does (whichever comes first); the exploiting stage follows (a budget that does not
+    #: depend on the episodes' lengths or the machine's load; null: none)
     max_frames: Optional[int] = None
     #: stop the run cleanly after an evaluation whose disturbed validation hit rate is at
     #: least this (a fraction; null: never)

@@ -27,16 +27,42 @@ rows:
   - 2
 - name: rand_dist_g97
   setting: randomised + disturbed, γ 0.97
-  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0
-    seed=K
+  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
   seeds:
   - 0
   - 1
   - 2
 - name: rand_dist_w256
   setting: randomised + disturbed, hidden 256 × 256
-  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' 'network.hidden=[256,256]' trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0
-    seed=K
+  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' 'network.hidden=[256,256]' trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
+  seeds:
+  - 0
+  - 1
+  - 2
+- name: rand_dist_g97_rc50
+  setting: randomised + disturbed, γ 0.97, crash reward −50
+  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 env.world.reward_crash=-50 trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
+  seeds:
+  - 0
+  - 1
+  - 2
+- name: rand_dist_g99_rc50
+  setting: randomised + disturbed, γ 0.99, crash reward −50
+  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.99 env.world.reward_crash=-50 trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
+  seeds:
+  - 0
+  - 1
+  - 2
+- name: sac_rand_dist_g97
+  setting: randomised + disturbed, γ 0.97, SAC
+  command: python -m uav_torchrl.train +experiment=sac '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
+  seeds:
+  - 0
+  - 1
+  - 2
+- name: rand_dist_g99
+  setting: randomised + disturbed, γ 0.99
+  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.99 trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
   seeds:
   - 0
   - 1
