@@ -18,6 +18,8 @@ experiments:
   td3: td3
   sac: sac
   robust_td3: robust_td3
+  robust: robust          # the robust recipe (conf/experiment/robust.yaml): one policy for every condition
+  sb3_sac: sb3_sac        # stable-baselines3's SAC with its defaults (python -m uav_torchrl.analysis.sb3_reference)
 heuristic: true        # the hand-written controller (uav_torchrl.controllers) as the row `heuristic`
 # The planner that knows the world (uav_torchrl.planners.MPPIPlanner) as the row `planner`: the
 # task's ceiling. Its settings are PlannerConfig fields (chosen on validation worlds by

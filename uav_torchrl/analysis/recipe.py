@@ -153,6 +153,9 @@ def plot(rows: list[RecipeRow], out: Path) -> None:
             if vals:
                 ax.barh(i, np.mean(vals), color=f"C{i % 10}", alpha=0.5)
                 ax.plot(vals, [i] * len(vals), "k.", ms=5)
+        seen = [100 * h[c] for r in rows for h in r.hits.values()]
+        if seen:  # zoom on the spread: the rows differ by points, not tens of points
+            ax.set_xlim(max(0.0, min(seen) - 5), min(100.0, max(seen) + 2))
         ax.set_yticks(range(len(rows)), [r.name for r in rows])
         ax.invert_yaxis()
         ax.set_title(c)
