@@ -174,6 +174,37 @@ def test_max_frames_ends_the_learning_stage_at_the_frame_budget(tmp_path):
     assert s["learning"]["episodes"] < 500 and s["exploiting"]["episodes"] == 3
 
 
+def test_a_randomised_run_exploits_in_the_fixed_world(tmp_path):
+    from uav_torchrl.pipeline import run as run_module
+
+    cfg = resolve_config(_cfg(tmp_path / "run", settings="[fast,randomised_worlds]"))
+    p = make_pipeline(cfg)
+    try:
+        learning = p.base.reset()["state"]["threat_radii"]
+        run_module._switch_to_exploiting(p, cfg)
+        exploiting = p.base.reset()["state"]
+    finally:
+        p.collector.shutdown()
+    fixed = cfg.env.world.num_threats
+
+    def distinct(radii_row, centres_row):
+        return len({(float(r), *map(float, c)) for r, c in zip(radii_row, centres_row)})
+
+    assert learning.shape[-1] > fixed
+    assert {distinct(exploiting["threat_radii"][i], exploiting["threat_centres"][i])
+            for i in range(exploiting.batch_size[0])} == {fixed}
+
+
+def test_a_randomised_run_cut_while_exploiting_resumes_to_the_same_run(tmp_path):
+    extra = ("trainer.learning_episodes=12", "trainer.exploiting_episodes=36")
+    full = train(_cfg(tmp_path / "full", *extra, settings="[fast,randomised_worlds]"))
+    cut = train(_cfg(tmp_path / "cut", *extra, settings="[fast,randomised_worlds]"),
+                stop_after_episodes=18)
+    assert cut.summary["completed"] is False
+    resumed = resume(cut.run_dir)
+    assert (resumed.run_dir / "metrics.csv").read_text() == (full.run_dir / "metrics.csv").read_text()
+
+
 def test_a_cut_fast_run_resumes_to_the_same_run(tmp_path):
     full = train(_cfg(tmp_path / "full", "trainer.learning_episodes=20"))
     cut = train(_cfg(tmp_path / "cut", "trainer.learning_episodes=20"), stop_after_episodes=9)

@@ -132,3 +132,37 @@ def test_bad_ranges_are_one_line_errors_naming_the_field(fields, key):
 def test_a_range_that_is_not_numbers_is_a_type_error():
     with pytest.raises(TypeError, match=r"^UAVWorldConfig.moving_fraction_range='ab'"):
         UAVWorldConfig(moving_fraction_range="ab")
+
+
+def _distinct_counts(state) -> list[int]:
+    return [_distinct(state, i) for i in range(state["threat_radii"].shape[0])]
+
+
+def test_fixed_deployments_deploy_the_fixed_world_in_the_same_slots():
+    cfg = UAVWorldConfig(threat_density_range=RANGE, moving_fraction_range=(0.0, 1.0),
+                         compile_step=False)
+    env = UAVWorldEnv(cfg, batch_size=64, seed=2)
+    before = env.reset()["state"]
+    assert max(_distinct_counts(before)) > 24
+    env.fix_deployments()
+    env.fix_deployments()  # idempotent: no second redraw
+    for _ in range(24):  # past the pool's refills (4 chunks of 256 worlds)
+        state = env.reset()["state"]
+        assert state["threat_radii"].shape == (64, env.num_threats)
+        assert set(_distinct_counts(state)) == {cfg.num_threats}
+    moving = (state["threat_velocities"][:, :24].norm(dim=-1) > 0).float().mean()
+    assert abs(float(moving) - cfg.moving_fraction) < 0.06
+    # a restored env deploys as the fixed one does
+    other = UAVWorldEnv(cfg, batch_size=64, seed=9)
+    other.load_state_dict(env.state_dict())
+    for _ in range(24):
+        a, b = env.reset()["state"], other.reset()["state"]
+        assert all(torch.equal(a[k], b[k]) for k in STATE_KEYS)
+
+
+def test_fixed_deployments_need_a_randomised_env():
+    with pytest.raises(ValueError, match="only an env of random worlds with"):
+        UAVWorldEnv(UAVWorldConfig(compile_step=False), batch_size=2, seed=0).fix_deployments()
+    small = UAVWorldConfig(threat_density_range=(0.05, 0.05), compile_step=False)
+    with pytest.raises(ValueError, match="fixed world's 24 threats do not fit the 8 slots"):
+        UAVWorldEnv(small, batch_size=2, seed=0).fix_deployments()

@@ -17,7 +17,7 @@ from uav_torchrl.envs.config import Scenario, UAVWorldConfig, threats_per_nat
 from uav_torchrl.envs.dynamics import wrap_angle
 from uav_torchrl.envs.world_step import sense
 
-__all__ = ["deploy_random", "deployment_draws", "place_worlds", "placement_constants", "deploy_scenario",
+__all__ = ["deploy_random", "pad_threats", "deployment_draws", "place_worlds", "placement_constants", "deploy_scenario",
            "deploy_from_seeds", "stack_scenarios", "fixed_worlds", "STATE_KEYS"]
 
 #: Keys of the per-world state TensorDict (all shapes after the batch dim ``[B]``).
@@ -193,6 +193,21 @@ def place_worlds(draws: dict[str, torch.Tensor], *, start_low, start_high, world
         velocities = torch.where(used.unsqueeze(-1), velocities, velocities[:, :1])
         radii = torch.where(used, radii, radii[:, :1])
     return _state(start, heading, speed, target, centres, velocities, radii)
+
+
+def pad_threats(state: TensorDict, slots: int) -> TensorDict:
+    """``state`` with its ``M`` threats in ``slots >= M`` slots, the extra slots repeating each
+    world's first threat (the randomised worlds' convention: a repeated disc changes nothing)."""
+    m = state["threat_radii"].shape[-1]
+    if m == slots:
+        return state
+    if m == 0 or m > slots:
+        raise ValueError(f"pad_threats: {m} threats do not fit {slots} slots by repetition")
+    idx = torch.cat((torch.arange(m), torch.zeros(slots - m, dtype=torch.int64))).to(
+        state["threat_radii"].device)
+    for key in ("threat_centres", "threat_velocities", "threat_radii"):
+        state[key] = state[key].index_select(1, idx)
+    return state
 
 
 def deploy_scenario(n: int, scenario: Scenario, config: UAVWorldConfig, device,

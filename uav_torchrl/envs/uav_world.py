@@ -13,7 +13,14 @@ from torchrl.envs import EnvBase
 
 from uav_torchrl.compiler import compiler_available
 from uav_torchrl.envs.config import Scenario, UAVWorldConfig
-from uav_torchrl.envs.deploy import STATE_KEYS, deploy_random, fixed_worlds, place_worlds, placement_constants
+from uav_torchrl.envs.deploy import (
+    STATE_KEYS,
+    deploy_random,
+    fixed_worlds,
+    pad_threats,
+    place_worlds,
+    placement_constants,
+)
 from uav_torchrl.envs.maybe_compiled import MaybeCompiled
 from uav_torchrl.envs.params import world_params
 from uav_torchrl.envs.specs import parse_batch_size, world_specs
@@ -135,6 +142,8 @@ class UAVWorldEnv(EnvBase):
                                             compile_ok, "step with auto-reset")
         self._outputs = functools.partial(outputs, dt=c.dt, opt=opt)
         # the pool's deployments (off the step path, but ~12 us per world eagerly)
+        self._compile_ok = compile_ok
+        self._deploy_config, self._fixed_deployments = c, False
         self._place_fn = MaybeCompiled(place_worlds, placement_constants(c, self.device),
                                        compile_ok, "deployment")
         self.deploy_rng = torch.Generator(device=self.device)
@@ -183,7 +192,9 @@ class UAVWorldEnv(EnvBase):
         self._calls_until_check = _POOL_CHUNKS - 2
 
     def _draw_chunk(self, n: int) -> dict[str, torch.Tensor]:
-        state = deploy_random(n, self.config, self.deploy_rng, self.device, place=self._place_fn)
+        state = deploy_random(n, self._deploy_config, self.deploy_rng, self.device,
+                              place=self._place_fn)
+        state = pad_threats(state, self.num_threats)
         chunk = dict(state.items())
         chunk["ranges"] = sense(state, self.params, self.config.sense_border)
         return chunk
@@ -209,10 +220,39 @@ class UAVWorldEnv(EnvBase):
                 self._pool[key][start:start + self._chunk] = value
             self._pool_drawn += self._chunk
 
+    def fix_deployments(self) -> None:
+        """From the next reset on, deploy the fixed world a randomised config widens
+        (``config.without_randomisation()``) in this env's threat slots: the exploiting stage of
+        a run that learnt in randomised worlds. The deployments not yet reset are redrawn;
+        idempotent, and part of ``state_dict()`` (a restored env deploys as it did)."""
+        if self._fixed is not None or not self.config.randomised:
+            raise ValueError("UAVWorldEnv.fix_deployments: only an env of random worlds with "
+                             "threat_density_range or moving_fraction_range has a fixed world "
+                             "to switch to")
+        if self._fixed_deployments:
+            return
+        fixed = self.config.without_randomisation()
+        if fixed.threat_count > self.num_threats:
+            raise ValueError(f"UAVWorldEnv.fix_deployments: the fixed world's {fixed.threat_count} "
+                             f"threats do not fit the {self.num_threats} slots of "
+                             f"threat_density_range={self.config.threat_density_range}")
+        self._use_fixed_deployments()
+        for start in range(0, _POOL_CHUNKS * self._chunk, self._chunk):
+            for key, value in self._draw_chunk(self._chunk).items():
+                self._pool[key][start:start + self._chunk] = value
+
+    def _use_fixed_deployments(self) -> None:
+        self._deploy_config = self.config.without_randomisation()
+        self._place_fn = MaybeCompiled(place_worlds, placement_constants(self._deploy_config,
+                                                                         self.device),
+                                       self._compile_ok, "deployment")
+        self._fixed_deployments = True
+
     def get_extra_state(self) -> dict:
         """Generators, deployment pool and its cursor (part of ``state_dict()``)."""
         extra = {"deploy_rng": self.deploy_rng.get_state(), "noise_rng": self.noise_rng.get_state(),
-                 "pool_cursor": self._pool_cursor.clone()}
+                 "pool_cursor": self._pool_cursor.clone(),
+                 "fixed_deployments": self._fixed_deployments}
         if self._fixed is None:
             extra.update(pool={k: v.clone() for k, v in self._pool.items()},
                          pool_drawn=self._pool_drawn, calls_until_check=self._calls_until_check)
@@ -234,6 +274,8 @@ class UAVWorldEnv(EnvBase):
             self._pool = {k: pool[k].to(self.device).clone() for k in self._pool}
             self._pool_drawn = int(state["pool_drawn"])
             self._calls_until_check = int(state["calls_until_check"])
+        if state.get("fixed_deployments", False) and not self._fixed_deployments:
+            self._use_fixed_deployments()  # the pool above already holds its deployments
         self.deploy_rng.set_state(state["deploy_rng"])
         self.noise_rng.set_state(state["noise_rng"])
         self._pool_cursor = state["pool_cursor"].to(self.device).clone()

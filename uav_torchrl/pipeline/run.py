@@ -335,7 +335,8 @@ def _stop_at_wall_limit(p: Pipeline, run: _Run) -> None:
 
 
 def _switch_to_exploiting(p: Pipeline, cfg: DictConfig) -> None:
-    """Stop learning and exploring; switch the motion disturbances of Section 4.1 on.
+    """Stop learning and exploring; switch the motion disturbances of Section 4.1 on; a run
+    that learnt in randomised worlds exploits in the fixed world they widen.
 
     The attack needs no switch for its own episodes (it ends with the last learning episode,
     ``attack_until``); disabling it also stops it for episodes still running at ``B > 1``.
@@ -343,6 +344,8 @@ def _switch_to_exploiting(p: Pipeline, cfg: DictConfig) -> None:
     t = cfg.trainer
     p.base.set_disturbance(t.exploit_sigma_xdot, t.exploit_sigma_ydot, t.exploit_sigma_psidot_deg)
     p.collector.exploration_type = ExplorationType.DETERMINISTIC
+    if p.base.config.randomised:
+        p.base.fix_deployments()
     if p.attack is not None:
         p.attack.disable()
 
