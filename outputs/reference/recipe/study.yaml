@@ -60,3 +60,8 @@ rows:
   - 0
   - 1
   - 2
+- name: dagger
+  setting: 'DAgger from the planner: 5 rounds of 256 randomised, disturbed worlds, 256 × 256 student (one seed)'
+  command: python -m uav_torchrl.imitation --out DIR --seed K
+  seeds:
+  - 0
