@@ -180,9 +180,11 @@ def test_a_randomised_run_exploits_in_the_fixed_world(tmp_path):
     cfg = resolve_config(_cfg(tmp_path / "run", settings="[fast,randomised_worlds]"))
     p = make_pipeline(cfg)
     try:
-        learning = p.base.reset()["state"]["threat_radii"]
-        run_module._switch_to_exploiting(p, cfg)
-        exploiting = p.base.reset()["state"]
+        batches = iter(p.collector)
+        learning = next(batches)["state", "threat_radii"]
+        run_module._switch_to_exploiting(p, cfg, live=True)
+        # the first batch after the switch: every world, also those in flight, is a fixed one
+        exploiting = next(batches)["state"][:, 0]
     finally:
         p.collector.shutdown()
     fixed = cfg.env.world.num_threats
@@ -193,6 +195,7 @@ def test_a_randomised_run_exploits_in_the_fixed_world(tmp_path):
     assert learning.shape[-1] > fixed
     assert {distinct(exploiting["threat_radii"][i], exploiting["threat_centres"][i])
             for i in range(exploiting.batch_size[0])} == {fixed}
+    assert bool((exploiting["steps"] == 0).all())  # fresh episodes, none carried over
 
 
 def test_a_randomised_run_cut_while_exploiting_resumes_to_the_same_run(tmp_path):

@@ -113,7 +113,7 @@ def train(cfg: DictConfig | TrainConfig | dict, *, stop_after_episodes: int | No
             if learning_ends and run.stopped is None:
                 run.stage = EXPLOITING
                 run.count_exploiting_from(run.episodes.episodes)
-                _switch_to_exploiting(p, cfg)
+                _switch_to_exploiting(p, cfg, live=True)
             if _checkpoint_if_due(p, run, finished):
                 break
     except Exception as err:
@@ -334,9 +334,11 @@ def _stop_at_wall_limit(p: Pipeline, run: _Run) -> None:
         run.stopped = "max_wall_s"
 
 
-def _switch_to_exploiting(p: Pipeline, cfg: DictConfig) -> None:
+def _switch_to_exploiting(p: Pipeline, cfg: DictConfig, live: bool = False) -> None:
     """Stop learning and exploring; switch the motion disturbances of Section 4.1 on; a run
-    that learnt in randomised worlds exploits in the fixed world they widen.
+    that learnt in randomised worlds exploits in the fixed world they widen, and at the
+    ``live`` switch (not when a checkpoint is restored) drops the episodes in flight, which
+    began in the randomised worlds.
 
     The attack needs no switch for its own episodes (it ends with the last learning episode,
     ``attack_until``); disabling it also stops it for episodes still running at ``B > 1``.
@@ -346,6 +348,8 @@ def _switch_to_exploiting(p: Pipeline, cfg: DictConfig) -> None:
     p.collector.exploration_type = ExplorationType.DETERMINISTIC
     if p.base.config.randomised:
         p.base.fix_deployments()
+        if live:
+            p.collector.reset()
     if p.attack is not None:
         p.attack.disable()
 
