@@ -60,6 +60,13 @@ rows:
   - 0
   - 1
   - 2
+- name: rand_dist_g97_s80
+  setting: 'diagnostic, not a candidate: robust''s setting with an 80 m sensor, learnt and flown (the report''s world senses 40 m)'
+  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 env.world.sensor_range=80 trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
+  seeds:
+  - 0
+  - 1
+  - 2
 - name: dagger
   setting: 'DAgger from the planner: 5 rounds of 256 randomised, disturbed worlds, 256 × 256 student (one seed)'
   command: python -m uav_torchrl.imitation --out DIR --seed K
