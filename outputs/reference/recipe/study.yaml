@@ -72,3 +72,10 @@ rows:
   command: python -m uav_torchrl.imitation --out DIR --seed K
   seeds:
   - 0
+- name: sb3_sac
+  setting: 'the yardstick: stable-baselines3 SAC, every default, 30 k steps of one clean world'
+  command: python -m uav_torchrl.analysis.sb3_reference --out DIR --steps 30000 --seed K --observation-encoding relative
+  seeds:
+  - 0
+  - 1
+  - 2
