@@ -31,17 +31,13 @@ from matplotlib.figure import Figure
 from tqdm.auto import tqdm
 
 from uav_torchrl.envs import Outcome, UAVWorldConfig, deploy_from_seeds
-from uav_torchrl.pipeline.flights import EXPLOITING_DISTURBANCE, fly_policy
+from uav_torchrl.pipeline.flights import HEADLINE_CONDITIONS, fly_policy
 from uav_torchrl.planners import MPPIPlanner, PlannerConfig
 
 __all__ = ["CONDITIONS", "parse_setting", "measure", "main"]
 
 #: name -> (world overrides, disturbance): the report's headline conditions.
-CONDITIONS = {
-    "clean": ({}, (0.0, 0.0, 0.0)),
-    "disturbed": ({}, EXPLOITING_DISTURBANCE),
-    "density 0.5": ({"threat_density": 0.5}, (0.0, 0.0, 0.0)),
-}
+CONDITIONS = {name.replace("_", " "): c for name, c in HEADLINE_CONDITIONS.items()}
 
 
 def parse_setting(text: str) -> dict:
@@ -84,7 +80,7 @@ def measure(setting: dict, condition: str, *, worlds: int, world_seed: int, nois
     """One row: the planner with ``setting`` flown on ``worlds`` validation worlds; with
     ``recheck`` (a stronger setting), the worlds it failed are flown again with that one
     (same worlds, same disturbance seed) and the row counts those failed again."""
-    extra, disturbance = CONDITIONS[condition]
+    disturbance, extra = CONDITIONS[condition]
     world = UAVWorldConfig(check_actions=False, compile_step=False, **extra)
     scen = deploy_from_seeds(range(world_seed, world_seed + worlds), world)
     planner_world = dataclasses.replace(world, sigma_xdot=disturbance[0],

@@ -39,18 +39,12 @@ import yaml
 
 from uav_torchrl.pipeline.evaluator import read_eval_csv
 from uav_torchrl.pipeline.export import load_policy
-from uav_torchrl.pipeline.flights import EXPLOITING_DISTURBANCE, fly_policy
+from uav_torchrl.pipeline.flights import EXPLOITING_DISTURBANCE, HEADLINE_CONDITIONS, fly_policy
 
 __all__ = ["CONDITIONS", "RecipeRow", "fly_conditions", "load_rows", "table", "main"]
 
-CLEAN = (0.0, 0.0, 0.0)
-#: condition -> (motion disturbance sigmas, world overrides): the report's three headline
-#: conditions (Table 1's clean and disturbed worlds, the density sweep's densest point).
-CONDITIONS: dict[str, tuple[tuple[float, float, float], dict]] = {
-    "clean": (CLEAN, {}),
-    "disturbed": (EXPLOITING_DISTURBANCE, {}),
-    "density_0.5": (CLEAN, {"threat_density": 0.5}),
-}
+#: condition -> (motion disturbance sigmas, world overrides): the report's headline conditions.
+CONDITIONS = HEADLINE_CONDITIONS
 CACHE = "conditions.json"
 
 

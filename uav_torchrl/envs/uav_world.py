@@ -143,7 +143,7 @@ class UAVWorldEnv(EnvBase):
         self._outputs = functools.partial(outputs, dt=c.dt, opt=opt)
         # the pool's deployments (off the step path, but ~12 us per world eagerly)
         self._compile_ok = compile_ok
-        self._deploy_config, self._fixed_deployments = c, False
+        self._deploy_config = c  # the fixed world after fix_deployments()
         self._place_fn = MaybeCompiled(place_worlds, placement_constants(c, self.device),
                                        compile_ok, "deployment")
         self.deploy_rng = torch.Generator(device=self.device)
@@ -184,12 +184,14 @@ class UAVWorldEnv(EnvBase):
         if self._fixed is not None:
             self._pool = self._fixed
             return
-        chunk = max(self.num_worlds, _MIN_CHUNK)
-        self._chunk = chunk
-        self._pool = {k: torch.cat(v, 0) for k, v in _transpose(
-            [self._draw_chunk(chunk) for _ in range(_POOL_CHUNKS)]).items()}
-        self._pool_drawn = _POOL_CHUNKS * chunk
+        self._chunk = max(self.num_worlds, _MIN_CHUNK)
+        self._pool = self._draw_pool()
+        self._pool_drawn = _POOL_CHUNKS * self._chunk
         self._calls_until_check = _POOL_CHUNKS - 2
+
+    def _draw_pool(self) -> dict[str, torch.Tensor]:
+        return {k: torch.cat(v, 0) for k, v in _transpose(
+            [self._draw_chunk(self._chunk) for _ in range(_POOL_CHUNKS)]).items()}
 
     def _draw_chunk(self, n: int) -> dict[str, torch.Tensor]:
         state = deploy_random(n, self._deploy_config, self.deploy_rng, self.device,
@@ -229,7 +231,7 @@ class UAVWorldEnv(EnvBase):
             raise ValueError("UAVWorldEnv.fix_deployments: only an env of random worlds with "
                              "threat_density_range or moving_fraction_range has a fixed world "
                              "to switch to")
-        if self._fixed_deployments:
+        if self._deploy_config is not self.config:
             return
         fixed = self.config.without_randomisation()
         if fixed.threat_count > self.num_threats:
@@ -237,22 +239,19 @@ class UAVWorldEnv(EnvBase):
                              f"threats do not fit the {self.num_threats} slots of "
                              f"threat_density_range={self.config.threat_density_range}")
         self._use_fixed_deployments()
-        for start in range(0, _POOL_CHUNKS * self._chunk, self._chunk):
-            for key, value in self._draw_chunk(self._chunk).items():
-                self._pool[key][start:start + self._chunk] = value
+        self._pool = self._draw_pool()  # every slot not yet reset; cursor and counts stay
 
     def _use_fixed_deployments(self) -> None:
         self._deploy_config = self.config.without_randomisation()
         self._place_fn = MaybeCompiled(place_worlds, placement_constants(self._deploy_config,
                                                                          self.device),
                                        self._compile_ok, "deployment")
-        self._fixed_deployments = True
 
     def get_extra_state(self) -> dict:
         """Generators, deployment pool and its cursor (part of ``state_dict()``)."""
         extra = {"deploy_rng": self.deploy_rng.get_state(), "noise_rng": self.noise_rng.get_state(),
                  "pool_cursor": self._pool_cursor.clone(),
-                 "fixed_deployments": self._fixed_deployments}
+                 "fixed_deployments": self._deploy_config is not self.config}
         if self._fixed is None:
             extra.update(pool={k: v.clone() for k, v in self._pool.items()},
                          pool_drawn=self._pool_drawn, calls_until_check=self._calls_until_check)
@@ -274,7 +273,7 @@ class UAVWorldEnv(EnvBase):
             self._pool = {k: pool[k].to(self.device).clone() for k in self._pool}
             self._pool_drawn = int(state["pool_drawn"])
             self._calls_until_check = int(state["calls_until_check"])
-        if state.get("fixed_deployments", False) and not self._fixed_deployments:
+        if state.get("fixed_deployments", False) and self._deploy_config is self.config:
             self._use_fixed_deployments()  # the pool above already holds its deployments
         self.deploy_rng.set_state(state["deploy_rng"])
         self.noise_rng.set_state(state["noise_rng"])

@@ -31,16 +31,15 @@ from torchrl.envs.utils import step_mdp
 
 from uav_torchrl.envs import Outcome, UAVWorldConfig, UAVWorldEnv
 from uav_torchrl.pipeline.export import export_policy
-from uav_torchrl.pipeline.flights import EXPLOITING_DISTURBANCE, fly_policy
+from uav_torchrl.pipeline.flights import HEADLINE_CONDITIONS, fly_policy
 from uav_torchrl.pipeline.models import deterministic_actor
 from uav_torchrl.pipeline.schema import NetworkConf
 from uav_torchrl.planners import MPPIPlanner, PlannerConfig
 
 __all__ = ["DaggerConfig", "collect", "fit", "dagger", "VALIDATION"]
 
-#: Validation conditions of every round: (name, disturbance sigmas, world overrides).
-VALIDATION = (("clean", (0.0, 0.0, 0.0), {}), ("disturbed", EXPLOITING_DISTURBANCE, {}),
-              ("density_0.5", (0.0, 0.0, 0.0), {"threat_density": 0.5}))
+#: Validation conditions of every round: name -> (disturbance sigmas, world overrides).
+VALIDATION = HEADLINE_CONDITIONS
 
 
 @dataclass(frozen=True)
@@ -103,7 +102,7 @@ def collect(env: UAVWorldEnv, teacher: MPPIPlanner, student, beta: float,
             labels.append(label[running])
             action = label
             if student is not None:
-                mine = student(td.select("observation").clone())["action"]
+                mine = student(td.select("observation"))["action"]
                 use_teacher = torch.rand(b, generator=generator) < beta
                 action = torch.where(use_teacher.unsqueeze(-1), label, mine)
             td = env.step(td.set("action", action))
@@ -139,7 +138,7 @@ def fit(student, obs: torch.Tensor, labels: torch.Tensor, cfg: DaggerConfig,
 def _validate(student, world: UAVWorldConfig, cfg: DaggerConfig) -> dict[str, float]:
     fixed = dataclasses.replace(world.without_randomisation(), compile_step=False)
     out = {}
-    for name, sigma, overrides in VALIDATION:
+    for name, (sigma, overrides) in VALIDATION.items():
         res = fly_policy(student, dataclasses.replace(fixed, **overrides),
                          num_worlds=cfg.val_worlds, seed=cfg.val_seed, disturbance=sigma)
         out[f"{name}_hit"] = res.rate("hit")

@@ -25,6 +25,13 @@ __all__ = ["FlightResults", "fly_policy", "EXPLOITING_DISTURBANCE"]
 
 #: Section 4.1's motion disturbances (sigma_xdot, sigma_ydot in m/s, sigma_psidot in deg/s).
 EXPLOITING_DISTURBANCE = (10.0, 10.0, 5.0)
+#: The report's three headline conditions, name -> (disturbance sigmas, world overrides):
+#: Table 1's clean and disturbed worlds and the density sweep's densest point.
+HEADLINE_CONDITIONS: dict[str, tuple[tuple[float, float, float], dict]] = {
+    "clean": ((0.0, 0.0, 0.0), {}),
+    "disturbed": (EXPLOITING_DISTURBANCE, {}),
+    "density_0.5": ((0.0, 0.0, 0.0), {"threat_density": 0.5}),
+}
 
 
 @dataclass
