@@ -16,7 +16,7 @@ from tensordict import TensorDict
 
 from uav_torchrl.envs import UAVWorldEnv
 from uav_torchrl.envs.config import UAVWorldConfig
-from uav_torchrl.envs.deploy import STATE_KEYS, deploy_from_seeds, deploy_random
+from uav_torchrl.envs.deploy import STATE_KEYS, deploy_random, deployment_draws
 from uav_torchrl.pipeline.evaluator import ValidationWorlds
 from uav_torchrl.pipeline.export import export_policy, load_policy
 from uav_torchrl.pipeline.models import deterministic_actor
@@ -93,12 +93,16 @@ def test_a_world_with_repeated_slots_flies_as_the_world_of_its_distinct_threats(
             break
 
 
-def test_the_fixed_world_stream_is_unchanged_by_the_new_fields():
-    fixed = UAVWorldConfig()
-    a = deploy_from_seeds([7, 8], fixed)
-    b = deploy_from_seeds([7, 8], UAVWorldConfig(threat_density_range=RANGE).without_randomisation())
-    assert all(torch.equal(a[k], b[k]) for k in STATE_KEYS)
-    assert a["threat_radii"].shape[-1] == fixed.num_threats
+def test_the_per_world_draws_come_after_the_fixed_worlds_draws():
+    # same slot count, same generator: every draw of the fixed world is drawn first and alike,
+    # so a config without the ranges keeps its stream
+    ranged = UAVWorldConfig(threat_density_range=RANGE, moving_fraction_range=(0.0, 1.0))
+    fixed = UAVWorldConfig(num_threats=ranged.threat_count)
+    a = deployment_draws(5, fixed, torch.Generator().manual_seed(7), "cpu")
+    b = deployment_draws(5, ranged, torch.Generator().manual_seed(7), "cpu")
+    assert set(b) - set(a) == {"density", "moving_share"}
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert UAVWorldConfig(threat_density_range=RANGE).without_randomisation() == UAVWorldConfig()
 
 
 def test_validation_and_evaluation_worlds_are_the_fixed_world(tmp_path):
