@@ -376,7 +376,17 @@ def test_the_report_names_each_runs_learning_world_and_follows_its_config(policy
     report = (tmp_path / "out/REPORT.md").read_text()
     assert "**Learning world disturbed**" in report and "dqn: clean; ddpg: σ = 15 / 0 / 0°." in report
     worlds = json.loads((tmp_path / "out/details.json").read_text())["training_worlds"]
-    assert worlds["ddpg"]["0"] == {"learning": [15.0, 0.0, 0.0], "exploiting": [10.0, 10.0, 5.0]}
+    assert worlds["ddpg"]["0"] == {"learning": [15.0, 0.0, 0.0], "exploiting": [10.0, 10.0, 5.0],
+                                   "ranges": {}}
+    # a randomised learning world is named with its ranges
+    text = config.read_text()
+    assert "threat_density_range: null" in text
+    config.write_text(text.replace("threat_density_range: null", "threat_density_range: [0.1, 0.5]"))
+    evaluate(cfg)
+    report = (tmp_path / "out/REPORT.md").read_text()
+    assert "ddpg: σ = 15 / 0 / 0°, randomised worlds (density U(0.1, 0.5))." in report
+    worlds = json.loads((tmp_path / "out/details.json").read_text())["training_worlds"]
+    assert worlds["ddpg"]["0"]["ranges"] == {"threat_density_range": [0.1, 0.5]}
 
 
 @pytest.mark.slow

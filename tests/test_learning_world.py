@@ -6,7 +6,14 @@ from __future__ import annotations
 import pytest
 import yaml
 
-from uav_torchrl.evaluate.learning_world import CLEAN, format_sigmas, run_disturbances, worlds_line
+from uav_torchrl.evaluate.learning_world import (
+    CLEAN,
+    LearningWorld,
+    format_sigmas,
+    run_disturbances,
+    run_learning_world,
+    worlds_line,
+)
 
 NOISY = (15.0, 15.0, 7.5)
 PAPER_EXPLOIT = (10.0, 10.0, 5.0)
@@ -47,3 +54,22 @@ def test_each_experiment_names_its_world_and_mixed_seeds_are_named():
     assert line.endswith("The exploiting stage disturbed, σ = 10 / 10 / 5°.")
     uniform = worlds_line({"robust_ddpg": {0: NOISY, 1: NOISY}}, [PAPER_EXPLOIT])
     assert "Mixed" not in uniform and "(seed" not in uniform
+
+
+def test_a_randomised_learning_world_names_its_ranges(tmp_path):
+    cfg = tmp_path / "config.yaml"
+    cfg.write_text(yaml.safe_dump({"env": {"world": {
+        "sigma_xdot": 15.0, "sigma_ydot": 15.0, "sigma_psidot_deg": 7.5,
+        "threat_density_range": [0.1, 0.5], "moving_fraction_range": [0.0, 1.0]}}}))
+    world = run_learning_world(cfg)
+    assert world == LearningWorld(NOISY, (("threat_density_range", (0.1, 0.5)),
+                                          ("moving_fraction_range", (0.0, 1.0))))
+    assert str(world) == "σ = 15 / 15 / 7.5°, randomised worlds (density U(0.1, 0.5), moving share U(0, 1))"
+    assert run_learning_world(tmp_path / "absent.yaml") == LearningWorld()
+    line = worlds_line({"robust": {0: world, 1: world}, "td3": {0: CLEAN}}, [PAPER_EXPLOIT])
+    assert line.startswith("**Learning world disturbed or randomised**")
+    assert ("robust: σ = 15 / 15 / 7.5°, randomised worlds (density U(0.1, 0.5), moving share "
+            "U(0, 1)); td3: clean.") in line
+    # randomised but undisturbed is not the paper's protocol either
+    calm = LearningWorld(CLEAN, world.ranges)
+    assert worlds_line({"td3": {0: calm}}, []).startswith("**Learning world randomised**")

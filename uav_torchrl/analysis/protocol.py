@@ -34,7 +34,12 @@ import numpy as np
 import yaml
 
 from uav_torchrl.analysis.ablation import episodes_to_reach
-from uav_torchrl.evaluate.learning_world import run_disturbances, worlds_line
+from uav_torchrl.evaluate.learning_world import (
+    LearningWorld,
+    run_disturbances,
+    run_learning_world,
+    worlds_line,
+)
 from uav_torchrl.evaluate.paper import TABLE1
 from uav_torchrl.pipeline.episodes import read_metrics_csv
 from uav_torchrl.pipeline.export import CRITIC_FILE, critic_companion
@@ -102,9 +107,9 @@ class SeedResult:
     outcomes: list[str]
     returns: list[float]
     completed: bool
-    #: (sigma_xdot, sigma_ydot, sigma_psidot_deg) of the learning world (zeros: clean) and of
-    #: the exploiting stage (``trainer.exploit_sigma_*``), from the run's config
-    learning_sigma: tuple[float, float, float]
+    #: the learning world (its sigmas and per-world ranges) and the (sigma_xdot, sigma_ydot,
+    #: sigma_psidot_deg) of the exploiting stage (``trainer.exploit_sigma_*``), from the config
+    learning_world: LearningWorld
     exploit_sigma: tuple[float, float, float]
     wall_clock_s: float | None = None
     validation: dict | None = None  #: summary.json's "validation" (runs that evaluated)
@@ -121,12 +126,12 @@ def load(dest: Path) -> dict[str, list[SeedResult]]:
         summary = json.loads((d / "summary.json").read_text())
         learning = [r for r in read_metrics_csv(d / "metrics.csv") if r.stage == "learning"]
         reflight = json.loads((d / "reflight.json").read_text()) if (d / "reflight.json").exists() else {}
-        learning_sigma, exploit_sigma = run_disturbances(d / "config.yaml")
+        exploit_sigma = run_disturbances(d / "config.yaml")[1]
         found.setdefault(d.parent.name, []).append(SeedResult(
             d.parent.name, int(d.name.removeprefix("seed")), int(summary["episodes"]),
             summary["learning"], summary["exploiting"], reflight,
             [r.outcome for r in learning], [r.ret for r in learning],
-            bool(summary.get("completed")), learning_sigma, exploit_sigma,
+            bool(summary.get("completed")), run_learning_world(d / "config.yaml"), exploit_sigma,
             summary.get("wall_clock_s"), summary.get("validation")))
     return dict(sorted(found.items(), key=lambda kv: ORDER.index(kv[0]) if kv[0] in ORDER else 99))
 
@@ -302,7 +307,7 @@ def main(argv: list[str] | None = None):
         "Written by `python -m uav_torchrl.analysis.protocol report`. Learning-stage rates: the last "
         "500 learning episodes; exploiting-stage: all exploiting episodes; re-flown: the exported "
         "policy on 500 fresh worlds (seed 10000), clean and disturbed (σ = 10 / 10 / 5°). "
-        + worlds_line({n: {r.seed: r.learning_sigma for r in seeds} for n, seeds in results.items()},
+        + worlds_line({n: {r.seed: r.learning_world for r in seeds} for n, seeds in results.items()},
                       [r.exploit_sigma for seeds in results.values() for r in seeds]) + "\n\n" + text + "\n"
         + _section(validation_table(results))
         + (_section(f"Re-flown rates beside `{args.compare}` (mean ± sd over seeds, seeds in "

@@ -36,7 +36,7 @@ from uav_torchrl.evaluate.agents import (
     heuristic_agent,
     planner_agent,
 )
-from uav_torchrl.evaluate.learning_world import run_disturbances
+from uav_torchrl.evaluate.learning_world import run_disturbances, run_learning_world
 from uav_torchrl.evaluate.report import write_report
 from uav_torchrl.evaluate.work_units import Unit, fixed_scenario, run_unit
 from uav_torchrl.evaluate.world import EvalConfigError, eval_world
@@ -191,7 +191,8 @@ def read_training_metrics(run_dir: Path, window: int) -> dict[str, dict[str, flo
     """Table 1 rates of one run from its ``metrics.csv``: the last ``window`` learning episodes
     and every exploiting episode (``None`` without the file; a stage with no episode is NaN),
     and the disturbances it learnt and exploited in (``learning_sigma``, ``exploit_sigma``,
-    from its ``config.yaml``)."""
+    from its ``config.yaml``) with the per-world ranges of a randomised learning world
+    (``learning_ranges``: key -> ``[low, high]``, empty for a fixed world)."""
     path = run_dir / "metrics.csv"
     if not path.is_file():
         return None
@@ -210,6 +211,7 @@ def read_training_metrics(run_dir: Path, window: int) -> dict[str, dict[str, flo
     out["curve"] = curve
     out["learning_episodes"] = len(stages["learning"])
     out["learning_sigma"], out["exploit_sigma"] = run_disturbances(run_dir / "config.yaml")
+    out["learning_ranges"] = {k: list(v) for k, v in run_learning_world(run_dir / "config.yaml").ranges}
     return out
 
 

@@ -25,7 +25,7 @@ import uav_torchrl.evaluate.paper as paper
 from uav_torchrl.evaluate.agents import HEURISTIC, PLANNER, EvalAgent
 from uav_torchrl.evaluate.ceiling import ceiling_figure, ceiling_markdown, ceiling_rows
 from uav_torchrl.evaluate.figures import write_figures
-from uav_torchrl.evaluate.learning_world import worlds_line
+from uav_torchrl.evaluate.learning_world import LearningWorld, worlds_line
 from uav_torchrl.evaluate.stats import friedman_p, iqm_interval, min_friedman_p, nemenyi
 
 __all__ = ["write_report", "git_commit", "FRIEDMAN_SETS"]
@@ -118,8 +118,8 @@ def write_report(cfg: DictConfig, out_dir: Path, agents: list[EvalAgent],
                                "iqm": {}, "nemenyi": {}, "attacked": {}, "training_worlds": {}}
     for n, per_seed in training.items():
         details["training_worlds"][n] = {
-            s: {"learning": list(m["learning_sigma"]), "exploiting": list(m["exploit_sigma"])}
-            for s, m in per_seed.items()}
+            s: {"learning": list(m["learning_sigma"]), "exploiting": list(m["exploit_sigma"]),
+                "ranges": m.get("learning_ranges", {})} for s, m in per_seed.items()}
 
     # -- Table 1 ------------------------------------------------------------------------
     for n in names:
@@ -217,7 +217,9 @@ def _markdown(cfg, results, details, figures, overrides, planner=None) -> str:
     if worlds:
         add("Training runs (the learning and exploiting rows of Table 1, read from each run's "
             "`config.yaml`): " + worlds_line(
-                {n: {s: tuple(v["learning"]) for s, v in w.items()} for n, w in worlds.items()},
+                {n: {s: LearningWorld(tuple(v["learning"]), tuple(
+                    (k, tuple(r)) for k, r in v.get("ranges", {}).items())) for s, v in w.items()}
+                 for n, w in worlds.items()},
                 [tuple(v["exploiting"]) for w in worlds.values() for v in w.values()]) + "\n")
     add("The hand-written reactive controller (`uav_torchrl.controllers.heuristic_policy`, reading "
         "only the observation) is the row `heuristic`: the baseline a learner must beat.\n")
