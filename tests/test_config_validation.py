@@ -123,3 +123,10 @@ def test_cli_reports_a_bad_config_or_file_in_one_line(tmp_path, override, code, 
     assert out.returncode == code, out.stderr
     assert out.stderr.strip().splitlines()[-1] == message and "Traceback" not in out.stderr
     assert not (tmp_path / "run").exists()
+
+
+def test_critic_layer_norm_on_dqn_is_refused_naming_the_key():
+    cfg = compose_config("+experiment=dqn", "network.critic_layer_norm=true")
+    with pytest.raises(ValueError, match=re.escape("network.critic_layer_norm=True: dqn has no critic")):
+        resolve_config(cfg)
+    resolve_config(compose_config("+experiment=td3", "network.critic_layer_norm=true"))

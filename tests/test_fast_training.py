@@ -10,6 +10,7 @@ import pytest
 import torch
 import yaml
 from _configs import CONF, compose_config, fast_overrides, resume
+from tensordict import TensorDict
 
 from uav_torchrl.pipeline import load_policy, train
 from uav_torchrl.pipeline.config import resolve_config
@@ -377,3 +378,28 @@ def test_the_exploiting_stage_flies_its_full_count_after_extra_learning_episodes
     resumed = resume(cut.run_dir)
     assert stages(resumed) == (learnt, 5) and resumed.summary["completed"]
     assert (resumed.run_dir / "metrics.csv").read_text() == (full.run_dir / "metrics.csv").read_text()
+
+
+# -- the critic's LayerNorm ----------------------------------------------------------------
+@pytest.mark.parametrize("name", ["ddpg", "td3", "sac"])
+def test_critic_layer_norm_learns_a_normalised_critic_and_leaves_the_actor_plain(tmp_path, name):
+    """``network.critic_layer_norm``: every hidden layer of the critic is LayerNorm-ed, its
+    scales are learnt, the exported critic rebuilds with them and the actor has none."""
+    from torch import nn
+
+    from uav_torchrl.pipeline.export import load_critic
+
+    result = train(_cfg(tmp_path / "run", "network.critic_layer_norm=true", name=name))
+    critic, info = load_critic(result.run_dir / "critic.pt")
+    norms = [m for m in critic.modules() if isinstance(m, nn.LayerNorm)]
+    assert [m.normalized_shape for m in norms] == [(100,), (100,)]
+    assert info.network.critic_layer_norm
+    # the file's target weights (member 0 for twin critics) hold LayerNorm scales learnt
+    # away from their initial ones
+    assert all(not torch.allclose(m.weight, torch.ones_like(m.weight)) for m in norms)
+    actor = load_policy(result.run_dir / "policy.pt")[0]
+    assert not any(isinstance(m, nn.LayerNorm) for m in actor.modules())
+    batch = TensorDict({"observation": torch.randn(64, info.observation_dim),
+                        "action": torch.rand(64, 2) * 2 - 1}, [64])
+    q = critic(batch)["state_action_value"]
+    assert q.shape == (64, 1) and torch.isfinite(q).all()

@@ -27,10 +27,13 @@ OBS_KEY = "observation"
 ACTION_KEY = "action"
 
 
-def _mlp(in_features: int, out_features: int, network, device) -> MLP:
+def _mlp(in_features: int, out_features: int, network, device, layer_norm: bool = False) -> MLP:
     name = getattr(network.activation, "value", network.activation)
+    # LayerNorm after each hidden Linear, before its activation (TorchRL MLP's order)
+    norm = ({"norm_class": nn.LayerNorm, "norm_kwargs": [{"normalized_shape": w} for w in network.hidden]}
+            if layer_norm else {})
     return MLP(in_features=in_features, out_features=out_features, num_cells=list(network.hidden),
-               activation_class=ACTIVATIONS[name], device=device)
+               activation_class=ACTIVATIONS[name], device=device, **norm)
 
 
 def deterministic_actor(obs_dim: int, action_spec: TensorSpec, network, device=None) -> TensorDictSequential:
@@ -49,10 +52,14 @@ def deterministic_actor(obs_dim: int, action_spec: TensorSpec, network, device=N
 def q_critic(obs_dim: int, action_spec: TensorSpec, network, device=None) -> ValueOperator:
     """Q(s, a): ``[*, obs_dim + act_dim] -> [*, 1]`` (paper: 40 x 100 x 100 x 1).
 
-    Keys: ``(observation, action) -> state_action_value``.
+    Keys: ``(observation, action) -> state_action_value``. With ``network.critic_layer_norm``
+    each hidden layer is normalised (LayerNorm) before its activation.
     """
     act_dim = action_spec.shape[-1]
-    return ValueOperator(_mlp(obs_dim + act_dim, 1, network, device), in_keys=[OBS_KEY, ACTION_KEY])
+    # a config written before the key existed has no critic_layer_norm: the plain critic
+    layer_norm = bool(getattr(network, "critic_layer_norm", False))
+    return ValueOperator(_mlp(obs_dim + act_dim, 1, network, device, layer_norm),
+                         in_keys=[OBS_KEY, ACTION_KEY])
 
 
 def stochastic_actor(obs_dim: int, action_spec: TensorSpec, network, device=None) -> ProbabilisticActor:

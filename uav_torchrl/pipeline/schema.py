@@ -82,6 +82,8 @@ class NetworkConf:
     hidden: List[int] = field(default_factory=lambda: [100, 100])
     #: activation after each hidden layer
     activation: Activation = Activation.relu
+    #: LayerNorm before each hidden activation of the DDPG / TD3 / SAC critics (actors unchanged)
+    critic_layer_norm: bool = False
 
 
 @dataclass
