@@ -175,6 +175,22 @@ def test_max_frames_ends_the_learning_stage_at_the_frame_budget(tmp_path):
     assert s["learning"]["episodes"] < 500 and s["exploiting"]["episodes"] == 3
 
 
+def test_a_frame_budget_spent_mid_episode_with_no_exploiting_stage_ends_the_run(tmp_path):
+    """One world whose every episode is lost at step 30 (no threats, too slow to reach the
+    target): the budget of 45 frames is spent mid-episode, after one episode; with no
+    exploiting stage the run ends there, not at the next episode's end."""
+    result = train(_cfg(tmp_path / "run", "env.batch_size=1", "trainer.steps_per_batch=1",
+                        "env.world.num_threats=0", "env.world.v_max=5", "env.world.initial_speed=5",
+                        "env.world.min_speed=1", "env.world.discrete_speed=5",
+                        "trainer.learning_episodes=500",
+                        "trainer.exploiting_episodes=0", "trainer.eval_every_frames=0",
+                        "trainer.max_frames=45"))
+    s = result.summary
+    assert s["completed"] and s["stopped"] is None
+    assert s["learning"]["episodes"] == 1 and s["exploiting"]["episodes"] == 0
+    assert s["frames"] < 60
+
+
 def test_a_randomised_run_exploits_in_the_fixed_world(tmp_path):
     from uav_torchrl.pipeline import run as run_module
 

@@ -361,7 +361,11 @@ def _checkpoint_if_due(p: Pipeline, run: _Run, finished: list) -> bool:
     """
     episodes = run.episodes.episodes
     stops = run.stop.received is not None or run.stopped is not None
-    if not finished:  # mid-episode: only a signal or a stop rule stops (the checkpoint holds its state)
+    if not finished:
+        # mid-episode: a signal, a stop rule or a protocol already done stops (a frame budget
+        # can end the learning stage mid-episode with no exploiting episodes to fly); the
+        # checkpoint holds the state
+        stops = stops or episodes >= run.stop_at
         if stops:
             _write_checkpoint(run, p)
         return stops
