@@ -3,7 +3,8 @@
 The planner (:mod:`uav_torchrl.planners`) knows the world; its hit rate on the same paired
 worlds says how much of each condition can be solved at all, and the gap to the best learner
 (the agent with the highest mean hit rate over its seeds, the controller and the planner left
-out) says how far learning is from it. :func:`ceiling_rows` builds ``results["ceiling"]``,
+out) says how far learning is from it; the robust recipe's agent (``robust``, one policy for
+every condition) is named beside it. :func:`ceiling_rows` builds ``results["ceiling"]``,
 :func:`ceiling_markdown` its REPORT.md section and :func:`ceiling_figure` its figure.
 """
 
@@ -16,7 +17,11 @@ from matplotlib.figure import Figure
 
 from uav_torchrl.evaluate.agents import HEURISTIC, PLANNER
 
-__all__ = ["ceiling_rows", "ceiling_markdown", "ceiling_figure"]
+__all__ = ["ROBUST", "ceiling_rows", "ceiling_markdown", "ceiling_figure"]
+
+#: The agent the section names beside the best learner: the robust recipe's one policy for
+#: every condition (``conf/experiment/robust.yaml``).
+ROBUST = "robust"
 
 
 def _label(key: str) -> str:
@@ -28,7 +33,8 @@ def _label(key: str) -> str:
 
 def ceiling_rows(flights: dict) -> list[dict]:
     """One row per flown condition (fresh clean and disturbed, every sweep point) that the
-    planner flew: its hit rate, the best learner's and the gap in points (planner - learner)."""
+    planner flew: its hit rate, the best learner's and the gap in points (planner - learner),
+    and the same for :data:`ROBUST` where it flew (else ``None``)."""
     rows = []
     keys = [k for k in flights if k.startswith(("fresh:", "sweep:")) and PLANNER in flights[k]]
     keys.sort(key=lambda k: (not k.startswith("fresh:"), k != "fresh:exploiting"))
@@ -41,7 +47,9 @@ def ceiling_rows(flights: dict) -> list[dict]:
                      "best_learner": best, "best": learners.get(best),
                      "gap_points": (100 * (per_agent[PLANNER] - learners[best])
                                     if best is not None else None),
-                     "heuristic": per_agent.get(HEURISTIC)})
+                     "heuristic": per_agent.get(HEURISTIC), "robust": per_agent.get(ROBUST),
+                     "robust_gap_points": (100 * (per_agent[PLANNER] - per_agent[ROBUST])
+                                           if ROBUST in per_agent else None)})
     return rows
 
 
@@ -61,13 +69,21 @@ def ceiling_markdown(rows: list[dict], planner: dict) -> list[str]:
            "compute, and its milliseconds per decision, are in `planner/compute.md` "
            "(validation worlds). It reads the state, not the observation, so the attacked "
            "evaluation has no planner row.\n",
-           "| condition | planner hit % | best learner | its hit % | gap (points) | controller hit % |",
-           "| --- | --- | --- | --- | --- | --- |"]
+           f"| condition | planner hit % | best learner | its hit % | gap (points) | {ROBUST} hit % "
+           f"| {ROBUST} gap (points) | controller hit % |",
+           "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    points = lambda v: "" if v is None else f"{v:+.1f}"  # noqa: E731
     for r in rows:
-        gap = "" if r["gap_points"] is None else f"{r['gap_points']:+.1f}"
         out.append(f"| {r['condition']} | {pct(r['planner'])} | {r['best_learner'] or ''} | "
-                   f"{pct(r['best'])} | {gap} | {pct(r['heuristic'])} |")
+                   f"{pct(r['best'])} | {points(r['gap_points'])} | {pct(r.get('robust'))} | "
+                   f"{points(r.get('robust_gap_points'))} | {pct(r['heuristic'])} |")
     out.append("")
+    gaps = [r["robust_gap_points"] for r in rows if r.get("robust_gap_points") is not None]
+    if gaps:
+        close = sum(round(g, 1) <= 2.0 for g in gaps)  # as the table shows them
+        out.append(f"The gap is the planner's hit rate minus the agent's, in points (mean over "
+                   f"seeds). `{ROBUST}` is within 2 points of the planner (or above it) in {close} "
+                   f"of {len(gaps)} conditions; its largest gap is {max(gaps):+.1f} points.\n")
     return out
 
 
