@@ -10,6 +10,8 @@ defaults:
 experiment_name: robust
 algo:
   gamma: 0.97              # 0.9 (the paper's) -> 0.97: disturbed 93.4 -> 94.3 %, clean 97.5 -> 97.7 %
+network:
+  critic_layer_norm: true  # LayerNorm in the critic: every condition up, density 0.5 most (recipe.md)
 trainer:
   max_frames: 250000       # the ablation's budget; the validation curves are flat after ~150 k frames
   learning_episodes: 100000  # the frame budget ends the learning stage

@@ -91,6 +91,7 @@ network:
   - 100
   - 100
   activation: relu
+  critic_layer_norm: true
 tricks:
   delayed_learning: false
   adversarial_attack: false
@@ -139,4 +140,4 @@ seed: 0
 device: cpu
 threads: 1
 resume: null
-output_dir: /work/runs/robust/seed0
+output_dir: /work/runs/robust_ln/seed0
