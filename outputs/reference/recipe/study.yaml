@@ -60,6 +60,13 @@ rows:
   - 0
   - 1
   - 2
+- name: rand_dist_g97_ln
+  setting: randomised + disturbed, γ 0.97, LayerNorm critic
+  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 network.critic_layer_norm=true trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
+  seeds:
+  - 0
+  - 1
+  - 2
 - name: rand_dist_g97_s80
   setting: 'diagnostic, not a candidate: robust''s setting with an 80 m sensor, learnt and flown (the report''s world senses 40 m)'
   command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 env.world.sensor_range=80 trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
@@ -75,6 +82,13 @@ rows:
 - name: sb3_sac
   setting: 'the yardstick: stable-baselines3 SAC, every default, 30 k steps of one clean world'
   command: python -m uav_torchrl.analysis.sb3_reference --out DIR --steps 30000 --seed K --observation-encoding relative
+  seeds:
+  - 0
+  - 1
+  - 2
+- name: rand_dist_g97_fov177
+  setting: 'diagnostic, not a candidate: the recipe with a ±177° sensor of 60 rays, learnt and flown (the report''s world senses ±45° with 30 rays)'
+  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 env.world.sensor_half_angle_deg=177 env.world.num_rays=60 trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
   seeds:
   - 0
   - 1
