@@ -68,7 +68,7 @@ rows:
   - 1
   - 2
 - name: rand_dist_g97_s80
-  setting: 'diagnostic, not a candidate: robust''s setting with an 80 m sensor, learnt and flown (the report''s world senses 40 m)'
+  setting: 'diagnostic, not a candidate: rand_dist_g97 with an 80 m sensor, learnt and flown (the report''s world senses 40 m)'
   command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 env.world.sensor_range=80 trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
   seeds:
   - 0
