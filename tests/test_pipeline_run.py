@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 import torch
+import yaml
 from _configs import CONF, compose_config, fast_overrides, resume
 from _spies import EnvTrace
 from tensordict import TensorDict
@@ -40,12 +41,19 @@ def test_short_run_writes_every_artifact(tmp_path, name):
         assert (run / artifact).is_file(), artifact
     assert any((run / "logs").rglob("*")), "the TorchRL logger wrote nothing"
     rows = _rows(run)
-    assert [int(r["episode"]) for r in rows] == [1, 2, 3, 4, 5]
-    assert [r["stage"] for r in rows] == ["learning"] * 3 + ["exploiting"] * 2
+    stages = [r["stage"] for r in rows]
+    learnt = stages.count("learning")
+    # one world learns exactly 3 episodes; with many (robust's fast preset) the batch that ends
+    # the learning stage may finish a few more, and the exploiting stage still flies its 2
+    many = yaml.safe_load((run / "config.yaml").read_text())["env"]["batch_size"] > 1
+    assert learnt >= 3 if many else learnt == 3
+    assert stages == ["learning"] * learnt + ["exploiting"] * 2
+    assert [int(r["episode"]) for r in rows] == list(range(1, learnt + 3))
     assert {r["outcome"] for r in rows} <= {"hit", "crash", "lost"}
     assert set(rows[0]) == {"episode", "stage", "outcome", "ret", "length", "path_length",
                             "flight_time", "epsilon", "world"}
     summary = json.loads((run / "summary.json").read_text())
+    # the learning stage's rates are over its last 3 episodes (the rate window)
     assert summary["learning"]["episodes"] == 3 and summary["exploiting"]["episodes"] == 2
     assert sum(summary["learning"][k] for k in ("hit", "crash", "lost")) == pytest.approx(1.0)
     actor, world = load_policy(run / "policy.pt")
