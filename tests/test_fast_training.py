@@ -11,6 +11,7 @@ import torch
 import yaml
 from _configs import CONF, compose_config, fast_overrides, resume
 from tensordict import TensorDict
+from torch import nn
 
 from uav_torchrl.pipeline import load_policy, train
 from uav_torchrl.pipeline.config import resolve_config
@@ -22,6 +23,7 @@ from uav_torchrl.pipeline.evaluator import (
     first_reaching,
     read_eval_csv,
 )
+from uav_torchrl.pipeline.export import load_critic
 from uav_torchrl.pipeline.factories import make_pipeline
 from uav_torchrl.pipeline.validation import ConfigError
 from uav_torchrl.trainers import DelayedLearning
@@ -401,10 +403,6 @@ def test_the_exploiting_stage_flies_its_full_count_after_extra_learning_episodes
 def test_critic_layer_norm_learns_a_normalised_critic_and_leaves_the_actor_plain(tmp_path, name):
     """``network.critic_layer_norm``: every hidden layer of the critic is LayerNorm-ed, its
     scales are learnt, the exported critic rebuilds with them and the actor has none."""
-    from torch import nn
-
-    from uav_torchrl.pipeline.export import load_critic
-
     result = train(_cfg(tmp_path / "run", "network.critic_layer_norm=true", name=name))
     critic, info = load_critic(result.run_dir / "critic.pt")
     norms = [m for m in critic.modules() if isinstance(m, nn.LayerNorm)]

@@ -75,10 +75,10 @@ def ceiling_markdown(rows: list[dict], planner: dict) -> list[str]:
     points = lambda v: "" if v is None else f"{v:+.1f}"  # noqa: E731
     for r in rows:
         out.append(f"| {r['condition']} | {pct(r['planner'])} | {r['best_learner'] or ''} | "
-                   f"{pct(r['best'])} | {points(r['gap_points'])} | {pct(r.get('robust'))} | "
-                   f"{points(r.get('robust_gap_points'))} | {pct(r['heuristic'])} |")
+                   f"{pct(r['best'])} | {points(r['gap_points'])} | {pct(r['robust'])} | "
+                   f"{points(r['robust_gap_points'])} | {pct(r['heuristic'])} |")
     out.append("")
-    gaps = [r["robust_gap_points"] for r in rows if r.get("robust_gap_points") is not None]
+    gaps = [r["robust_gap_points"] for r in rows if r["robust_gap_points"] is not None]
     if gaps:
         close = sum(round(g, 1) <= 2.0 for g in gaps)  # as the table shows them
         out.append(f"The gap is the planner's hit rate minus the agent's, in points (mean over "

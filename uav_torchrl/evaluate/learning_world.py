@@ -34,12 +34,16 @@ RANGE_KEYS = {"threat_density_range": "density", "moving_fraction_range": "movin
 _WORLD, _TRAINER = UAVWorldConfig(), TrainerConf()
 
 
+def _sections(config: Path) -> tuple[dict, dict]:
+    """``env.world`` and ``trainer`` of a run's ``config.yaml`` (empty where missing)."""
+    cfg = (yaml.safe_load(config.read_text()) if config.exists() else None) or {}
+    return (cfg.get("env") or {}).get("world") or {}, cfg.get("trainer") or {}
+
+
 def run_disturbances(config: Path) -> tuple[Sigmas, Sigmas]:
     """``(learning world, exploiting stage)`` sigmas of the run whose ``config.yaml`` is
     ``config`` (a missing file or key: the schema's defaults, a clean learning world)."""
-    cfg = (yaml.safe_load(config.read_text()) if config.exists() else None) or {}
-    world = (cfg.get("env") or {}).get("world") or {}
-    trainer = cfg.get("trainer") or {}
+    world, trainer = _sections(config)
     learn = tuple(float(world.get(k, getattr(_WORLD, k))) for k in SIGMA_KEYS)
     exploit = tuple(float(trainer.get(f"exploit_{k}", getattr(_TRAINER, f"exploit_{k}")))
                     for k in SIGMA_KEYS)
@@ -71,11 +75,10 @@ class LearningWorld:
 def run_learning_world(config: Path) -> LearningWorld:
     """The learning world of the run whose ``config.yaml`` is ``config`` (see
     :func:`run_disturbances`), with the per-world ranges it drew its worlds from."""
-    cfg = (yaml.safe_load(config.read_text()) if config.exists() else None) or {}
-    world = (cfg.get("env") or {}).get("world") or {}
+    world = _sections(config)[0]
     ranges = tuple((k, (float(world[k][0]), float(world[k][1])))
                    for k in RANGE_KEYS if world.get(k) is not None)
-    return LearningWorld(run_disturbances(config)[0], ranges)
+    return LearningWorld(tuple(float(world.get(k, getattr(_WORLD, k))) for k in SIGMA_KEYS), ranges)
 
 
 def format_sigmas(s: Sigmas) -> str:
@@ -100,7 +103,8 @@ def worlds_line(learning: Mapping[str, Mapping[int, LearningWorld | Sigmas]],
     exploit = sorted(set(map(tuple, exploiting)))
     stage = ("exploiting stage " + ", ".join(("disturbed, " if any(e) else "") + format_sigmas(e)
                                              for e in exploit) if exploit else "")
-    if all(w == LearningWorld() for seeds in learning.values() for w in seeds.values()):
+    every = [w for seeds in learning.values() for w in seeds.values()]
+    if all(w == LearningWorld() for w in every):
         return "Learning world clean (the paper's protocol)" + (f"; {stage}." if stage else ".")
     parts, mixed = [], []
     for name, seeds in learning.items():
@@ -113,9 +117,8 @@ def worlds_line(learning: Mapping[str, Mapping[int, LearningWorld | Sigmas]],
             mixed.append(name)
             parts.append(f"{name}: " + ", ".join(f"{w} ({_seeds(k)})"
                                                  for w, k in sorted(by_world.items())))
-    kind = " or ".join(k for k, on in (
-        ("disturbed", any(any(w.sigmas) for s in learning.values() for w in s.values())),
-        ("randomised", any(w.ranges for s in learning.values() for w in s.values()))) if on)
+    kind = " or ".join(k for k, on in (("disturbed", any(any(w.sigmas) for w in every)),
+                                       ("randomised", any(w.ranges for w in every))) if on)
     line = (f"**Learning world {kind}** (not the paper's protocol; learning-stage rates are "
             f"measured in it): {'; '.join(parts)}.")
     if mixed:

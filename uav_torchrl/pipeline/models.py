@@ -56,9 +56,7 @@ def q_critic(obs_dim: int, action_spec: TensorSpec, network, device=None) -> Val
     each hidden layer is normalised (LayerNorm) before its activation.
     """
     act_dim = action_spec.shape[-1]
-    # a config written before the key existed has no critic_layer_norm: the plain critic
-    layer_norm = bool(getattr(network, "critic_layer_norm", False))
-    return ValueOperator(_mlp(obs_dim + act_dim, 1, network, device, layer_norm),
+    return ValueOperator(_mlp(obs_dim + act_dim, 1, network, device, network.critic_layer_norm),
                          in_keys=[OBS_KEY, ACTION_KEY])
 
 

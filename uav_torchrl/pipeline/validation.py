@@ -120,7 +120,7 @@ def validate(cfg: DictConfig) -> None:
     if t.stop_at_hit is not None and t.eval_every_frames == 0:
         raise ConfigError(f"trainer.stop_at_hit={t.stop_at_hit!r} needs evaluations during training: "
                          "set trainer.eval_every_frames > 0")
-    if cfg.network.critic_layer_norm and str(getattr(a.name, "value", a.name)) == "dqn":
+    if cfg.network.critic_layer_norm and a.name.value == "dqn":
         raise ConfigError("network.critic_layer_norm=True: dqn has no critic (its Q-network is "
                           "the policy)")
     for key in ("device", "env.device"):
