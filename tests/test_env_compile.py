@@ -32,15 +32,17 @@ def compile_on(monkeypatch):
 
 
 @pytest.mark.slow
-def test_compiled_step_equals_eager_within_float32_rounding(compile_on):
+@pytest.mark.parametrize("history", [1, 3])
+def test_compiled_step_equals_eager_within_float32_rounding(compile_on, history):
     """Inductor reorders float32 arithmetic (fused multiply-adds, vectorised sin/cos), so the
     compiled path is not bit-identical: the documented tolerance is 1e-4 relative / 1e-3
-    absolute per entry over 40 steps, with identical outcomes and resets."""
+    absolute per entry over 40 steps, with identical outcomes and resets (also with stacked
+    observation frames, whose history travels in the state)."""
     if not compiler.compiler_available("cpu"):
         pytest.skip("no compiler")
     kw = dict(batch_size=8, seed=5, num_threats=12, max_steps=25, sigma_xdot=2.0,
               sigma_psidot_deg=3.0, check_actions=False, output_reward_terms=True,
-              output_front_distance=True, output_threats=True)
+              output_front_distance=True, output_threats=True, observation_history=history)
     eager = UAVWorldEnv(compile_step=False, **kw)
     compiled = UAVWorldEnv(compile_step=True, **kw)
     a, b = _fly(eager), _fly(compiled)

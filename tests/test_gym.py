@@ -29,7 +29,8 @@ def test_registered_on_import_and_idempotent() -> None:
 
 
 @pytest.mark.parametrize("kwargs", [{}, {"discrete_actions": True},
-                                    {"render_mode": "rgb_array", "num_threats": 3}])
+                                    {"render_mode": "rgb_array", "num_threats": 3},
+                                    {"observation_history": 3}])
 def test_check_env_passes_without_warnings(kwargs) -> None:
     env = gym.make(GYM_ENV_ID, **kwargs)
     with warnings.catch_warnings(record=True) as caught:

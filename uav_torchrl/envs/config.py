@@ -60,6 +60,10 @@ class UAVWorldConfig:
     Sensor (Section 2.2.1)
         ``num_rays`` rays over +-``sensor_half_angle_deg`` of the heading, range
         ``sensor_range`` (m). ``sense_border``: rays also stop at the world border.
+        ``observation_history``: ``k >= 1`` frames in ``observation``: the current frame
+        (eq. (3) with its encoding) followed by the ``k - 1`` before it, newest first; after a
+        reset the missing frames repeat the first one (an extension beyond the paper, so a
+        reactive policy can infer drift and threat motion; docs/modelling-choices.md).
     Reward (eqs. (4)-(8)) and episode
         ``reward_weights``: mu_1..mu_4. ``front_half_angle_deg``: rays within this angle of the
         heading define D_f, the distance of the threat ahead. ``reward_hit``, ``reward_crash``,
@@ -140,6 +144,8 @@ class UAVWorldConfig:
     #: target relative to the heading (rad) and D_ut the distance to it (m): an extension beyond
     #: the paper (docs/modelling-choices.md).
     observation_encoding: str = "paper"
+    #: Frames in ``observation`` (1: eq. (3) alone, the paper's).
+    observation_history: int = 1
 
     def __post_init__(self) -> None:
         for name in ("x_range", "y_range", "threat_radius_range", "threat_speed_range",
@@ -238,7 +244,7 @@ class UAVWorldConfig:
                 bad(name, "a low-pass factor must lie in (0, 1]")
         if not 0.0 < self.roll_limit_deg < 90.0:
             bad("roll_limit_deg", "the roll guard must lie in (0, 90) deg: tan(90 deg) is singular")
-        for name in ("substeps", "num_rays", "max_steps"):
+        for name in ("substeps", "num_rays", "max_steps", "observation_history"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 bad(name, "expected an integer >= 1")
@@ -273,7 +279,12 @@ class UAVWorldConfig:
 
     @property
     def observation_size(self) -> int:
-        """Length of the ``observation`` vector: 6 + R + 2 (eq. (3)) plus the encoding's extras."""
+        """Length of the ``observation`` vector: ``observation_history`` frames."""
+        return self.observation_history * self.frame_size
+
+    @property
+    def frame_size(self) -> int:
+        """Length of one observation frame: 6 + R + 2 (eq. (3)) plus the encoding's extras."""
         return 6 + self.num_rays + 2 + _EXTRA_OBSERVATIONS[self.observation_encoding]
 
     @property

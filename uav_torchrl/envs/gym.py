@@ -167,7 +167,8 @@ class UAVWorldGymEnv(gymnasium.Env):
 
 
 def _observation_bounds(c) -> tuple[np.ndarray, np.ndarray]:
-    """Bounds ``[6 + R + 2]`` of the normalised observation for config ``c``.
+    """Bounds ``[k (6 + R + 2)]`` of the normalised observation for config ``c`` (``k``
+    frames of ``observation_history``, each with the same bounds).
 
     Positions and targets lie in [-1, 1] inside the world; a crashing UAV ends at most one
     control period outside it, hence +-2. Velocities are ``(v + eta) / v_max``: +-4 leaves room
@@ -181,7 +182,8 @@ def _observation_bounds(c) -> tuple[np.ndarray, np.ndarray]:
     if c.observation_encoding == "relative":  # cos/sin in [-1, 1], distance / diagonal in [0, 1]
         low += [-1.0 - eps] * 4 + [0.0]
         high += [1.0 + eps] * 4 + [1.0 + eps]
-    return np.array(low, dtype=np.float32), np.array(high, dtype=np.float32)
+    k = c.observation_history
+    return np.array(low * k, dtype=np.float32), np.array(high * k, dtype=np.float32)
 
 
 register_gym_env()

@@ -44,6 +44,8 @@ def world_specs(config: UAVWorldConfig, batch_size: torch.Size, device: torch.de
         outcome=Categorical(len(Outcome), shape=b, dtype=torch.int64, device=dev),
         shape=b, device=dev,
     )
+    if c.observation_history > 1:  # the stacked frames (transition.outputs)
+        state["history"] = u(c.observation_size)
     obs = dict(
         observation=u(n_obs),
         outcome=Categorical(len(Outcome), shape=(*b, 1), dtype=torch.int64, device=dev),

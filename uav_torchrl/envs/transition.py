@@ -17,7 +17,7 @@ import torch
 
 from uav_torchrl.envs.world_step import Outcome, front_distance, observe, world_step
 
-__all__ = ["Outputs", "outputs", "step_worlds", "reset_worlds", "step_and_reset_worlds",
+__all__ = ["Outputs", "outputs", "past_frames", "step_worlds", "reset_worlds", "step_and_reset_worlds",
            "keep_unstepped"]
 
 Tensors = dict[str, torch.Tensor]
@@ -40,14 +40,28 @@ class Outputs:
     kinematics: bool = True
     #: ``UAVWorldConfig.observation_encoding`` (``"paper"`` or ``"relative"``).
     observation: str = "paper"
+    #: ``UAVWorldConfig.observation_history``: frames ``k`` in ``observation``.
+    history: int = 1
 
 
 def outputs(state: Tensors, ranges: torch.Tensor, params: Tensors, dt: float,
-            opt: Outputs) -> Tensors:
-    """Observation entries of the env for world ``state`` and LiDAR ``ranges`` [B, R]."""
+            opt: Outputs, past: torch.Tensor | None = None) -> Tensors:
+    """Observation entries of the env for world ``state`` and LiDAR ``ranges`` [B, R].
+
+    With ``opt.history = k > 1`` the observation is this frame followed by ``past``, the
+    ``k - 1`` frames before it ``[B, (k - 1) F]`` newest first (``None`` after a reset: the
+    frame repeated). The state keeps the whole stack as its ``"history"`` ``[B, k F]``, so
+    the step stays a pure function of the state (:func:`past_frames`).
+    """
     col = lambda v: v.unsqueeze(-1)  # noqa: E731
+    observation = observe(state, ranges, params, opt.observation)
+    if opt.history > 1:
+        if past is None:
+            past = observation.repeat(1, opt.history - 1)
+        observation = torch.cat((observation, past), -1)
+        state = {**state, "history": observation}
     out = {
-        "observation": observe(state, ranges, params, opt.observation),
+        "observation": observation,
         "outcome": col(state["outcome"]),
         "path_length": col(state["path_length"]),
         "flight_time": col(state["steps"].to(ranges.dtype) * dt),
@@ -63,6 +77,16 @@ def outputs(state: Tensors, ranges: torch.Tensor, params: Tensors, dt: float,
     if opt.front_distance:
         out["front_distance"] = col(front_distance(ranges, params))
     return out
+
+
+def past_frames(history: torch.Tensor | None, k: int, after_step: bool) -> torch.Tensor | None:
+    """The ``k - 1`` frames before the next observation's first, from a state's ``"history"``
+    ``[B, k F]`` (or ``None``): its newest ``k - 1`` after a step, its oldest ``k - 1`` when
+    the same state is observed again (``reset(set_state=True)``)."""
+    if history is None or k < 2:
+        return None
+    f = history.shape[-1] // k
+    return history[:, :(k - 1) * f] if after_step else history[:, f:]
 
 
 def step_worlds(state: Tensors, action: torch.Tensor, noise: torch.Tensor,
@@ -94,7 +118,7 @@ def step_worlds(state: Tensors, action: torch.Tensor, noise: torch.Tensor,
         state, a_v, a_phi, eta[:, :2], eta[:, 2], params, dt=dt, substeps=substeps,
         fixed_speed=discrete, sense_border=sense_border,
     )
-    out = outputs(nxt, ranges, params, dt, opt)
+    out = outputs(nxt, ranges, params, dt, opt, past_frames(state.get("history"), opt.history, True))
     outcome = out["outcome"]
     # int(): dynamo folds ``tensor == IntEnum`` to a Python False
     terminated = (outcome == int(Outcome.HIT)) | (outcome == int(Outcome.CRASH))

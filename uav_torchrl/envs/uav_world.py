@@ -28,6 +28,7 @@ from uav_torchrl.envs.transition import (
     Outputs,
     keep_unstepped,
     outputs,
+    past_frames,
     reset_worlds,
     step_and_reset_worlds,
     step_worlds,
@@ -61,14 +62,13 @@ class UAVWorldEnv(EnvBase):
     outside the bounds are clipped. With ``discrete_actions=True``: ``[B]`` int in {0, 1, 2}
     meaning a_phi in {-1, 0, 1} at ``discrete_speed``.
 
-    Output keys (all ``[B, ...]``): ``observation`` (38 normalised values of eq. (3)),
-    ``position`` [2] m, ``velocity`` [2] m/s, ``heading`` [1] rad, ``roll`` [1] rad,
-    ``speed`` [1] m/s, ``ranges`` [30] m, ``target`` [2] m, ``outcome`` [1]
-    (:class:`Outcome`), ``path_length`` [1] m and ``flight_time`` [1] s since reset; after a
-    step ``reward`` [1], ``terminated`` (hit or crash), ``truncated`` (lost) and ``done``.
-    Opt-in (config switches): ``threat_centres``/``threat_velocities``/``threat_radii``,
-    ``front_distance`` [1] (D_f), ``reward_terms`` [4] (r_A..r_D). Opt-out
-    (``output_kinematics=False``): ``position`` .. ``target``, copies of ``"state"`` entries.
+    Output keys (all ``[B, ...]``): ``observation`` (``observation_history`` frames of eq. (3)'s 38
+    normalised values), ``position`` [2] m, ``velocity`` [2] m/s, ``heading`` [1] rad, ``roll`` [1]
+    rad, ``speed`` [1] m/s, ``ranges`` [30] m, ``target`` [2] m, ``outcome`` [1] (:class:`Outcome`),
+    ``path_length`` [1] m and ``flight_time`` [1] s since reset; after a step ``reward`` [1],
+    ``terminated`` (hit or crash), ``truncated`` (lost) and ``done``. Opt-in (config switches):
+    ``threat_centres``/``threat_velocities``/``threat_radii``, ``front_distance`` [1] (D_f), ``reward_terms``
+    [4] (r_A..r_D). Opt-out (``output_kinematics=False``): ``position`` .. ``target``, copies of ``"state"``.
 
     State: the whole world state (UAV, target, threats, counters) travels in the tensordict
     under ``"state"`` (keys :data:`~uav_torchrl.envs.deploy.STATE_KEYS`, declared in the
@@ -130,7 +130,8 @@ class UAVWorldEnv(EnvBase):
         self.register_buffer("disturbance", torch.zeros(3, device=self.device))
         self.set_disturbance(c.sigma_xdot, c.sigma_ydot, c.sigma_psidot_deg)
         opt = Outputs(c.output_threats, c.output_front_distance, c.output_reward_terms,
-                      kinematics=c.output_kinematics, observation=c.observation_encoding)
+                      kinematics=c.output_kinematics, observation=c.observation_encoding,
+                      history=c.observation_history)
         compile_ok = c.compile_step and compiler_available(self.device, warn=True)
         physics = dict(dt=c.dt, substeps=c.substeps, discrete=c.discrete_actions,
                        sense_border=c.sense_border, opt=opt)
@@ -335,9 +336,10 @@ class UAVWorldEnv(EnvBase):
         if missing or tuple(state["threat_radii"].shape) != (self.num_worlds, self.num_threats):
             raise ValueError(f"UAVWorldEnv.reset(set_state=True): the state lacks {missing} or "
                              f"does not fit {self.num_worlds} worlds of {self.num_threats} threats")
+        past = past_frames(state.get("history", None), self.config.observation_history, False)
         state = {k: state[k].clone() for k in STATE_KEYS}
         ranges = sense(state, self._param_tensors, self.config.sense_border)
-        out = self._outputs(state, ranges, self._param_tensors)
+        out = self._outputs(state, ranges, self._param_tensors, past=past)
         false = torch.zeros((*self.batch_size, 1), dtype=torch.bool, device=self.device)
         out.update({"done": false, "terminated": false.clone(), "truncated": false.clone()})
         if self.config.output_reward_terms:

@@ -5,7 +5,7 @@ A policy set is named by a pattern with ``{experiment}`` and ``{seed}`` placehol
 ``outputs/reference/policies/{experiment}/seed{seed}.pt``; every seed found is used, a missing
 experiment is a warning and its rows are absent. Each agent flies the evaluation's world with
 only the fields that define *its* interface taken from its own policy file
-(:data:`AGENT_FIELDS`: observation encoding, discrete actions and their speed); the worlds
+(:data:`AGENT_FIELDS`: observation encoding and history, discrete actions and their speed); the worlds
 themselves (threats, disturbances, physics) are the evaluation's, the same for every agent.
 """
 
@@ -31,7 +31,7 @@ __all__ = ["AGENT_FIELDS", "HEURISTIC", "PLANNER", "EvalAgent", "discover_agents
 log = logging.getLogger(__name__)
 
 #: World fields that belong to an agent's interface, taken from its policy file.
-AGENT_FIELDS = ("observation_encoding", "discrete_actions", "discrete_speed")
+AGENT_FIELDS = ("observation_encoding", "observation_history", "discrete_actions", "discrete_speed")
 #: Row name of the hand-written controller.
 HEURISTIC = "heuristic"
 #: Row name of the planner that knows the world (:mod:`uav_torchrl.planners`).

@@ -105,9 +105,10 @@ def run_unit(unit: Unit, agent: EvalAgent, cache_dir: Path, *, force: bool = Fal
                                 sigma_psidot_deg=unit.disturbance[2])
     if unit.attack is not None and critic_agent is not None and agent.policy_path is None:
         # The controller attacked through a learner's critic observes what that learner does
-        # (it decodes only eq. (3)'s part, so any encoding serves it).
-        world = dataclasses.replace(world, observation_encoding=critic_agent.world(
-            world_from_fields(unit.world)).observation_encoding)
+        # (it decodes only the current frame's eq. (3) part, so any encoding or history serves it).
+        donor = critic_agent.world(world_from_fields(unit.world))
+        world = dataclasses.replace(world, observation_encoding=donor.observation_encoding,
+                                    observation_history=donor.observation_history)
     policy = agent.policy(world)
     if unit.kind == "scenario":
         result = _fly_scenario(unit, world, policy)
