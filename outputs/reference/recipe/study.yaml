@@ -93,3 +93,45 @@ rows:
   - 0
   - 1
   - 2
+- name: rand_dist_g97_ln_h2
+  setting: rand_dist_g97_ln + 2 observation frames
+  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 network.critic_layer_norm=true env.world.observation_history=2 trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
+  seeds:
+  - 0
+  - 1
+  - 2
+- name: rand_dist_g97_ln_h3
+  setting: rand_dist_g97_ln + 3 observation frames
+  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 network.critic_layer_norm=true env.world.observation_history=3 trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
+  seeds:
+  - 0
+  - 1
+  - 2
+- name: rand_dist_g97_ln_h5
+  setting: rand_dist_g97_ln + 5 observation frames
+  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 network.critic_layer_norm=true env.world.observation_history=5 trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
+  seeds:
+  - 0
+  - 1
+  - 2
+- name: rand_dist_g97_ln_h3_w256
+  setting: rand_dist_g97_ln_h3 + 256 × 256 networks
+  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 network.critic_layer_norm=true env.world.observation_history=3 'network.hidden=[256,256]' trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
+  seeds:
+  - 0
+  - 1
+  - 2
+- name: rand_dist_g97_ln_h3_f1m
+  setting: rand_dist_g97_ln_h3, 1 M frames
+  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 network.critic_layer_norm=true env.world.observation_history=3 trainer.max_frames=1000000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
+  seeds:
+  - 0
+  - 1
+  - 2
+- name: sac_rand_dist_g97_h3
+  setting: sac_rand_dist_g97 + 3 observation frames
+  command: python -m uav_torchrl.train +experiment=sac '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 env.world.observation_history=3 trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
+  seeds:
+  - 0
+  - 1
+  - 2
