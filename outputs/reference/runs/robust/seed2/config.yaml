@@ -64,6 +64,7 @@ env:
     check_actions: false
     compile_step: false
     observation_encoding: relative
+    observation_history: 3
 algo:
   name: td3
   gamma: 0.97
@@ -140,4 +141,4 @@ seed: 2
 device: cpu
 threads: 1
 resume: null
-output_dir: /work/runs/robust_ln/seed2
+output_dir: /work/runs/robust_h3/seed2
