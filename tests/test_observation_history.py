@@ -117,3 +117,17 @@ def test_an_exported_policy_carries_its_history_into_the_evaluation(tmp_path):
     assert out["action"].shape == (1, 2)
     agent = EvalAgent("probe", 0, tmp_path / "p.pt")
     assert agent.world(UAVWorldConfig()).observation_history == 3
+
+
+def test_the_stack_comes_from_the_state_not_from_the_observation_it_was_given():
+    """An observation attack replaces ``observation`` before the step: the next stack is
+    still built from the clean frames the state carries (no disturbances: the two steps'
+    noise draws do not matter)."""
+    env = UAVWorldEnv(batch_size=4, seed=3, observation_history=3, compile_step=False)
+    action = torch.tensor([[0.5, 0.2]]).expand(4, 2).clone()
+    td = env.step(env.reset().set("action", action))["next"]
+    clean = env.step(td.clone().set("action", action))["next", "observation"]
+    noise = torch.randn(td["observation"].shape, generator=torch.Generator().manual_seed(0))
+    attacked = td.clone().set("observation", noise).set("action", action)
+    torch.testing.assert_close(env.step(attacked)["next", "observation"], clean, rtol=0, atol=0)
+    assert not torch.equal(clean[:, 38:76], noise[:, :38])
