@@ -135,3 +135,17 @@ rows:
   - 0
   - 1
   - 2
+- name: rand_dist_g97_ln_h4
+  setting: rand_dist_g97_ln + 4 observation frames
+  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 network.critic_layer_norm=true env.world.observation_history=4 trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
+  seeds:
+  - 0
+  - 1
+  - 2
+- name: rand_dist_g97_ln_h3_d06
+  setting: rand_dist_g97_ln_h3, learning density U(0.1, 0.6)
+  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 network.critic_layer_norm=true env.world.observation_history=3 'env.world.threat_density_range=[0.1,0.6]' trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
+  seeds:
+  - 0
+  - 1
+  - 2
