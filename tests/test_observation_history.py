@@ -131,3 +131,10 @@ def test_the_stack_comes_from_the_state_not_from_the_observation_it_was_given():
     attacked = td.clone().set("observation", noise).set("action", action)
     torch.testing.assert_close(env.step(attacked)["next", "observation"], clean, rtol=0, atol=0)
     assert not torch.equal(clean[:, 38:76], noise[:, :38])
+
+
+def test_set_state_refuses_a_stack_of_another_length():
+    three = UAVWorldEnv(batch_size=2, seed=0, observation_history=3, compile_step=False)
+    two = UAVWorldEnv(batch_size=2, seed=0, observation_history=2, compile_step=False)
+    with pytest.raises(ValueError, match="3 observation frames"):
+        three.reset(two.reset(), set_state=True)

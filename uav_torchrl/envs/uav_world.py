@@ -58,24 +58,22 @@ class UAVWorldEnv(EnvBase):
             worlds for every agent) or a sequence of ``B`` :class:`Scenario` s.
         **overrides: config fields overriding ``config`` (e.g. ``num_threats=0``).
 
-    Action (``"action"``): ``[B, 2]`` = (a_v in [0, 1], a_phi in [-1, 1]); finite values
-    outside the bounds are clipped. With ``discrete_actions=True``: ``[B]`` int in {0, 1, 2}
-    meaning a_phi in {-1, 0, 1} at ``discrete_speed``.
+    Action (``"action"``): ``[B, 2]`` = (a_v in [0, 1], a_phi in [-1, 1]), finite values outside
+    clipped; with ``discrete_actions=True``: ``[B]`` in {0, 1, 2}: a_phi in {-1, 0, 1} at ``discrete_speed``.
 
-    Output keys (all ``[B, ...]``): ``observation`` (``observation_history`` frames of eq. (3)'s 38
-    normalised values), ``position`` [2] m, ``velocity`` [2] m/s, ``heading`` [1] rad, ``roll`` [1]
-    rad, ``speed`` [1] m/s, ``ranges`` [30] m, ``target`` [2] m, ``outcome`` [1] (:class:`Outcome`),
-    ``path_length`` [1] m and ``flight_time`` [1] s since reset; after a step ``reward`` [1],
-    ``terminated`` (hit or crash), ``truncated`` (lost) and ``done``. Opt-in (config switches):
-    ``threat_centres``/``threat_velocities``/``threat_radii``, ``front_distance`` [1] (D_f), ``reward_terms``
-    [4] (r_A..r_D). Opt-out (``output_kinematics=False``): ``position`` .. ``target``, copies of ``"state"``.
+    Output keys (all ``[B, ...]``): ``observation`` (``observation_history`` frames of eq. (3)'s
+    38 normalised values), ``position`` [2] m, ``velocity`` [2] m/s, ``heading`` [1] rad,
+    ``roll`` [1] rad, ``speed`` [1] m/s, ``ranges`` [30] m, ``target`` [2] m, ``outcome`` [1]
+    (:class:`Outcome`), ``path_length`` [1] m, ``flight_time`` [1] s since reset; after a step
+    ``reward`` [1], ``terminated`` (hit, crash), ``truncated`` (lost), ``done``. Opt-in: threats,
+    ``front_distance``, ``reward_terms``; opt-out: kinematics (``UAVWorldConfig``).
 
-    State: the whole world state (UAV, target, threats, counters) travels in the tensordict
-    under ``"state"`` (keys :data:`~uav_torchrl.envs.deploy.STATE_KEYS`, declared in the
-    observation spec), as in TorchRL's ``PendulumEnv``: ``_step`` reads it from its input and is
-    one call of the pure :func:`~uav_torchrl.envs.transition.step_worlds`; nothing on the env
-    changes while stepping except its noise generator. ``env.reset(td, set_state=True)``
-    restarts every world from ``td["state"]``.
+    State: the whole world state (UAV, target, threats, counters, the observation stack
+    ``history`` of ``observation_history > 1``) travels in the tensordict under ``"state"``
+    (keys :data:`~uav_torchrl.envs.deploy.STATE_KEYS`, in the observation spec), as in TorchRL's
+    ``PendulumEnv``: ``_step`` reads it and is one call of the pure
+    :func:`~uav_torchrl.envs.transition.step_worlds`; nothing on the env changes while stepping
+    but its noise generator. ``env.reset(td, set_state=True)`` restarts from ``td["state"]``.
 
     Randomness: two ``torch.Generator`` s seeded from ``seed``: ``deploy_rng`` draws
     deployments, ``noise_rng`` the disturbances (one ``[B, 3]`` normal draw per step, also when
@@ -87,10 +85,9 @@ class UAVWorldEnv(EnvBase):
     states are in ``env.state_dict()`` (extra state), with the disturbances (buffer
     ``disturbance``): a checkpoint of the env is its ``state_dict()`` plus the last tensordict.
 
-    Execution: with ``config.compile_step`` (default) the step and the reset functions run through
-    ``torch.compile`` when a compiler is available (:func:`compiler_available`), else eagerly
-    with a logged warning. ``check_actions`` (default True) raises on NaN/inf actions at the
-    cost of one host synchronisation per step.
+    Execution: with ``config.compile_step`` (default) the step and the reset run through
+    ``torch.compile`` where a compiler works (:func:`compiler_available`), else eagerly with a
+    logged warning. ``check_actions`` (default) raises on NaN/inf actions (a host sync a step).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -333,10 +330,13 @@ class UAVWorldEnv(EnvBase):
             raise ValueError("UAVWorldEnv.reset(set_state=True) needs a tensordict with the "
                              "'state' entry of a previous reset or step")
         missing = sorted(set(STATE_KEYS) - set(state.keys()))
-        if missing or tuple(state["threat_radii"].shape) != (self.num_worlds, self.num_threats):
+        k, stack = self.config.observation_history, state.get("history", None)
+        if missing or tuple(state["threat_radii"].shape) != (self.num_worlds, self.num_threats) or (
+                k > 1 and stack is not None and stack.shape[-1] != self.config.observation_size):
             raise ValueError(f"UAVWorldEnv.reset(set_state=True): the state lacks {missing} or "
-                             f"does not fit {self.num_worlds} worlds of {self.num_threats} threats")
-        past = past_frames(state.get("history", None), self.config.observation_history, False)
+                             f"does not fit {self.num_worlds} worlds of {self.num_threats} threats "
+                             f"and {k} observation frames")
+        past = past_frames(stack, k, False)
         state = {k: state[k].clone() for k in STATE_KEYS}
         ranges = sense(state, self._param_tensors, self.config.sense_border)
         out = self._outputs(state, ranges, self._param_tensors, past=past)
