@@ -40,11 +40,16 @@ def _sections(config: Path) -> tuple[dict, dict]:
     return (cfg.get("env") or {}).get("world") or {}, cfg.get("trainer") or {}
 
 
+def _learning_sigmas(world: dict) -> Sigmas:
+    """The sigmas of a config's ``env.world`` section (the world's defaults where missing)."""
+    return tuple(float(world.get(k, getattr(_WORLD, k))) for k in SIGMA_KEYS)
+
+
 def run_disturbances(config: Path) -> tuple[Sigmas, Sigmas]:
     """``(learning world, exploiting stage)`` sigmas of the run whose ``config.yaml`` is
     ``config`` (a missing file or key: the schema's defaults, a clean learning world)."""
     world, trainer = _sections(config)
-    learn = tuple(float(world.get(k, getattr(_WORLD, k))) for k in SIGMA_KEYS)
+    learn = _learning_sigmas(world)
     exploit = tuple(float(trainer.get(f"exploit_{k}", getattr(_TRAINER, f"exploit_{k}")))
                     for k in SIGMA_KEYS)
     return learn, exploit
@@ -78,7 +83,7 @@ def run_learning_world(config: Path) -> LearningWorld:
     world = _sections(config)[0]
     ranges = tuple((k, (float(world[k][0]), float(world[k][1])))
                    for k in RANGE_KEYS if world.get(k) is not None)
-    return LearningWorld(tuple(float(world.get(k, getattr(_WORLD, k))) for k in SIGMA_KEYS), ranges)
+    return LearningWorld(_learning_sigmas(world), ranges)
 
 
 def format_sigmas(s: Sigmas) -> str:
