@@ -44,6 +44,7 @@ def base():
     ("algo.loss_function=l3", "algo.loss_function='l3': expected one of l1, l2, smooth_l1"),
     ("algo.policy_noise=-0.2", "algo.policy_noise=-0.2: expected a finite number >= 0"),
     ("algo.policy_delay=0", "algo.policy_delay=0: expected an integer >= 1"),
+    ("algo.n_steps=0", "algo.n_steps=0: expected an integer >= 1"),
     ("algo.alpha_init=0", "algo.alpha_init=0.0: expected a finite number > 0"),
     ("attack.sigma=0", "attack.sigma=0.0: expected a finite number > 0"),
     ("attack.num_candidates=0", "attack.num_candidates=0: expected an integer >= 1"),

@@ -227,9 +227,11 @@ def test_a_randomised_run_cut_while_exploiting_resumes_to_the_same_run(tmp_path)
     assert (resumed.run_dir / "metrics.csv").read_text() == (full.run_dir / "metrics.csv").read_text()
 
 
-def test_a_cut_fast_run_resumes_to_the_same_run(tmp_path):
-    full = train(_cfg(tmp_path / "full", "trainer.learning_episodes=20"))
-    cut = train(_cfg(tmp_path / "cut", "trainer.learning_episodes=20"), stop_after_episodes=9)
+@pytest.mark.parametrize("extra", [(), ("algo.n_steps=3", "algo.buffer_size=100")],
+                         ids=["td0", "n_step_wrapping_replay"])
+def test_a_cut_fast_run_resumes_to_the_same_run(tmp_path, extra):
+    full = train(_cfg(tmp_path / "full", "trainer.learning_episodes=20", *extra))
+    cut = train(_cfg(tmp_path / "cut", "trainer.learning_episodes=20", *extra), stop_after_episodes=9)
     assert cut.summary["completed"] is False
     resumed = resume(cut.run_dir)
     assert (resumed.run_dir / "metrics.csv").read_text() == (full.run_dir / "metrics.csv").read_text()

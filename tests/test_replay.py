@@ -377,3 +377,27 @@ def test_state_of_an_older_buffer_without_a_write_count():
     back = TransitionReplay(4)
     back.load_state_dict(state)
     assert back.rows_written == 6 and back.last_rows(4)["next", "reward"].squeeze(-1).tolist() == [2, 3, 4, 5]
+
+
+def test_the_stream_layout_is_kept_while_every_batch_has_one_shape():
+    """``stream_layout`` is ``(worlds, steps)`` of equal ``[B, T]`` batches (a ``[T]`` batch is one
+    world), lost with a batch of another shape or one larger than the capacity, and carried by
+    the state."""
+    rb = TransitionReplay(50)
+    assert rb.stream_layout is None
+    rb.extend(rows(0, 6).reshape(3, 2))
+    rb.extend(rows(6, 6).reshape(3, 2))
+    assert rb.stream_layout == (3, 2)
+    again = TransitionReplay(50)
+    again.load_state_dict(rb.state_dict())
+    assert again.stream_layout == (3, 2)
+    rb.extend(rows(12, 6))  # [6]: one world of 6 steps, another stream
+    assert rb.stream_layout is None
+    again.load_state_dict(rb.state_dict())
+    assert again.stream_layout is None
+    single = TransitionReplay(50)
+    single.extend(rows(0, 4))
+    assert single.stream_layout == (1, 4)
+    over = TransitionReplay(4)
+    over.extend(rows(0, 6).reshape(3, 2))  # 6 rows into 4: the first two are gone
+    assert over.stream_layout is None

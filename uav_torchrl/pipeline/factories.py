@@ -127,6 +127,7 @@ def make_learner(cfg: DictConfig, agent: Agent, buffer: TransitionReplay) -> Del
         tau=cfg.algo.tau, target_update_interval=cfg.algo.target_update_interval,
         policy_delay=cfg.algo.policy_delay if cfg.algo.name.value == "td3" else 1,
         actor_logit_penalty=cfg.algo.actor_logit_penalty, compile=cfg.algo.compile_update,
+        n_steps=cfg.algo.n_steps, gamma=cfg.algo.gamma,
     )
     return DelayedLearning(
         update, mode="episode" if cfg.tricks.delayed_learning else "step",

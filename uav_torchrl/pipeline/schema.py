@@ -101,8 +101,11 @@ class AlgoConf:
 
     #: the learner: dqn, ddpg, td3 or sac (experiments set it; the tricks compose with any)
     name: Algorithm = Algorithm.ddpg
-    #: discount factor of the TD(0) target (paper 0.9)
+    #: discount factor of the TD target (paper 0.9)
     gamma: float = 0.9
+    #: steps of the TD target: the rewards of the next n steps of the same world, discounted,
+    #: then gamma^n Q'(s_{t+n}); fewer where the episode ends (1: TD(0), the paper's)
+    n_steps: int = 1
     #: Adam learning rate of the actor (paper 1e-4)
     actor_lr: float = 1e-4
     #: Adam learning rate of the critic(s) (paper 1e-4)

@@ -74,6 +74,7 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "algo.policy_noise": _NON_NEGATIVE,
     "algo.noise_clip": _NON_NEGATIVE,
     "algo.policy_delay": _int_at_least(1),
+    "algo.n_steps": _int_at_least(1),
     "algo.alpha_init": _POSITIVE,
     "attack.attack_point": _int_at_least(0),
     "attack.sigma": _POSITIVE,

@@ -29,6 +29,7 @@ from torchrl.objectives import DDPGLoss, SACLoss, TD3Loss
 
 from uav_torchrl.errors import first_line
 from uav_torchrl.modules.tensor_net import _TensorNet, _Unsupported
+from uav_torchrl.trainers.nstep import STEPS_KEY
 
 __all__ = [
     "make_objective",
@@ -162,12 +163,16 @@ class _FastObjective:
         return keys
 
     def _target(self, batch: Batch, next_value: torch.Tensor) -> torch.Tensor:
-        """TD(0) target ``r + gamma (1 - terminated) V'(s')``, as ``td0_return_estimate``."""
+        """TD(0) target ``r + gamma (1 - terminated) V'(s')``, as ``td0_return_estimate``; with
+        ``steps_to_next_obs`` (an n-step batch, :mod:`~uav_torchrl.trainers.nstep`) the discount
+        is ``gamma ** steps_to_next_obs``, as TorchRL's TD(0) estimator makes it."""
         terminated = batch.get(self.terminated_key)
         if terminated is None:
             terminated = batch[self.done_key]
         not_terminated = (~terminated).int()
-        return batch[self.reward_key] + self.gamma * not_terminated * next_value
+        steps = batch.get(STEPS_KEY)
+        gamma = self.gamma if steps is None else self.gamma ** steps.view_as(not_terminated)
+        return batch[self.reward_key] + gamma * not_terminated * next_value
 
 
 class DDPGObjective(_FastObjective):

@@ -68,6 +68,9 @@ class TransitionReplay:
         self._cursor = 0  # next row written
         self._len = 0
         self._written = 0  # rows stored since creation: the write index of the next row
+        # (worlds, steps) while every extend was one [worlds, steps] stream batch; False once
+        # one was not (see stream_layout)
+        self._layout: tuple[int, int] | None | bool = None
 
     # ------------------------------------------------------------------ writing
     def __len__(self) -> int:
@@ -78,6 +81,24 @@ class TransitionReplay:
         """Rows stored since the buffer was created (the write index of the next row; row ``w``
         sits in slot ``w % capacity``); the live rows are the last ``len(self)`` of them."""
         return self._written
+
+    @property
+    def stream_layout(self) -> tuple[int, int] | None:
+        """``(worlds, steps)`` while every :meth:`extend` since the buffer was created stored
+        one batch of the same ``[*worlds, steps]`` shape (a collector's ``[B, T]``; a ``[T]``
+        batch is one world: TorchRL's convention that the last batch dim is time). Then the
+        row after write index ``w`` in the same world is known (:mod:`~uav_torchrl.trainers.nstep`).
+        ``None`` when nothing was stored, or when a batch of another shape, or more rows than
+        the capacity at once, was stored."""
+        return self._layout or None
+
+    def _track_layout(self, data: TensorDictBase, overflow: bool) -> None:
+        steps = data.batch_size[-1]
+        worlds = data.batch_size.numel() // max(steps, 1)
+        if self._layout is None and self._written == 0 and not overflow:
+            self._layout = (worlds, steps)
+        elif not self._layout or self._layout != (worlds, steps) or overflow:
+            self._layout = False
 
     def _allocate(self, data: TensorDictBase) -> None:
         if self.keys is None:
@@ -107,6 +128,7 @@ class TransitionReplay:
             self._allocate(data)
         n = data.batch_size.numel()
         first = max(n - self.capacity, 0)
+        self._track_layout(data, overflow=first > 0)
         n -= first
         rows = self._put(data, self._cursor, first)
         self._cursor = (self._cursor + n) % self.capacity
@@ -195,6 +217,7 @@ class TransitionReplay:
             "cursor": self._cursor,
             "len": self._len,
             "written": self._written,
+            "stream_layout": None if not self._layout else list(self._layout),
             "generator": self.generator.get_state(),
         }
 
@@ -219,6 +242,8 @@ class TransitionReplay:
         self._cursor = int(state["cursor"])
         self._len = int(state["len"])
         self._written = int(state.get("written", self._len + (self._cursor - self._len) % self.capacity))
+        layout = state.get("stream_layout")  # absent from states written before it was tracked
+        self._layout = tuple(int(v) for v in layout) if layout else (None if self._written == 0 else False)
         self.generator.set_state(state["generator"])
 
     def _load_torchrl_state(self, state: Mapping[str, Any]) -> None:
@@ -251,6 +276,7 @@ class TransitionReplay:
         self._cursor = cursor % self.capacity
         self._len = n
         self._written = n + (self._cursor - n) % self.capacity
+        self._layout = False if n else None  # a TorchRL buffer does not record its batches
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(capacity={self.capacity}, len={self._len}, "

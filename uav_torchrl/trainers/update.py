@@ -33,6 +33,7 @@ from torchrl.objectives.utils import TargetNetUpdater
 
 from uav_torchrl.compiler import compiler_available
 from uav_torchrl.trainers.fused_adam import _FusedAdamStep
+from uav_torchrl.trainers.nstep import n_step_batch
 from uav_torchrl.trainers.objectives import make_objective
 from uav_torchrl.trainers.replay import TransitionReplay
 
@@ -98,6 +99,11 @@ class Update:
             ``policy_optimizers`` step on updates ``d, 2d, ...`` only.
         policy_optimizers: names of the optimizers stepped on policy updates only.
         clip_grad_norm: max global gradient norm (``None``: off).
+        n_steps: the TD target's steps: ``n > 1`` draws each mini-batch's n-step windows from
+            a :class:`TransitionReplay` of collector batches (:mod:`~uav_torchrl.trainers.nstep`;
+            the objective discounts by ``gamma ** steps_to_next_obs``); 1: the stored rows.
+        gamma: the discount of the rewards summed over a window (needed with ``n_steps > 1``;
+            the loss's own).
         device: where mini-batches from a TorchRL buffer are moved.
         compile: evaluate the objective through ``torch.compile`` (its forward and backward
             graphs; the optimiser steps are single fused kernels already, and the target
@@ -121,6 +127,8 @@ class Update:
         policy_delay: int = 1,
         policy_optimizers: Iterable[str] = ("actor",),
         clip_grad_norm: float | None = None,
+        n_steps: int = 1,
+        gamma: float | None = None,
         device: torch.device | str | None = None,
         compile: bool = False,
     ) -> None:
@@ -133,6 +141,14 @@ class Update:
             raise ValueError(f"policy_delay must be an integer >= 1, got {policy_delay!r}")
         if clip_grad_norm is not None and not clip_grad_norm > 0:
             raise ValueError(f"clip_grad_norm must be > 0 or None, got {clip_grad_norm}")
+        if isinstance(n_steps, bool) or int(n_steps) != n_steps or n_steps < 1:
+            raise ValueError(f"n_steps={n_steps!r}: expected an integer >= 1")
+        if n_steps > 1 and not isinstance(source, TransitionReplay):
+            raise ValueError(f"n_steps={n_steps!r} needs a TransitionReplay source, got "
+                             f"{type(source).__name__} (a TorchRL ReplayBuffer takes "
+                             f"torchrl.envs.MultiStepTransform instead)")
+        if n_steps > 1 and gamma is None:
+            raise ValueError(f"n_steps={n_steps!r} needs the discount gamma")
         self.objective = objective
         self.optimizers = _as_named(optimizers)
         self.params = [p for o in self.optimizers.values() for g in o.param_groups for p in g["params"]]
@@ -157,6 +173,8 @@ class Update:
         self.target_update_interval = int(target_update_interval)
         self.policy_delay = int(policy_delay)
         self.clip_grad_norm = clip_grad_norm
+        self.n_steps = int(n_steps)
+        self.gamma = gamma
         self.updates_done = 0
         self.target_updates = 0
 
@@ -185,7 +203,8 @@ class Update:
             keys = select(self.source.keys) if select is not None else None
             index = self.source.sample_indices(self.batch_size, n)
             for i in range(n):
-                batch = self.source.gather(index[i], keys)
+                batch = (self.source.gather(index[i], keys) if self.n_steps == 1 else
+                         n_step_batch(self.source, index[i], self.n_steps, self.gamma, keys))
                 yield TensorDict(batch, batch_size=[self.batch_size]) if wants_td else batch
             return
         for _ in range(n):
