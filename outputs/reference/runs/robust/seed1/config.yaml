@@ -68,6 +68,7 @@ env:
 algo:
   name: td3
   gamma: 0.97
+  n_steps: 3
   actor_lr: 0.0003
   critic_lr: 0.0003
   adam_eps: 1.0e-08
@@ -141,4 +142,4 @@ seed: 1
 device: cpu
 threads: 1
 resume: null
-output_dir: /work/runs/robust_h3/seed1
+output_dir: /work/runs/robust_n3/seed1
