@@ -25,31 +25,71 @@ def _state(td) -> dict[str, torch.Tensor]:
     return {k: td["state"][k] for k in td["state"].keys()}
 
 
-def test_a_planned_rollout_is_the_envs_own_step_bit_for_bit():
+@pytest.mark.parametrize("sigmas", [(0.0, 0.0, 0.0), (10.0, 10.0, 5.0)])
+def test_a_planned_rollout_is_the_envs_own_step_bit_for_bit(sigmas):
     """K rollouts per world, threats shared ([n, 1]) and the UAV per rollout ([n, K]): rollout
-    k of world i after t steps is world i stepped by the env with the same actions."""
+    k of world i after t steps is world i stepped by the env with the same actions (and, in a
+    disturbed world, under the env's own disturbance draws)."""
     n, k, h = 3, 4, 6
-    scen = deploy_from_seeds(range(500, 500 + n), WORLD)
+    world = dataclasses.replace(WORLD, sigma_xdot=sigmas[0], sigma_ydot=sigmas[1],
+                                sigma_psidot_deg=sigmas[2])
+    scen = deploy_from_seeds(range(500, 500 + n), world)
     g = torch.Generator().manual_seed(0)
     actions = torch.rand((n, k, h, 2), generator=g) * torch.tensor([1.0, 2.0]) - torch.tensor([0.0, 1.0])
-    params = dict(world_params(WORLD).items())
+    params = dict(world_params(world).items())
+    # the env's draws: one [n, 3] standard normal per step from its noise generator
+    probe = UAVWorldEnv(world, batch_size=n, scenarios=scen, seed=0)
+    probe.reset()
+    rng = torch.Generator().manual_seed(0)
+    rng.set_state(probe.noise_rng.get_state())
+    eta = [torch.randn((n, 3), generator=rng) * probe.disturbance for _ in range(h)]
     state = {key: scen[key].unsqueeze(1) for key in scen.keys()}
     score, alive = torch.zeros(n, k), torch.ones(n, k, dtype=torch.bool)
     far = torch.tensor(-math.inf)  # no margin: only the env's own crashes end a rollout
     planned = []
     for t in range(h):
-        state, score, alive = rollout_step(state, actions[:, :, t], score, alive, far,
-                                           torch.tensor(-1.0), torch.ones(n, 1), params,
-                                           dt=WORLD.dt, substeps=WORLD.substeps)
+        state, score, alive = rollout_step(state, actions[:, :, t], eta[t].unsqueeze(1).expand(n, k, 3),
+                                           score, alive, far, torch.tensor(-1.0), torch.ones(n, 1),
+                                           params, dt=world.dt, substeps=world.substeps)
         planned.append({key: v.expand(n, k, *v.shape[2:]) for key, v in state.items()})
     for j in range(k):
-        env = UAVWorldEnv(WORLD, batch_size=n, scenarios=scen, seed=0)
+        env = UAVWorldEnv(world, batch_size=n, scenarios=scen, seed=0)
         td = env.reset()
         for t in range(h):
             td = env.step(td.set("action", actions[:, j, t]))["next"]
             for key in ("position", "heading", "roll", "speed", "velocity", "threat_centres",
                         "threat_velocities", "dist_target", "steps", "path_length", "outcome"):
                 assert torch.equal(planned[t][key][:, j], td["state"][key]), (key, t, j)
+    if any(sigmas):  # the draws moved the UAV: the check above saw them
+        assert not torch.equal(eta[0], torch.zeros(n, 3))
+
+
+def test_disturbance_draws_score_each_sequence_by_the_mean_over_its_own_draws():
+    """With ``disturbance_draws`` every sequence is rolled out under sampled disturbances and
+    keeps its own score: full speed and braking stay apart by their nominal progress (draws of
+    one sequence mixed with another's would pull them together), and the draws move it."""
+    disturbed = dataclasses.replace(WORLD, num_threats=0, sigma_xdot=10.0, sigma_ydot=10.0,
+                                    sigma_psidot_deg=5.0)
+    scen = deploy_from_seeds(range(3), disturbed)
+    state = {key: scen[key].unsqueeze(1) for key in scen.keys()}
+    to_target = state["target"] - state["position"]
+    state["heading"] = torch.atan2(to_target[..., 1], to_target[..., 0])  # facing the target
+    h = 15
+    seqs = torch.zeros(3, 2, h, 2)
+    seqs[:, 1, :, 0] = 1.0  # sequence 1 brakes, sequence 0 flies at full speed
+    rows = torch.arange(3)
+    scores = {}
+    for draws in (0, 8):
+        planner = MPPIPlanner(disturbed, dict(SMALL, horizon=h, cost_to_go="euclidean",
+                                              disturbance_draws=draws, margin_sigmas=0.0))
+        planner.act(_state(UAVWorldEnv(disturbed, batch_size=3, scenarios=scen, seed=0).reset()))
+        scores[draws] = planner.score(state, seqs, rows)
+    nominal, drawn = scores[0], scores[8]
+    assert drawn.shape == nominal.shape == (3, 2)
+    gap = nominal[:, 0] - nominal[:, 1]
+    assert (gap > 20).all(), nominal  # full speed makes far more progress than braking
+    assert torch.allclose(drawn[:, 0] - drawn[:, 1], gap, atol=5.0), (drawn, nominal)
+    assert (drawn - nominal).abs().max() > 0.1, (drawn, nominal)  # the draws moved the UAV
 
 
 def test_the_planner_is_deterministic_under_its_seed():
@@ -110,7 +150,7 @@ def test_the_planners_margin_keeps_it_off_the_threats_under_disturbances():
 @pytest.mark.parametrize("key, value", [("horizon", 0), ("samples", 0), ("iterations", -1),
                                         ("temperature", 0.0), ("margin", -1.0),
                                         ("noise_std", (0.1,)), ("cost_to_go", "astar"),
-                                        ("samples", 2.5)])
+                                        ("samples", 2.5), ("disturbance_draws", -1)])
 def test_bad_settings_are_refused_by_name(key, value):
     with pytest.raises(PlannerConfigError, match=rf"planner\.{key}="):
         PlannerConfig(**{key: value})

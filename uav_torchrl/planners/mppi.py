@@ -13,7 +13,9 @@ so their future, bounces included), the target. Not the future disturbance draws
 nominal (no disturbance) and, to stay robust to what it cannot foresee, every threat and the
 border are inflated by a margin that grows as the disturbances' spread over the look-ahead
 (``margin + margin_sigmas * sqrt(t) * dt * sigma_xy`` metres at step ``t``, ``t`` at most
-``margin_steps`` when set).
+``margin_steps`` when set). With ``disturbance_draws = M > 0`` each sequence is also rolled out
+under ``M`` disturbance sequences it samples from the world's own distribution (eq. (1)'s eta,
+the world's sigmas) and scores the mean over them, the chance of a crash priced in.
 
 Score of a rollout (metres, higher is better): the progress towards the target, ``d_0 - d_t``;
 a hit at step ``t`` scores as if the remaining ``horizon - t`` steps were flown at ``v_max``
@@ -69,6 +71,9 @@ class PlannerConfig:
     #: the margin stops growing after this many look-ahead steps (0: it grows over the whole
     #: horizon); replanning every step corrects the drift further out
     margin_steps: int = 0
+    #: disturbance sequences each action sequence is rolled out under, sampled from the
+    #: world's sigmas, its score their mean (0: one nominal rollout; compute x max(1, M))
+    disturbance_draws: int = 0
     #: score (m) of a crash at the first look-ahead step (a crash at the last scores half of it)
     crash_cost: float = 1000.0
     #: cost-to-go of the distance: "euclidean" (straight line) or "grid" (around the threats)
@@ -102,9 +107,10 @@ class PlannerConfig:
             v = getattr(self, key)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 bad(key, "expected an integer >= 1")
-        if not isinstance(self.margin_steps, int) or isinstance(self.margin_steps, bool) or \
-                self.margin_steps < 0:
-            bad("margin_steps", "expected an integer >= 0")
+        for key in ("margin_steps", "disturbance_draws"):
+            v = getattr(self, key)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+                bad(key, "expected an integer >= 0")
         for key in ("temperature", "crash_cost", "grid_cell"):
             v = getattr(self, key)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -151,6 +157,8 @@ class MPPIPlanner:
         self._decisions = 0
         sigma_xy = math.hypot(world.sigma_xdot, world.sigma_ydot) / math.sqrt(2)
         self._step_spread = world.dt * sigma_xy  # m: std of one step's displacement by eta
+        # eta's sigmas, as the env scales its standard normal draws (m/s, m/s, rad/s)
+        self._sigmas = (world.sigma_xdot, world.sigma_ydot, math.radians(world.sigma_psidot_deg))
         compile_ok = config.compile and compiler_available(
             torch.device("cpu") if device is None else torch.device(device), warn=True)
         self._grid = (GridCostToGo(world, config.grid_cell, config.margin, compile=compile_ok)
@@ -228,13 +236,23 @@ class MPPIPlanner:
               rows: torch.Tensor) -> torch.Tensor:
         """Scores ``[n, K]`` (m) of rolling ``actions`` ``[n, K, H, 2]`` from ``state``, whose
         entries have dims ``[n, 1]`` (each world's state, shared by its ``K`` rollouts: the
-        threats move once per world, the UAV once per rollout)."""
+        threats move once per world, the UAV once per rollout). With ``disturbance_draws = M``
+        every sequence is rolled out ``M`` times under sampled disturbances (rollouts
+        ``[n, K * M]``) and scores their mean."""
         c, w = self.config, self.world
-        n, k, h = actions.shape[:3]
+        n, k0, h = actions.shape[:3]
+        draws = c.disturbance_draws
         dev = actions.device
+        eta = None
+        if draws:
+            actions = actions.repeat_interleave(draws, 1)  # rollout k * M + m: sequence k, draw m
+            sigmas = torch.tensor(self._sigmas, device=dev)
+            eta = torch.randn((n, k0 * draws, h, 3), generator=self._rng, device=dev) * sigmas
+        k = actions.shape[1]
         d0 = self._distance(state["position"], state, rows)  # [n, 1]
         score = torch.zeros((n, k), device=dev)
         alive = torch.ones((n, k), dtype=torch.bool, device=dev)
+        no_eta = actions.new_zeros((n, 1, 3))
         s = state
         for t in range(h):
             # per-step constants as tensors: one compiled graph serves every step
@@ -243,9 +261,10 @@ class MPPIPlanner:
                                   device=dev)
             crash_score = torch.tensor(-c.crash_cost * (1 - 0.5 * t / h), device=dev)
             hit_score = d0 + (h - t - 1) * w.v_max * w.dt
-            s, score, alive = self._step(s, actions[:, :, t], score, alive, margin, crash_score,
-                                         hit_score, self._params)
-        return torch.where(alive, d0 - self._distance(s["position"], s, rows), score)
+            s, score, alive = self._step(s, actions[:, :, t], no_eta if eta is None else eta[:, :, t],
+                                         score, alive, margin, crash_score, hit_score, self._params)
+        score = torch.where(alive, d0 - self._distance(s["position"], s, rows), score)
+        return score.view(n, k0, draws).mean(-1) if draws else score
 
     # -- helpers --------------------------------------------------------------------------
     def _distance(self, position: torch.Tensor, state: dict, rows: torch.Tensor) -> torch.Tensor:
@@ -268,21 +287,21 @@ class MPPIPlanner:
         return torch.stack((a_v, a_phi), -1).view(6, 1, 2).expand(6, h, 2)
 
 
-def rollout_step(state: dict[str, torch.Tensor], action: torch.Tensor, score: torch.Tensor,
-                 alive: torch.Tensor, margin: torch.Tensor, crash_score: torch.Tensor,
-                 hit_score: torch.Tensor, params: dict[str, torch.Tensor], *, dt: float,
-                 substeps: int) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor]:
+def rollout_step(state: dict[str, torch.Tensor], action: torch.Tensor, eta: torch.Tensor,
+                 score: torch.Tensor, alive: torch.Tensor, margin: torch.Tensor,
+                 crash_score: torch.Tensor, hit_score: torch.Tensor, params: dict[str, torch.Tensor],
+                 *, dt: float, substeps: int) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor]:
     """One look-ahead step of ``K`` rollouts per world (pure, compiled by the planner).
 
     ``state``: UAV entries ``[n, K]`` (``[n, 1]`` at the first step), threats and target
-    ``[n, 1]``; ``action`` ``[n, K, 2]``. A rollout still ``alive`` that crashes or comes
-    closer than ``margin`` (m) to a threat or the border scores ``crash_score``; one that hits
-    scores ``hit_score`` ``[n, 1]``. Returns the next state, the scores and who is still alive.
+    ``[n, 1]``; ``action`` ``[n, K, 2]``; ``eta`` the disturbances of eq. (1), ``[n, K, 3]`` or
+    ``[n, 1, 3]`` (m/s, m/s, rad/s; zeros: a nominal rollout). A rollout still ``alive`` that
+    crashes or comes closer than ``margin`` (m) to a threat or the border scores
+    ``crash_score``; one that hits scores ``hit_score`` ``[n, 1]``. Returns the next state, the
+    scores and who is still alive.
     """
-    n = action.shape[0]
-    zeros_xy = action.new_zeros((n, 1, 2))
-    nxt, clearance = advance_worlds(state, action[..., 0], action[..., 1], zeros_xy,
-                                    action.new_zeros((n, 1)), params, dt=dt, substeps=substeps,
+    nxt, clearance = advance_worlds(state, action[..., 0], action[..., 1], eta[..., :2],
+                                    eta[..., 2], params, dt=dt, substeps=substeps,
                                     fixed_speed=False)
     outcome = nxt["outcome"]
     crash = alive & ((outcome == int(Outcome.CRASH)) | (clearance < margin))
