@@ -261,8 +261,11 @@ class MPPIPlanner:
                                   device=dev)
             crash_score = torch.tensor(-c.crash_cost * (1 - 0.5 * t / h), device=dev)
             hit_score = d0 + (h - t - 1) * w.v_max * w.dt
-            s, score, alive = self._step(s, actions[:, :, t], no_eta if eta is None else eta[:, :, t],
-                                         score, alive, margin, crash_score, hit_score, self._params)
+            # eta's step as its own contiguous tensor: a view's storage offset changes with t,
+            # and the compiled step would be traced again for each offset
+            eta_t = no_eta if eta is None else eta[:, :, t].contiguous()
+            s, score, alive = self._step(s, actions[:, :, t], eta_t, score, alive, margin,
+                                         crash_score, hit_score, self._params)
         score = torch.where(alive, d0 - self._distance(s["position"], s, rows), score)
         return score.view(n, k0, draws).mean(-1) if draws else score
 
