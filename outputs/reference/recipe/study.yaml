@@ -177,3 +177,10 @@ rows:
   - 0
   - 1
   - 2
+- name: rand_dist_g97_ln_h3_n3_b512
+  setting: rand_dist_g97_ln_h3_n3, mini-batches of 512
+  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 network.critic_layer_norm=true env.world.observation_history=3 algo.n_steps=3 algo.batch_size=512 trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
+  seeds:
+  - 0
+  - 1
+  - 2
