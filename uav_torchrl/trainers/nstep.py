@@ -58,7 +58,7 @@ def n_step_batch(replay: TransitionReplay, index: torch.Tensor, n_steps: int, ga
     first = newest - (newest - index) % capacity  # the write index of each sampled slot
     pair = [reward_key, done_key]
     rows = replay.gather(first % capacity, pair)
-    reward, done = rows[reward_key].clone(), rows[done_key]
+    reward, done = rows[reward_key], rows[done_key]  # gathered rows are copies
     lead = reward.shape[:1]
 
     def flat(mask: torch.Tensor) -> torch.Tensor:

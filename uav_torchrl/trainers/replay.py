@@ -95,9 +95,9 @@ class TransitionReplay:
     def _track_layout(self, data: TensorDictBase, overflow: bool) -> None:
         steps = data.batch_size[-1]
         worlds = data.batch_size.numel() // max(steps, 1)
-        if self._layout is None and self._written == 0 and not overflow:
+        if self._layout is None and not overflow:  # the first batch: None only before it
             self._layout = (worlds, steps)
-        elif not self._layout or self._layout != (worlds, steps) or overflow:
+        elif self._layout != (worlds, steps) or overflow:
             self._layout = False
 
     def _allocate(self, data: TensorDictBase) -> None:
