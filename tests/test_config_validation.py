@@ -131,3 +131,10 @@ def test_critic_layer_norm_on_dqn_is_refused_naming_the_key():
     with pytest.raises(ValueError, match=re.escape("network.critic_layer_norm=True: dqn has no critic")):
         resolve_config(cfg)
     resolve_config(compose_config("+experiment=td3", "network.critic_layer_norm=true"))
+
+
+def test_actor_layer_norm_on_dqn_is_refused_naming_the_key():
+    cfg = compose_config("+experiment=dqn", "network.actor_layer_norm=true")
+    with pytest.raises(ValueError, match=re.escape("network.actor_layer_norm=True: dqn has no actor")):
+        resolve_config(cfg)
+    resolve_config(compose_config("+experiment=sac", "network.actor_layer_norm=true"))

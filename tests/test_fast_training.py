@@ -419,3 +419,19 @@ def test_critic_layer_norm_learns_a_normalised_critic_and_leaves_the_actor_plain
                         "action": torch.rand(64, 2) * 2 - 1}, [64])
     q = critic(batch)["state_action_value"]
     assert q.shape == (64, 1) and torch.isfinite(q).all()
+
+
+@pytest.mark.parametrize("name", ["td3", "sac"])
+def test_actor_layer_norm_learns_a_normalised_actor_that_the_policy_file_rebuilds(tmp_path, name):
+    """``network.actor_layer_norm``: every hidden layer of the actor is LayerNorm-ed, its
+    scales are learnt, the exported policy rebuilds with them and the critic has none."""
+    result = train(_cfg(tmp_path / "run", "network.actor_layer_norm=true", name=name))
+    actor, world = load_policy(result.run_dir / "policy.pt")
+    norms = [m for m in actor.modules() if isinstance(m, nn.LayerNorm)]
+    assert [m.normalized_shape for m in norms] == [(100,), (100,)]
+    assert all(not torch.allclose(m.weight, torch.ones_like(m.weight)) for m in norms)
+    critic, info = load_critic(result.run_dir / "critic.pt")
+    assert not any(isinstance(m, nn.LayerNorm) for m in critic.modules())
+    assert info.network.actor_layer_norm and not info.network.critic_layer_norm
+    action = actor(TensorDict({"observation": torch.randn(64, world.observation_size)}, [64]))["action"]
+    assert action.shape == (64, 2) and torch.isfinite(action).all()

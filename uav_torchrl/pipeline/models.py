@@ -40,10 +40,11 @@ def deterministic_actor(obs_dim: int, action_spec: TensorSpec, network, device=N
     """mu(s): ``[*, obs_dim] -> [*, act_dim]`` inside the action bounds (tanh squashing).
 
     Shape ``obs_dim x hidden x act_dim`` (paper: 38 x 100 x 100 x 2). Keys:
-    ``observation -> action``.
+    ``observation -> action``. With ``network.actor_layer_norm`` each hidden layer is
+    normalised (LayerNorm) before its activation.
     """
     act_dim = action_spec.shape[-1]
-    net = TensorDictModule(_mlp(obs_dim, act_dim, network, device), in_keys=[OBS_KEY],
+    net = TensorDictModule(_mlp(obs_dim, act_dim, network, device, network.actor_layer_norm), in_keys=[OBS_KEY],
                            out_keys=["action_logits"])
     squash = TanhModule(in_keys=["action_logits"], out_keys=[ACTION_KEY], spec=action_spec)
     return TensorDictSequential(net, squash)
@@ -61,9 +62,11 @@ def q_critic(obs_dim: int, action_spec: TensorSpec, network, device=None) -> Val
 
 
 def stochastic_actor(obs_dim: int, action_spec: TensorSpec, network, device=None) -> ProbabilisticActor:
-    """SAC's tanh-Gaussian policy over the action bounds. Keys: ``observation -> action``."""
+    """SAC's tanh-Gaussian policy over the action bounds. Keys: ``observation -> action``
+    (``network.actor_layer_norm`` as for :func:`deterministic_actor`)."""
     act_dim = action_spec.shape[-1]
-    net = nn.Sequential(_mlp(obs_dim, 2 * act_dim, network, device), NormalParamExtractor())
+    net = nn.Sequential(_mlp(obs_dim, 2 * act_dim, network, device, network.actor_layer_norm),
+                        NormalParamExtractor())
     module = TensorDictModule(net, in_keys=[OBS_KEY], out_keys=["loc", "scale"])
     return ProbabilisticActor(
         module,

@@ -84,6 +84,8 @@ class NetworkConf:
     activation: Activation = Activation.relu
     #: LayerNorm before each hidden activation of the DDPG / TD3 / SAC critics (actors unchanged)
     critic_layer_norm: bool = False
+    #: LayerNorm before each hidden activation of the DDPG / TD3 / SAC actors (critics unchanged)
+    actor_layer_norm: bool = False
 
 
 @dataclass

@@ -124,6 +124,9 @@ def validate(cfg: DictConfig) -> None:
     if cfg.network.critic_layer_norm and a.name.value == "dqn":
         raise ConfigError("network.critic_layer_norm=True: dqn has no critic (its Q-network is "
                           "the policy)")
+    if cfg.network.actor_layer_norm and a.name.value == "dqn":
+        raise ConfigError("network.actor_layer_norm=True: dqn has no actor (its Q-network is "
+                          "the policy)")
     for key in ("device", "env.device"):
         _check_device(key, OmegaConf.select(cfg, key, default=None))
 
