@@ -184,3 +184,52 @@ rows:
   - 0
   - 1
   - 2
+- name: rand_dist_g97_ln_h3_n3_f500k_u32
+  setting: rand_dist_g97_ln_h3_n3, 500 k frames at half the update ratio (the same 16 k updates on twice the data)
+  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 network.critic_layer_norm=true env.world.observation_history=3 algo.n_steps=3 trainer.utd_ratio=0.03125 trainer.max_frames=500000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
+  seeds:
+  - 0
+  - 1
+  - 2
+- name: rand_dist_g97_ln_h3_n3_u32
+  setting: rand_dist_g97_ln_h3_n3, half the updates (one per 32 frames)
+  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 network.critic_layer_norm=true env.world.observation_history=3 algo.n_steps=3 trainer.utd_ratio=0.03125 trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
+  seeds:
+  - 0
+  - 1
+  - 2
+- name: rand_dist_g97_ln_h3_n3_sig02
+  setting: rand_dist_g97_ln_h3_n3, exploration noise σ 0.2 (0.1)
+  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 network.critic_layer_norm=true env.world.observation_history=3 algo.n_steps=3 exploration.gaussian_sigma=0.2 trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
+  seeds:
+  - 0
+  - 1
+  - 2
+- name: rand_dist_g97_ln_h3_n3_sig005
+  setting: rand_dist_g97_ln_h3_n3, exploration noise σ 0.05 (0.1)
+  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 network.critic_layer_norm=true env.world.observation_history=3 algo.n_steps=3 exploration.gaussian_sigma=0.05 trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
+  seeds:
+  - 0
+  - 1
+  - 2
+- name: rand_dist_g97_ln_h3_n3_d0305
+  setting: rand_dist_g97_ln_h3_n3, learning density U(0.3, 0.5)
+  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 network.critic_layer_norm=true env.world.observation_history=3 algo.n_steps=3 'env.world.threat_density_range=[0.3,0.5]' trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
+  seeds:
+  - 0
+  - 1
+  - 2
+- name: rand_dist_g97_ln_h3_n3_aln
+  setting: rand_dist_g97_ln_h3_n3 + LayerNorm actor
+  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 network.critic_layer_norm=true env.world.observation_history=3 algo.n_steps=3 network.actor_layer_norm=true trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
+  seeds:
+  - 0
+  - 1
+  - 2
+- name: rand_dist_g97_ln_h4_n3
+  setting: rand_dist_g97_ln_h3_n3 with 4 observation frames
+  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 network.critic_layer_norm=true algo.n_steps=3 env.world.observation_history=4 trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
+  seeds:
+  - 0
+  - 1
+  - 2
