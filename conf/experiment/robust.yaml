@@ -1,9 +1,9 @@
 # @package _global_
 # The robust recipe: TD3 learning in randomised, disturbed worlds under the fast preset, with a
-# longer horizon, 3-step TD targets, a LayerNorm critic and three observation frames. Each
+# longer horizon, 3-step TD targets, a LayerNorm critic and four observation frames. Each
 # ingredient was chosen by the ablation of outputs/reference/LEARNING.md ("A robust recipe":
-# outputs/reference/recipe/recipe.md, 3 seeds a row, flown on validation worlds only). One
-# policy for every condition of the report:
+# outputs/reference/recipe/recipe.md, 3 seeds a row, 6 for the frame count, flown on validation
+# worlds only). One policy for every condition of the report:
 #   python -m uav_torchrl.train +experiment=robust seed=0
 defaults:
   - /settings@_global_: [fast, randomised_worlds, disturbed_learning]
@@ -16,7 +16,7 @@ network:
   critic_layer_norm: true  # LayerNorm in the critic: every condition up, density 0.5 most (recipe.md)
 env:
   world:
-    observation_history: 3   # the current frame and the two before it: density 0.5 39.7 -> 50.9 %
+    observation_history: 4   # the current frame and the three before it; 3 -> 4 frames: density 0.5 53.4 -> 57.5 % (6 seeds)
 trainer:
   max_frames: 250000       # the ablation's budget; the validation curves are flat after ~150 k frames
   learning_episodes: 100000  # the frame budget ends the learning stage

@@ -163,6 +163,9 @@ rows:
   - 0
   - 1
   - 2
+  - 3
+  - 4
+  - 5
 - name: rand_dist_g97_ln_h3_n5
   setting: rand_dist_g97_ln_h3 + 5-step TD targets
   command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 network.critic_layer_norm=true env.world.observation_history=3 algo.n_steps=5 trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
@@ -229,6 +232,16 @@ rows:
 - name: rand_dist_g97_ln_h4_n3
   setting: rand_dist_g97_ln_h3_n3 with 4 observation frames
   command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 network.critic_layer_norm=true algo.n_steps=3 env.world.observation_history=4 trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
+  seeds:
+  - 0
+  - 1
+  - 2
+  - 3
+  - 4
+  - 5
+- name: rand_dist_g97_ln_h5_n3
+  setting: rand_dist_g97_ln_h3_n3 with 5 observation frames
+  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 network.critic_layer_norm=true algo.n_steps=3 env.world.observation_history=5 trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
   seeds:
   - 0
   - 1

@@ -64,7 +64,7 @@ env:
     check_actions: false
     compile_step: false
     observation_encoding: relative
-    observation_history: 3
+    observation_history: 4
 algo:
   name: td3
   gamma: 0.97
@@ -94,6 +94,7 @@ network:
   - 100
   activation: relu
   critic_layer_norm: true
+  actor_layer_norm: false
 tricks:
   delayed_learning: false
   adversarial_attack: false
@@ -142,4 +143,4 @@ seed: 2
 device: cpu
 threads: 1
 resume: null
-output_dir: /work/runs/robust_n3/seed2
+output_dir: /work/runs/robust_h4/seed2
