@@ -400,38 +400,31 @@ def test_the_exploiting_stage_flies_its_full_count_after_extra_learning_episodes
     assert (resumed.run_dir / "metrics.csv").read_text() == (full.run_dir / "metrics.csv").read_text()
 
 
-# -- the critic's LayerNorm ----------------------------------------------------------------
-@pytest.mark.parametrize("name", ["ddpg", "td3", "sac"])
-def test_critic_layer_norm_learns_a_normalised_critic_and_leaves_the_actor_plain(tmp_path, name):
-    """``network.critic_layer_norm``: every hidden layer of the critic is LayerNorm-ed, its
-    scales are learnt, the exported critic rebuilds with them and the actor has none."""
-    result = train(_cfg(tmp_path / "run", "network.critic_layer_norm=true", name=name))
+# -- LayerNorm in the critic or the actor ---------------------------------------------------
+def _norms(module: nn.Module) -> list[nn.LayerNorm]:
+    return [m for m in module.modules() if isinstance(m, nn.LayerNorm)]
+
+
+@pytest.mark.parametrize("normed,name", [("critic", "ddpg"), ("critic", "td3"), ("critic", "sac"),
+                                         ("actor", "td3"), ("actor", "sac")])
+def test_layer_norm_switch_normalises_its_own_network_and_the_files_rebuild_it(tmp_path, normed, name):
+    """``network.critic_layer_norm`` / ``network.actor_layer_norm``: every hidden layer of that
+    network is LayerNorm-ed, its scales are learnt, the exported file rebuilds with them, the
+    other network has none, and both compute finite outputs."""
+    other = "actor" if normed == "critic" else "critic"
+    result = train(_cfg(tmp_path / "run", f"network.{normed}_layer_norm=true", name=name))
     critic, info = load_critic(result.run_dir / "critic.pt")
-    norms = [m for m in critic.modules() if isinstance(m, nn.LayerNorm)]
-    assert [m.normalized_shape for m in norms] == [(100,), (100,)]
-    assert info.network.critic_layer_norm
-    # the file's target weights (member 0 for twin critics) hold LayerNorm scales learnt
-    # away from their initial ones
-    assert all(not torch.allclose(m.weight, torch.ones_like(m.weight)) for m in norms)
-    actor = load_policy(result.run_dir / "policy.pt")[0]
-    assert not any(isinstance(m, nn.LayerNorm) for m in actor.modules())
-    batch = TensorDict({"observation": torch.randn(64, info.observation_dim),
-                        "action": torch.rand(64, 2) * 2 - 1}, [64])
-    q = critic(batch)["state_action_value"]
-    assert q.shape == (64, 1) and torch.isfinite(q).all()
-
-
-@pytest.mark.parametrize("name", ["td3", "sac"])
-def test_actor_layer_norm_learns_a_normalised_actor_that_the_policy_file_rebuilds(tmp_path, name):
-    """``network.actor_layer_norm``: every hidden layer of the actor is LayerNorm-ed, its
-    scales are learnt, the exported policy rebuilds with them and the critic has none."""
-    result = train(_cfg(tmp_path / "run", "network.actor_layer_norm=true", name=name))
     actor, world = load_policy(result.run_dir / "policy.pt")
-    norms = [m for m in actor.modules() if isinstance(m, nn.LayerNorm)]
+    nets = {"critic": critic, "actor": actor}
+    norms = _norms(nets[normed])
     assert [m.normalized_shape for m in norms] == [(100,), (100,)]
+    # the files' weights (the critic's: target member 0 for twin critics) hold LayerNorm
+    # scales learnt away from their initial ones
     assert all(not torch.allclose(m.weight, torch.ones_like(m.weight)) for m in norms)
-    critic, info = load_critic(result.run_dir / "critic.pt")
-    assert not any(isinstance(m, nn.LayerNorm) for m in critic.modules())
-    assert info.network.actor_layer_norm and not info.network.critic_layer_norm
-    action = actor(TensorDict({"observation": torch.randn(64, world.observation_size)}, [64]))["action"]
-    assert action.shape == (64, 2) and torch.isfinite(action).all()
+    assert not _norms(nets[other])
+    assert getattr(info.network, f"{normed}_layer_norm") and not getattr(info.network, f"{other}_layer_norm")
+    obs = torch.randn(64, world.observation_size)
+    q = critic(TensorDict({"observation": obs, "action": torch.rand(64, 2) * 2 - 1}, [64]))["state_action_value"]
+    action = actor(TensorDict({"observation": obs}, [64]))["action"]
+    assert q.shape == (64, 1) and action.shape == (64, 2)
+    assert torch.isfinite(q).all() and torch.isfinite(action).all()

@@ -44,8 +44,8 @@ def deterministic_actor(obs_dim: int, action_spec: TensorSpec, network, device=N
     normalised (LayerNorm) before its activation.
     """
     act_dim = action_spec.shape[-1]
-    net = TensorDictModule(_mlp(obs_dim, act_dim, network, device, network.actor_layer_norm), in_keys=[OBS_KEY],
-                           out_keys=["action_logits"])
+    net = TensorDictModule(_mlp(obs_dim, act_dim, network, device, network.actor_layer_norm),
+                           in_keys=[OBS_KEY], out_keys=["action_logits"])
     squash = TanhModule(in_keys=["action_logits"], out_keys=[ACTION_KEY], spec=action_spec)
     return TensorDictSequential(net, squash)
 
