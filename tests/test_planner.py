@@ -25,11 +25,13 @@ def _state(td) -> dict[str, torch.Tensor]:
     return {k: td["state"][k] for k in td["state"].keys()}
 
 
-@pytest.mark.parametrize("sigmas", [(0.0, 0.0, 0.0), (10.0, 10.0, 5.0)])
-def test_a_planned_rollout_is_the_envs_own_step_bit_for_bit(sigmas):
+@pytest.mark.parametrize("sigmas,nominal", [((0.0, 0.0, 0.0), False), ((0.0, 0.0, 0.0), True),
+                                            ((10.0, 10.0, 5.0), False)])
+def test_a_planned_rollout_is_the_envs_own_step_bit_for_bit(sigmas, nominal):
     """K rollouts per world, threats shared ([n, 1]) and the UAV per rollout ([n, K]): rollout
     k of world i after t steps is world i stepped by the env with the same actions (and, in a
-    disturbed world, under the env's own disturbance draws)."""
+    disturbed world, under the env's own disturbance draws). ``nominal``: the planner's own
+    nominal rollout, ``eta=None``, in the clean world."""
     n, k, h = 3, 4, 6
     world = dataclasses.replace(WORLD, sigma_xdot=sigmas[0], sigma_ydot=sigmas[1],
                                 sigma_psidot_deg=sigmas[2])
@@ -48,9 +50,10 @@ def test_a_planned_rollout_is_the_envs_own_step_bit_for_bit(sigmas):
     far = torch.tensor(-math.inf)  # no margin: only the env's own crashes end a rollout
     planned = []
     for t in range(h):
-        state, score, alive = rollout_step(state, actions[:, :, t], eta[t].unsqueeze(1).expand(n, k, 3),
-                                           score, alive, far, torch.tensor(-1.0), torch.ones(n, 1),
-                                           params, dt=world.dt, substeps=world.substeps)
+        eta_t = None if nominal else eta[t].unsqueeze(1).expand(n, k, 3)
+        state, score, alive = rollout_step(state, actions[:, :, t], eta_t, score, alive, far,
+                                           torch.tensor(-1.0), torch.ones(n, 1), params,
+                                           dt=world.dt, substeps=world.substeps)
         planned.append({key: v.expand(n, k, *v.shape[2:]) for key, v in state.items()})
     for j in range(k):
         env = UAVWorldEnv(world, batch_size=n, scenarios=scen, seed=0)

@@ -252,7 +252,6 @@ class MPPIPlanner:
         d0 = self._distance(state["position"], state, rows)  # [n, 1]
         score = torch.zeros((n, k), device=dev)
         alive = torch.ones((n, k), dtype=torch.bool, device=dev)
-        no_eta = actions.new_zeros((n, 1, 3))
         s = state
         for t in range(h):
             # per-step constants as tensors: one compiled graph serves every step
@@ -262,8 +261,8 @@ class MPPIPlanner:
             crash_score = torch.tensor(-c.crash_cost * (1 - 0.5 * t / h), device=dev)
             hit_score = d0 + (h - t - 1) * w.v_max * w.dt
             # eta's step as its own contiguous tensor: a view's storage offset changes with t,
-            # and the compiled step would be traced again for each offset
-            eta_t = no_eta if eta is None else eta[:, :, t].contiguous()
+            # and the compiled step would be traced again for each offset; None: nominal
+            eta_t = None if eta is None else eta[:, :, t].contiguous()
             s, score, alive = self._step(s, actions[:, :, t], eta_t, score, alive, margin,
                                          crash_score, hit_score, self._params)
         score = torch.where(alive, d0 - self._distance(s["position"], s, rows), score)
@@ -290,7 +289,7 @@ class MPPIPlanner:
         return torch.stack((a_v, a_phi), -1).view(6, 1, 2).expand(6, h, 2)
 
 
-def rollout_step(state: dict[str, torch.Tensor], action: torch.Tensor, eta: torch.Tensor,
+def rollout_step(state: dict[str, torch.Tensor], action: torch.Tensor, eta: torch.Tensor | None,
                  score: torch.Tensor, alive: torch.Tensor, margin: torch.Tensor,
                  crash_score: torch.Tensor, hit_score: torch.Tensor, params: dict[str, torch.Tensor],
                  *, dt: float, substeps: int) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor]:
@@ -298,14 +297,20 @@ def rollout_step(state: dict[str, torch.Tensor], action: torch.Tensor, eta: torc
 
     ``state``: UAV entries ``[n, K]`` (``[n, 1]`` at the first step), threats and target
     ``[n, 1]``; ``action`` ``[n, K, 2]``; ``eta`` the disturbances of eq. (1), ``[n, K, 3]`` or
-    ``[n, 1, 3]`` (m/s, m/s, rad/s; zeros: a nominal rollout). A rollout still ``alive`` that
+    ``[n, 1, 3]`` (m/s, m/s, rad/s), ``None`` for a nominal rollout. A rollout still ``alive`` that
     crashes or comes closer than ``margin`` (m) to a threat or the border scores
     ``crash_score``; one that hits scores ``hit_score`` ``[n, 1]``. Returns the next state, the
     scores and who is still alive.
     """
-    nxt, clearance = advance_worlds(state, action[..., 0], action[..., 1], eta[..., :2],
-                                    eta[..., 2], params, dt=dt, substeps=substeps,
-                                    fixed_speed=False)
+    if eta is None:
+        # zeros made here, not sliced from a zero eta: the compiled nominal step stays the graph
+        # (and so the rounding) of the planner's committed flights
+        n = action.shape[0]
+        eta_xy, eta_psi = action.new_zeros((n, 1, 2)), action.new_zeros((n, 1))
+    else:
+        eta_xy, eta_psi = eta[..., :2], eta[..., 2]
+    nxt, clearance = advance_worlds(state, action[..., 0], action[..., 1], eta_xy, eta_psi,
+                                    params, dt=dt, substeps=substeps, fixed_speed=False)
     outcome = nxt["outcome"]
     crash = alive & ((outcome == int(Outcome.CRASH)) | (clearance < margin))
     hit = alive & ~crash & (outcome == int(Outcome.HIT))
