@@ -126,15 +126,9 @@ def test_cli_reports_a_bad_config_or_file_in_one_line(tmp_path, override, code, 
     assert not (tmp_path / "run").exists()
 
 
-def test_critic_layer_norm_on_dqn_is_refused_naming_the_key():
-    cfg = compose_config("+experiment=dqn", "network.critic_layer_norm=true")
-    with pytest.raises(ValueError, match=re.escape("network.critic_layer_norm=True: dqn has no critic")):
+@pytest.mark.parametrize("part,other_learner", [("critic", "td3"), ("actor", "sac")])
+def test_layer_norm_on_dqn_is_refused_naming_the_key(part, other_learner):
+    cfg = compose_config("+experiment=dqn", f"network.{part}_layer_norm=true")
+    with pytest.raises(ValueError, match=re.escape(f"network.{part}_layer_norm=True: dqn has no {part}")):
         resolve_config(cfg)
-    resolve_config(compose_config("+experiment=td3", "network.critic_layer_norm=true"))
-
-
-def test_actor_layer_norm_on_dqn_is_refused_naming_the_key():
-    cfg = compose_config("+experiment=dqn", "network.actor_layer_norm=true")
-    with pytest.raises(ValueError, match=re.escape("network.actor_layer_norm=True: dqn has no actor")):
-        resolve_config(cfg)
-    resolve_config(compose_config("+experiment=sac", "network.actor_layer_norm=true"))
+    resolve_config(compose_config(f"+experiment={other_learner}", f"network.{part}_layer_norm=true"))

@@ -121,12 +121,10 @@ def validate(cfg: DictConfig) -> None:
     if t.stop_at_hit is not None and t.eval_every_frames == 0:
         raise ConfigError(f"trainer.stop_at_hit={t.stop_at_hit!r} needs evaluations during training: "
                          "set trainer.eval_every_frames > 0")
-    if cfg.network.critic_layer_norm and a.name.value == "dqn":
-        raise ConfigError("network.critic_layer_norm=True: dqn has no critic (its Q-network is "
-                          "the policy)")
-    if cfg.network.actor_layer_norm and a.name.value == "dqn":
-        raise ConfigError("network.actor_layer_norm=True: dqn has no actor (its Q-network is "
-                          "the policy)")
+    for part in ("critic", "actor"):
+        if cfg.network[f"{part}_layer_norm"] and a.name.value == "dqn":
+            raise ConfigError(f"network.{part}_layer_norm=True: dqn has no {part} (its Q-network "
+                              "is the policy)")
     for key in ("device", "env.device"):
         _check_device(key, OmegaConf.select(cfg, key, default=None))
 
