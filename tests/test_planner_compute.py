@@ -1,5 +1,5 @@
 """``python -m uav_torchrl.analysis.planner_compute``: settings parsed and refused by name, one
-row per (setting, condition) on validation worlds, files written and a rerun resumed."""
+row per (setting, condition, knowledge) on validation worlds, files written and a rerun resumed."""
 
 from __future__ import annotations
 
@@ -34,7 +34,7 @@ def test_rows_files_and_resume(tmp_path, monkeypatch):
     for r in rows:
         assert r["worlds"] == 2 and 0 <= r["hit"] <= 1 and r["ms_per_decision"] > 0
         assert r["hit"] + r["crash"] + r["lost"] == pytest.approx(1.0)
-    assert "| clean | 4 | 3 | grid |" in (out / "compute.md").read_text()
+    assert "| clean | world | 4 | 3 | grid |" in (out / "compute.md").read_text()
     assert (out / "compute.png").stat().st_size > 1000
     assert len(json.loads((out / "compute.json").read_text())["rows"]) == 2
 
@@ -43,3 +43,21 @@ def test_rows_files_and_resume(tmp_path, monkeypatch):
 
     monkeypatch.setattr(planner_compute, "measure", fail)
     assert len(main(args)) == 2
+
+
+def test_what_the_planner_knows_is_a_row_of_its_own(tmp_path, monkeypatch):
+    """``--knowledge sensor`` flies the sensed planner beside the rows that know the world."""
+    out = tmp_path / "planner"
+    base = ["--worlds", "2", "--conditions", "clean", "--out", str(out), "--threads", "1",
+            "--settings", "samples=4,horizon=3,compile=false"]
+    main(base)
+    flown = []
+    real = planner_compute.make_planner
+    monkeypatch.setattr(planner_compute, "make_planner",
+                        lambda *a, **k: flown.append(a[2]) or real(*a, **k))
+    rows = main(base + ["--knowledge", "sensor"])
+    assert flown == ["sensor"]
+    assert [r["knowledge"] for r in rows] == ["world", "sensor"]
+    assert "| clean | sensor | 4 | 3 | grid |" in (out / "compute.md").read_text()
+    with pytest.raises(SystemExit):
+        main(base + ["--knowledge", "everything"])

@@ -10,6 +10,9 @@ Run::
     python -m uav_torchrl.analysis.planner_compute --worlds 200 --out outputs/reference/planner \\
         --settings "samples=64,horizon=20" "samples=256,horizon=20" "samples=64,horizon=40"
 
+``--knowledge sensor`` (or ``memory``) flies :class:`~uav_torchrl.planners.SensedPlanner`
+instead: the same planner told only the threats the UAV's sensor has seen (now, or so far).
+
 Writes ``compute.md`` (the table), ``compute.json`` (every row) and ``compute.png`` (hit %
 against ms per decision, one line per condition) into ``--out``. ``--recheck SETTING`` flies
 every world a row failed again with a stronger setting and counts those it fails again (the
@@ -32,7 +35,7 @@ from tqdm.auto import tqdm
 
 from uav_torchrl.envs import Outcome, UAVWorldConfig, deploy_from_seeds
 from uav_torchrl.pipeline.flights import HEADLINE_CONDITIONS, fly_policy
-from uav_torchrl.planners import MPPIPlanner, PlannerConfig
+from uav_torchrl.planners import KNOWLEDGE, MPPIPlanner, PlannerConfig, make_planner
 
 __all__ = ["CONDITIONS", "parse_setting", "measure", "main"]
 
@@ -62,7 +65,7 @@ def parse_setting(text: str) -> dict:
 class _Timed:
     """The planner, timing every call and counting the worlds it planned."""
 
-    def __init__(self, planner: MPPIPlanner) -> None:
+    def __init__(self, planner) -> None:
         self.planner, self.seconds, self.planned, self.calls = planner, 0.0, 0, 0
 
     def __call__(self, td):
@@ -76,8 +79,9 @@ class _Timed:
 
 
 def measure(setting: dict, condition: str, *, worlds: int, world_seed: int, noise_seed: int,
-            warmup: bool = True, recheck: dict | None = None) -> dict:
-    """One row: the planner with ``setting`` flown on ``worlds`` validation worlds; with
+            warmup: bool = True, recheck: dict | None = None, knowledge: str = "world") -> dict:
+    """One row: the planner with ``setting`` and ``knowledge`` (:data:`KNOWLEDGE`) flown on
+    ``worlds`` validation worlds; with
     ``recheck`` (a stronger setting), the worlds it failed are flown again with that one
     (same worlds, same disturbance seed) and the row counts those failed again."""
     disturbance, extra = CONDITIONS[condition]
@@ -91,18 +95,19 @@ def measure(setting: dict, condition: str, *, worlds: int, world_seed: int, nois
         for n in (min(2, worlds), 1):
             warm.reset()
             warm.act({k: scen[k][:n] for k in scen.keys()})
-    timed = _Timed(MPPIPlanner(planner_world, setting))
+    timed = _Timed(make_planner(planner_world, setting, knowledge))
     res = fly_policy(timed, world, seed=noise_seed, scenarios=scen, disturbance=disturbance)
     cfg = PlannerConfig(**setting)
     failed = (res.outcome != int(Outcome.HIT)).nonzero().squeeze(-1)
     again = None
     if recheck is not None and failed.numel():
-        second = fly_policy(MPPIPlanner(planner_world, recheck), world, seed=noise_seed,
+        second = fly_policy(make_planner(planner_world, recheck, knowledge), world, seed=noise_seed,
                             scenarios=scen[failed], disturbance=disturbance)
         again = (world_seed + failed[second.outcome != int(Outcome.HIT)]).tolist()
     elif recheck is not None:
         again = []
-    return {"condition": condition, **dataclasses.asdict(cfg), **res.rates(), "worlds": worlds,
+    return {"condition": condition, **dataclasses.asdict(cfg), "knowledge": knowledge,
+            **res.rates(), "worlds": worlds,
             "failed": int(failed.numel()), "failed_seeds": (world_seed + failed).tolist(),
             "recheck": recheck, "failed_again_seeds": again,
             "ms_per_decision": 1000 * timed.seconds / max(timed.planned, 1),
@@ -112,16 +117,17 @@ def measure(setting: dict, condition: str, *, worlds: int, world_seed: int, nois
 
 def _table(rows: list[dict]) -> str:
     again = any(r.get("failed_again_seeds") is not None for r in rows)
-    lines = ["| condition | samples | horizon | cost-to-go | hit % | crash % | lost % | "
+    lines = ["| condition | knows | samples | horizon | cost-to-go | hit % | crash % | lost % | "
              "ms / decision | ms / call (all worlds) |" + (" failed | failed again |" if again else ""),
-             "|---|---:|---:|---|---:|---:|---:|---:|---:|" + ("---:|---:|" if again else "")]
+             "|---|---|---:|---:|---|---:|---:|---:|---:|---:|" + ("---:|---:|" if again else "")]
     for r in rows:
         extra = ""
         if again:
             re = r.get("recheck") or {}
             extra = (f" {r['failed']} of {r['worlds']} | {len(r['failed_again_seeds'] or [])} "
                      f"({re.get('samples', '?')} x {re.get('horizon', '?')}) |")
-        lines.append(f"| {r['condition']} | {r['samples']} | {r['horizon']} | {r['cost_to_go']} | "
+        lines.append(f"| {r['condition']} | {r.get('knowledge', 'world')} | {r['samples']} | "
+                     f"{r['horizon']} | {r['cost_to_go']} | "
                      f"{100 * r['hit']:.1f} | {100 * r['crash']:.1f} | {100 * r['lost']:.1f} | "
                      f"{r['ms_per_decision']:.2f} | {r['ms_per_batch_call']:.0f} |" + extra)
     return "\n".join(lines) + "\n"
@@ -130,10 +136,11 @@ def _table(rows: list[dict]) -> str:
 def _figure(rows: list[dict], path: Path) -> None:
     fig = Figure(figsize=(6.4, 4.4), layout="constrained")
     ax = fig.subplots()
-    for cond in dict.fromkeys(r["condition"] for r in rows):
-        sel = sorted((r for r in rows if r["condition"] == cond), key=lambda r: r["ms_per_decision"])
+    line = lambda r: (r["condition"], r.get("knowledge", "world"))  # noqa: E731
+    for cond, knows in dict.fromkeys(line(r) for r in rows):
+        sel = sorted((r for r in rows if line(r) == (cond, knows)), key=lambda r: r["ms_per_decision"])
         ax.plot([r["ms_per_decision"] for r in sel], [100 * r["hit"] for r in sel], marker="o",
-                label=cond)
+                label=cond if knows == "world" else f"{cond}, knows: {knows}")
         for r in sel:
             ax.annotate(f"{r['samples']}x{r['horizon']}{' g' if r['cost_to_go'] == 'grid' else ''}",
                         (r["ms_per_decision"], 100 * r["hit"]), fontsize=7,
@@ -156,6 +163,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
     ap.add_argument("--noise-seed", type=int, default=7, help="seed of the disturbances")
     ap.add_argument("--threads", type=int, default=torch.get_num_threads(), help="torch threads")
     ap.add_argument("--out", type=Path, default=None, help="directory of compute.md/json/png")
+    ap.add_argument("--knowledge", default="world", choices=list(KNOWLEDGE),
+                    help="what the planner knows of the threats: every one (world), those its "
+                    "sensor has seen this episode (memory) or sees now (sensor)")
     ap.add_argument("--recheck", default=None,
                     help="a stronger setting ('key=value,...') that re-flies every failed world")
     args = ap.parse_args(argv)
@@ -168,11 +178,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
     if args.out is not None and (args.out / "compute.json").is_file():
         rows = json.loads((args.out / "compute.json").read_text())["rows"]  # resume: keep rows
     key = lambda s: json.dumps(dataclasses.asdict(PlannerConfig(**s)), sort_keys=True)  # noqa: E731
-    done = {(r["condition"], r["setting"]) for r in rows}
-    todo = [(c, s) for s in settings for c in args.conditions if (c, key(s)) not in done]
+    done = {(r["condition"], r["setting"], r.get("knowledge", "world")) for r in rows}
+    todo = [(c, s) for s in settings for c in args.conditions
+            if (c, key(s), args.knowledge) not in done]
     for cond, setting in tqdm(todo, desc="planner compute", unit="row"):
         rows.append({**measure(setting, cond, worlds=args.worlds, world_seed=args.world_seed,
-                               noise_seed=args.noise_seed, recheck=recheck),
+                               noise_seed=args.noise_seed, recheck=recheck,
+                               knowledge=args.knowledge),
                      "setting": key(setting)})
         if args.out is not None:  # every finished row is kept, so a killed run resumes
             args.out.mkdir(parents=True, exist_ok=True)
@@ -181,7 +193,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
             tmp = args.out / ".compute.json.tmp"
             tmp.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
             tmp.replace(args.out / "compute.json")
-    rows.sort(key=lambda r: (list(CONDITIONS).index(r["condition"]), r["samples"] * r["horizon"]))
+    rows.sort(key=lambda r: (list(CONDITIONS).index(r["condition"]),
+                             KNOWLEDGE.index(r.get("knowledge", "world")), r["samples"] * r["horizon"]))
     text = _table(rows)
     print(text)
     if args.out is not None:
