@@ -1,8 +1,11 @@
-"""DAgger from the planner (`uav_torchrl.imitation`)."""
+"""DAgger from the planner (`uav_torchrl.imitation`), whose teacher knows the world or only what
+the sensor has seen."""
 
 from __future__ import annotations
 
 import csv
+import importlib
+import json
 
 import pytest
 import torch
@@ -93,3 +96,19 @@ def test_the_command_line_names_a_bad_world_key(tmp_path):
         main(["--out", str(tmp_path), "--world", "max_stepz=3"])
     with pytest.raises(SystemExit, match="expected KEY=VALUE"):
         main(["--out", str(tmp_path), "--world", "oops"])
+
+
+def test_the_teacher_can_know_only_what_the_sensor_has_seen(tmp_path, monkeypatch):
+    """``--knowledge sensor``: the labels come from the planner told what the sensor sees."""
+    module = importlib.import_module("uav_torchrl.imitation.dagger")
+    built = []
+    real = module.make_planner
+    monkeypatch.setattr(module, "make_planner", lambda *a, **k: built.append(a[2]) or real(*a, **k))
+    main(["--out", str(tmp_path), "--knowledge", "sensor", "--rounds", "0", "--worlds", "2",
+          "--max-steps", "5", "--fit-steps", "2", "--batch-size", "8", "--hidden", "8",
+          "--val-worlds", "1", "--world", "num_threats=4", "max_steps=10",
+          "--planner", "samples=4", "horizon=3", "compile=false"])
+    assert built == ["sensor"]
+    assert json.loads((tmp_path / "dagger.json").read_text())["knowledge"] == "sensor"
+    with pytest.raises(SystemExit):
+        main(["--out", str(tmp_path), "--knowledge", "everything"])

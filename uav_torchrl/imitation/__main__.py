@@ -1,5 +1,6 @@
 """``python -m uav_torchrl.imitation --out DIR [--rounds R] [--worlds N] [--world KEY=VALUE ...]
-[--planner KEY=VALUE,...]``: DAgger from the planner (:mod:`uav_torchrl.imitation.dagger`)."""
+[--planner KEY=VALUE,...] [--knowledge world|memory|sensor]``: DAgger from the planner
+(:mod:`uav_torchrl.imitation.dagger`)."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ import yaml
 
 from uav_torchrl.envs import UAVWorldConfig
 from uav_torchrl.imitation.dagger import DaggerConfig, dagger
+from uav_torchrl.planners import KNOWLEDGE
 
 #: The default world: the robust recipe's randomised, disturbed world, relative observation.
 DEFAULT_WORLD = dict(observation_encoding="relative", threat_density_range=(0.1, 0.5),
@@ -42,6 +44,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
                     help="UAVWorldConfig fields over the default randomised, disturbed world")
     ap.add_argument("--planner", nargs="*", default=[], metavar="KEY=VALUE",
                     help="PlannerConfig fields of the teacher")
+    ap.add_argument("--knowledge", default="world", choices=list(KNOWLEDGE),
+                    help="what the teacher knows of the threats: every one (world), what the "
+                    "UAV's sensor has seen this episode (memory) or sees now (sensor)")
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -53,10 +58,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
     except (TypeError, ValueError) as err:
         raise SystemExit(str(err)) from None
     planner = _pairs(args.planner, "--planner")
-    rows = dagger(args.out, world, planner, cfg)
+    rows = dagger(args.out, world, planner, cfg, knowledge=args.knowledge)
     (args.out / "dagger.json").write_text(json.dumps(
         {"config": dataclasses.asdict(cfg), "world": dataclasses.asdict(world),
-         "planner": planner, "rows": rows}, indent=2))
+         "planner": planner, "knowledge": args.knowledge, "rows": rows}, indent=2))
     return rows
 
 

@@ -1,5 +1,7 @@
 """DAgger from the planner: a policy that observes what our learners observe, taught by
-:class:`~uav_torchrl.planners.MPPIPlanner`, which knows the world.
+:class:`~uav_torchrl.planners.MPPIPlanner`, which knows the world, or by
+:class:`~uav_torchrl.planners.SensedPlanner`, which knows only what the UAV's sensor has seen
+(``knowledge``: a teacher whose choices the student's observation can explain).
 
 Round 0 flies the teacher on ``worlds`` fresh worlds and records, at every step of every
 running world, the observation the env gives a policy and the teacher's action. Each later
@@ -34,7 +36,7 @@ from uav_torchrl.pipeline.export import export_policy
 from uav_torchrl.pipeline.flights import HEADLINE_CONDITIONS, fly_policy
 from uav_torchrl.pipeline.models import deterministic_actor
 from uav_torchrl.pipeline.schema import NetworkConf
-from uav_torchrl.planners import MPPIPlanner, PlannerConfig
+from uav_torchrl.planners import PlannerConfig, make_planner
 
 __all__ = ["DaggerConfig", "collect", "fit", "dagger", "VALIDATION"]
 
@@ -81,7 +83,7 @@ class DaggerConfig:
             raise ValueError(f"dagger.lr={self.lr!r}: expected a finite number > 0")
 
 
-def collect(env: UAVWorldEnv, teacher: MPPIPlanner, student, beta: float,
+def collect(env: UAVWorldEnv, teacher, student, beta: float,
             generator: torch.Generator, max_steps: int) -> tuple[torch.Tensor, torch.Tensor, dict]:
     """Fly one episode per world of ``env``; return (observations [N, O], teacher actions
     [N, 2], outcome counts) over every step of every running world.
@@ -146,8 +148,11 @@ def _validate(student, world: UAVWorldConfig, cfg: DaggerConfig) -> dict[str, fl
 
 
 def dagger(out: Path, world: UAVWorldConfig, planner: PlannerConfig | dict | None = None,
-           cfg: DaggerConfig = DaggerConfig(), *, progress=print) -> list[dict]:
-    """Run DAgger (see the module docstring); write ``out/`` and return the rows of ``dagger.csv``."""
+           cfg: DaggerConfig = DaggerConfig(), *, knowledge: str = "world",
+           progress=print) -> list[dict]:
+    """Run DAgger (see the module docstring) with a teacher that knows ``knowledge``
+    (:data:`~uav_torchrl.planners.KNOWLEDGE`); write ``out/`` and return the rows of
+    ``dagger.csv``."""
     out.mkdir(parents=True, exist_ok=True)
     world = dataclasses.replace(world, max_steps=max(world.max_steps, cfg.max_steps),
                                 check_actions=False, compile_step=False)
@@ -156,7 +161,7 @@ def dagger(out: Path, world: UAVWorldConfig, planner: PlannerConfig | dict | Non
     network = NetworkConf(hidden=list(cfg.hidden))
     env = UAVWorldEnv(world, batch_size=cfg.worlds, seed=cfg.seed)
     student = deterministic_actor(world.observation_size, env.action_spec_unbatched, network)
-    teacher = MPPIPlanner(world, planner)
+    teacher = make_planner(world, planner, knowledge)
     data_obs, data_act, rows = [], [], []
     for r in range(cfg.rounds + 1):
         env.set_seed(cfg.seed * 1000 + r)  # fresh worlds every round
