@@ -51,6 +51,7 @@ def test_what_the_planner_knows_is_a_row_of_its_own(tmp_path, monkeypatch):
     base = ["--worlds", "2", "--conditions", "clean", "--out", str(out), "--threads", "1",
             "--settings", "samples=4,horizon=3,compile=false"]
     main(base)
+    assert not (out / "knowledge.png").exists()  # one knowledge: no comparison to draw
     flown = []
     real = planner_compute.make_planner
     monkeypatch.setattr(planner_compute, "make_planner",
@@ -59,5 +60,6 @@ def test_what_the_planner_knows_is_a_row_of_its_own(tmp_path, monkeypatch):
     assert flown == ["sensor"]
     assert [r["knowledge"] for r in rows] == ["world", "sensor"]
     assert "| clean | sensor | 4 | 3 | grid |" in (out / "compute.md").read_text()
+    assert (out / "knowledge.png").stat().st_size > 1000
     with pytest.raises(SystemExit):
         main(base + ["--knowledge", "everything"])

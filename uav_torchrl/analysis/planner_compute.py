@@ -14,7 +14,8 @@ Run::
 instead: the same planner told only the threats the UAV's sensor has seen (now, or so far).
 
 Writes ``compute.md`` (the table), ``compute.json`` (every row) and ``compute.png`` (hit %
-against ms per decision, one line per condition) into ``--out``. ``--recheck SETTING`` flies
+against ms per decision, one line per condition) into ``--out``, and ``knowledge.png`` (hit %
+per condition, a bar per knowledge) when the rows know different things. ``--recheck SETTING`` flies
 every world a row failed again with a stronger setting and counts those it fails again (the
 worlds more compute does not solve). ``ms / decision`` is the wall
 time of one planner call for all the running worlds of the batch over the number of worlds
@@ -152,6 +153,30 @@ def _figure(rows: list[dict], path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
+def _knowledge_figure(rows: list[dict], path: Path) -> None:
+    """Hit % per condition, one bar per knowledge (of each, the row with the most compute)."""
+    best: dict[tuple[str, str], dict] = {}
+    for r in rows:
+        key = (r["condition"], r.get("knowledge", "world"))
+        if key not in best or r["samples"] * r["horizon"] > best[key]["samples"] * best[key]["horizon"]:
+            best[key] = r
+    conditions = list(dict.fromkeys(c for c, _ in best))
+    knows = [k for k in KNOWLEDGE if any(k == kk for _, kk in best)]
+    fig = Figure(figsize=(6.4, 3.8), layout="constrained")
+    ax = fig.subplots()
+    width = 0.8 / len(knows)
+    for j, k in enumerate(knows):
+        xs = [i + (j - (len(knows) - 1) / 2) * width for i, c in enumerate(conditions) if (c, k) in best]
+        hits = [100 * best[(c, k)]["hit"] for c in conditions if (c, k) in best]
+        bars = ax.bar(xs, hits, width, label=f"knows: {k}")
+        ax.bar_label(bars, fmt="%.1f", fontsize=7)
+    ax.set_xticks(range(len(conditions)), conditions)
+    ax.set_ylabel("hit % (validation worlds)")
+    ax.set_ylim(0, 105)
+    ax.legend(loc="lower left", fontsize=8)
+    fig.savefig(path, dpi=110)
+
+
 def main(argv: list[str] | None = None) -> list[dict]:
     ap = argparse.ArgumentParser(prog="python -m uav_torchrl.analysis.planner_compute",
                                  description=__doc__.split("\n\n")[0])
@@ -200,6 +225,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     if args.out is not None:
         (args.out / "compute.md").write_text(text)
         _figure(rows, args.out / "compute.png")
+        if len({r.get("knowledge", "world") for r in rows}) > 1:
+            _knowledge_figure(rows, args.out / "knowledge.png")
     return rows
 
 
