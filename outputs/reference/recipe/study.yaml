@@ -79,6 +79,11 @@ rows:
   command: python -m uav_torchrl.imitation --out DIR --seed K
   seeds:
   - 0
+- name: dagger_sensor_h4
+  setting: 'DAgger from the planner told only what the sensor shows (knowledge sensor), a student of 4 frames: 5 rounds of 256 randomised, disturbed worlds, 256 × 256 student (one seed)'
+  command: python -m uav_torchrl.imitation --out DIR --seed K --knowledge sensor --world observation_history=4
+  seeds:
+  - 0
 - name: sb3_sac
   setting: 'the yardstick: stable-baselines3 SAC, every default, 30 k steps of one clean world'
   command: python -m uav_torchrl.analysis.sb3_reference --out DIR --steps 30000 --seed K --observation-encoding relative
