@@ -5,7 +5,9 @@ bounds what any controller can do, but not what a controller can do with what a 
 observes: the first hit of each of the sensor's rays (30 rays over +-45 deg, 40 m, by
 default). :class:`SensedPlanner` flies the same planner on a copy of the world state in which
 every threat the sensor has not seen is taken out of the world (moved far outside it, radius 0,
-standing still), so neither its rollouts nor its grid cost-to-go know about it:
+standing still), so neither its rollouts nor its grid cost-to-go know about it (the rollouts
+from the decision it is seen on; the grid, as for the planner that knows the world, from its
+next recomputation, every ``grid_every`` decisions):
 
 - ``knowledge="sensor"``: the threats a ray of this decision's scan hits first
   (:func:`~uav_torchrl.envs.lidar.sensed_circles`: one behind another, between two rays or out
