@@ -1,4 +1,4 @@
-"""The planner that knows what the UAV's sensor knows: a ceiling for the policy's information.
+"""The planner that knows what the UAV's sensor knows: what a policy's information allows.
 
 :class:`~uav_torchrl.planners.MPPIPlanner` knows every threat of the world, so its hit rate
 bounds what any controller can do, but not what a controller can do with what a learnt policy
