@@ -268,6 +268,37 @@ rows:
   - 0
   - 1
   - 2
+- name: rand_dist_g98_ln_h4_n3
+  setting: rand_dist_g97_ln_h4_n3 (robust) with γ 0.98
+  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.98 network.critic_layer_norm=true algo.n_steps=3 env.world.observation_history=4 trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
+  seeds:
+  - 0
+  - 1
+  - 2
+- name: rand_dist_g99_ln_h4_n3
+  setting: rand_dist_g97_ln_h4_n3 (robust) with γ 0.99
+  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.99 network.critic_layer_norm=true algo.n_steps=3 env.world.observation_history=4 trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
+  seeds:
+  - 0
+  - 1
+  - 2
+  - 3
+  - 4
+  - 5
+- name: rand_dist_g97_ln_h4_n3_w256
+  setting: rand_dist_g97_ln_h4_n3 (robust) with 256 × 256 networks
+  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 network.critic_layer_norm=true algo.n_steps=3 env.world.observation_history=4 'network.hidden=[256,256]' trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
+  seeds:
+  - 0
+  - 1
+  - 2
+- name: rand_dist_g97_ln_h4_n3_rb0
+  setting: rand_dist_g97_ln_h4_n3 (robust) without the speed term r_B of eq. (5) (reward weights 0.3, 0, 0.15, 0.15; paper 0.3, 0.4, 0.15, 0.15)
+  command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 network.critic_layer_norm=true algo.n_steps=3 env.world.observation_history=4 'env.world.reward_weights=[0.3,0.0,0.15,0.15]' trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
+  seeds:
+  - 0
+  - 1
+  - 2
 - name: rand_dist_g97_ln_h3_n3_fov177
   setting: 'diagnostic, not a candidate: rand_dist_g97_ln_h3_n3 with a ±177° sensor of 60 rays, learnt and flown (the report''s world senses ±45° with 30 rays)'
   command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 network.critic_layer_norm=true env.world.observation_history=3 algo.n_steps=3 env.world.sensor_half_angle_deg=177 env.world.num_rays=60 trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
