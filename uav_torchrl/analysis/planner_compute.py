@@ -127,7 +127,7 @@ def _table(rows: list[dict]) -> str:
             re = r.get("recheck") or {}
             extra = (f" {r['failed']} of {r['worlds']} | {len(r['failed_again_seeds'] or [])} "
                      f"({re.get('samples', '?')} x {re.get('horizon', '?')}) |")
-        lines.append(f"| {r['condition']} | {r.get('knowledge', 'world')} | {r['samples']} | "
+        lines.append(f"| {r['condition']} | {r['knowledge']} | {r['samples']} | "
                      f"{r['horizon']} | {r['cost_to_go']} | "
                      f"{100 * r['hit']:.1f} | {100 * r['crash']:.1f} | {100 * r['lost']:.1f} | "
                      f"{r['ms_per_decision']:.2f} | {r['ms_per_batch_call']:.0f} |" + extra)
@@ -137,7 +137,7 @@ def _table(rows: list[dict]) -> str:
 def _figure(rows: list[dict], path: Path) -> None:
     fig = Figure(figsize=(6.4, 4.4), layout="constrained")
     ax = fig.subplots()
-    line = lambda r: (r["condition"], r.get("knowledge", "world"))  # noqa: E731
+    line = lambda r: (r["condition"], r["knowledge"])  # noqa: E731
     for cond, knows in dict.fromkeys(line(r) for r in rows):
         sel = sorted((r for r in rows if line(r) == (cond, knows)), key=lambda r: r["ms_per_decision"])
         ax.plot([r["ms_per_decision"] for r in sel], [100 * r["hit"] for r in sel], marker="o",
@@ -157,11 +157,12 @@ def _knowledge_figure(rows: list[dict], path: Path) -> None:
     """Hit % per condition, one bar per knowledge (of each, the row with the most compute)."""
     best: dict[tuple[str, str], dict] = {}
     for r in rows:
-        key = (r["condition"], r.get("knowledge", "world"))
+        key = (r["condition"], r["knowledge"])
         if key not in best or r["samples"] * r["horizon"] > best[key]["samples"] * best[key]["horizon"]:
             best[key] = r
     conditions = list(dict.fromkeys(c for c, _ in best))
-    knows = [k for k in KNOWLEDGE if any(k == kk for _, kk in best)]
+    present = {k for _, k in best}
+    knows = [k for k in KNOWLEDGE if k in present]
     fig = Figure(figsize=(6.4, 3.8), layout="constrained")
     ax = fig.subplots()
     width = 0.8 / len(knows)
@@ -202,8 +203,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
     rows: list[dict] = []
     if args.out is not None and (args.out / "compute.json").is_file():
         rows = json.loads((args.out / "compute.json").read_text())["rows"]  # resume: keep rows
+        for r in rows:
+            r.setdefault("knowledge", "world")  # rows written before the planner could know less
     key = lambda s: json.dumps(dataclasses.asdict(PlannerConfig(**s)), sort_keys=True)  # noqa: E731
-    done = {(r["condition"], r["setting"], r.get("knowledge", "world")) for r in rows}
+    done = {(r["condition"], r["setting"], r["knowledge"]) for r in rows}
     todo = [(c, s) for s in settings for c in args.conditions
             if (c, key(s), args.knowledge) not in done]
     for cond, setting in tqdm(todo, desc="planner compute", unit="row"):
@@ -219,13 +222,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
             tmp.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
             tmp.replace(args.out / "compute.json")
     rows.sort(key=lambda r: (list(CONDITIONS).index(r["condition"]),
-                             KNOWLEDGE.index(r.get("knowledge", "world")), r["samples"] * r["horizon"]))
+                             KNOWLEDGE.index(r["knowledge"]), r["samples"] * r["horizon"]))
     text = _table(rows)
     print(text)
     if args.out is not None:
         (args.out / "compute.md").write_text(text)
         _figure(rows, args.out / "compute.png")
-        if len({r.get("knowledge", "world") for r in rows}) > 1:
+        if len({r["knowledge"] for r in rows}) > 1:
             _knowledge_figure(rows, args.out / "knowledge.png")
     return rows
 

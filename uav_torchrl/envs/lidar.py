@@ -101,24 +101,16 @@ def sensed_circles(origin: torch.Tensor, ux: torch.Tensor, uy: torch.Tensor,
     """Which circles the rays see: ``[B, M]`` bool, True where some ray's first hit lies on
     that circle (nearer than ``max_range``, and than the border when ``bounds`` is given).
 
-    Arguments as :func:`cast_rays_xy`. A circle behind a nearer one along every ray, between
-    two rays, or out of range is not seen; one that holds the origin is (its rays read 0).
-    Every (world, circle, ray) triple is cast, ``[B, M, R]``: for the planner that knows what
-    the sensor knows, not for the env's hot path.
+    Arguments as :func:`cast_rays_xy`, whose distances are the first hits. A circle behind a
+    nearer one along every ray, between two rays, or out of range is not seen; one that holds
+    the origin is (its rays read 0). Every (world, circle, ray) triple is cast, ``[B, M, R]``:
+    for the planner that knows what the sensor knows, not for the env's hot path.
     """
+    first = cast_rays_xy(origin, ux, uy, centres, radii, max_range, bounds)  # [B, R]
     w = centres - origin.unsqueeze(-2)  # [B, M, 2]
     wx, wy = w[..., 0:1], w[..., 1:2]  # [B, M, 1]
     c = wx * wx + wy * wy - (radii * radii).unsqueeze(-1)
     t = _circle_hit(ux.unsqueeze(-2), uy.unsqueeze(-2), wx, wy, c, max_range)  # [B, M, R]
-    first = torch.zeros(ux.shape, dtype=origin.dtype, device=origin.device) + max_range
-    if t.shape[-2]:
-        first = torch.minimum(first, t.amin(-2))
-    if bounds is not None:
-        ox, oy = origin[..., 0:1], origin[..., 1:2]
-        inf = _inf(origin)
-        exit_t = torch.minimum(_exit_time(ox, ux, bounds[0], bounds[1], inf),
-                               _exit_time(oy, uy, bounds[2], bounds[3], inf))
-        first = torch.minimum(first, exit_t.clamp(min=0.0))
     return ((t <= first.unsqueeze(-2)) & (t < max_range)).any(-1)
 
 
