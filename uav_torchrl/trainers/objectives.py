@@ -22,13 +22,13 @@ from collections.abc import Callable, Mapping, Sequence
 
 import torch
 import torch.nn.functional as F
-from tensordict import TensorDictBase
 from tensordict.utils import NestedKey, unravel_key
 from torchrl.modules import TanhModule, TanhNormal
 from torchrl.objectives import DDPGLoss, SACLoss, TD3Loss
 
 from uav_torchrl.errors import first_line
 from uav_torchrl.modules.tensor_net import _TensorNet, _Unsupported
+from uav_torchrl.trainers.loss_module_objective import LossModuleObjective
 from uav_torchrl.trainers.nstep import STEPS_KEY
 
 __all__ = [
@@ -354,51 +354,6 @@ class SACObjective(_FastObjective):
         out["loss_actor"] = loss_actor.detach()
         out["loss_alpha"] = loss_alpha.detach()
         return loss_actor + loss_q + loss_alpha, out
-
-
-class LossModuleObjective:
-    """Any TorchRL loss module (``SACLoss``, ``DQNLoss``, ...) on a TensorDict mini-batch.
-
-    The sum of the ``"loss*"`` entries is back-propagated; the keys are found once, at the
-    first call. On updates that are not policy updates (``policy_delay > 1``) the entries of
-    ``policy_loss_keys`` are left out of the sum (no gradient is computed for them), and for
-    ``TD3Loss`` / ``DDPGLoss`` only the critic's loss is computed.
-    """
-
-    wants_tensordict = True
-
-    def __init__(self, loss: torch.nn.Module, policy_loss_keys: Sequence[str] = ("loss_actor",)) -> None:
-        self.loss = loss
-        self.policy_loss_keys = tuple(policy_loss_keys)
-        self.loss_keys: tuple[str, ...] | None = None
-        self._critic_only = None
-        if isinstance(loss, TD3Loss):
-            self._critic_only = ("loss_qvalue", loss.value_loss)
-        elif isinstance(loss, DDPGLoss):
-            self._critic_only = ("loss_value", loss.loss_value)
-
-    @property
-    def metric_names(self) -> tuple[str, ...]:
-        return self.loss_keys or ()
-
-    def __call__(self, batch: TensorDictBase, policy: bool = True) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        if not policy and self._critic_only is not None:
-            key, fn = self._critic_only
-            value = fn(batch)[0]
-            return value, {key: value.detach()}
-        out = self.loss(batch)
-        if self.loss_keys is None:
-            keys = tuple(k for k in out.keys() if isinstance(k, str) and k.startswith("loss"))
-            if not keys:
-                raise RuntimeError(f"the loss module returned no 'loss*' entry: {list(out.keys())}")
-            self.loss_keys = keys
-        keys = self.loss_keys if policy else tuple(
-            k for k in self.loss_keys if k not in self.policy_loss_keys)
-        values = [out.get(k) for k in keys]
-        total = values[0]
-        for v in values[1:]:
-            total = total + v
-        return total, {k: v.detach() for k, v in zip(keys, values)}
 
 
 def make_objective(loss: torch.nn.Module, *, fast: bool = True, actor_logit_penalty: float = 0.0):
