@@ -1,4 +1,5 @@
-"""TorchRL modules: the paper's mixed exploration (Algorithm 3)."""
+"""TorchRL modules: the paper's mixed exploration (Algorithm 3); a planner teacher in the collector."""
 from uav_torchrl.modules.mixed_exploration import MixedExploration
+from uav_torchrl.modules.teacher_mix import TEACHER_KEY, TeacherMix
 
-__all__ = ["MixedExploration"]
+__all__ = ["MixedExploration", "TeacherMix", "TEACHER_KEY"]

@@ -52,17 +52,21 @@ class EpisodeLog:
     "path_length" | "flight_time")``). It returns the episodes that ended in the batch, in
     time order (world index within a step). One host read per batch tells whether any
     episode ended; only then are the finished rows copied to the host, in one transfer.
-    Rates are over the latest ``window`` episodes (the paper's 500).
+    Rates are over the latest ``window`` episodes (the paper's 500) the learner flew: with a
+    planner teacher (``exploration.teacher_share``) the learning-stage episodes of worlds
+    ``[0, teacher_worlds)`` are the teacher's; they are recorded (``metrics.csv``, their
+    ``world``) and count towards the stage's episodes, but not towards the rates.
     """
 
     #: batch entries read at the done steps, in the column order of the host copy
     KEYS = (("next", "episode_reward"), ("next", "step_count"), ("next", "outcome"),
             ("next", "path_length"), ("next", "flight_time"))
 
-    def __init__(self, window: int = 500) -> None:
+    def __init__(self, window: int = 500, teacher_worlds: int = 0) -> None:
         if window < 1:
             raise ValueError(f"trainer.rate_window={window!r}: expected an integer >= 1")
         self.window = int(window)
+        self.teacher_worlds = int(teacher_worlds)
         self.records: list[EpisodeRecord] = []
         self._recent: deque[str] = deque(maxlen=self.window)
 
@@ -90,9 +94,14 @@ class EpisodeLog:
                 path_length=path, flight_time=time, epsilon=float(epsilon), world=int(w),
             )
             self.records.append(rec)
-            self._recent.append(rec.outcome)
+            if self.learner_flew(rec):
+                self._recent.append(rec.outcome)
             finished.append(rec)
         return finished
+
+    def learner_flew(self, rec: EpisodeRecord) -> bool:
+        """Whether the learner's policy flew ``rec`` (not the teacher, see the class)."""
+        return rec.stage != "learning" or rec.world >= self.teacher_worlds
 
     def rates(self) -> dict[str, float]:
         """Hit / crash / lost rates over the latest ``window`` episodes."""
@@ -105,7 +114,8 @@ class EpisodeLog:
 
     def load_state_dict(self, state: dict) -> None:
         self.records = [EpisodeRecord(**r) for r in state["records"]]
-        self._recent = deque((r.outcome for r in self.records[-self.window:]), maxlen=self.window)
+        mine = [r.outcome for r in self.records if self.learner_flew(r)]
+        self._recent = deque(mine[-self.window:], maxlen=self.window)
 
     def write_csv(self, path: Path) -> None:
         """Write all records to ``path`` atomically (temp file + rename)."""

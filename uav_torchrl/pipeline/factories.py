@@ -20,17 +20,20 @@ from torchrl.envs import Compose, InitTracker, RewardSum, StepCounter, Transform
 from torchrl.envs.utils import ExplorationType
 
 from uav_torchrl.envs import UAVWorldEnv
+from uav_torchrl.modules import TEACHER_KEY, TeacherMix
+from uav_torchrl.modules.teacher_mix import teacher_worlds
 from uav_torchrl.pipeline.agent import Agent, build_agent
 from uav_torchrl.pipeline.config import world_config
 from uav_torchrl.pipeline.evaluator import ValidationWorlds
 from uav_torchrl.pipeline.replay_files import ReplayFiles
 from uav_torchrl.pipeline.run_logger import RunLogger, open_run_logger
+from uav_torchrl.planners import PlannerConfig, make_planner
 from uav_torchrl.trainers import DelayedLearning, TransitionReplay, Update
 from uav_torchrl.transforms import AdversarialObservation, NextInput
 
 __all__ = ["Pipeline", "BUFFER_KEYS", "make_pipeline", "make_environment", "make_agent",
            "make_attack", "make_next_input", "make_replay_buffer", "make_learner",
-           "make_collector", "make_validation_worlds", "make_logger", "make_progress_bar"]
+           "make_collector", "make_teacher_mix", "make_validation_worlds", "make_logger", "make_progress_bar"]
 
 #: Transition entries kept in the replay buffer.
 BUFFER_KEYS = ["observation", "action", ("next", "observation"), ("next", "reward"),
@@ -114,7 +117,9 @@ def make_replay_buffer(cfg: DictConfig) -> tuple[TransitionReplay, torch.Generat
     """The transition buffer and the generator it samples with (a checkpoint holds both)."""
     device = torch.device(cfg.device)
     buffer_rng = torch.Generator(device=device).manual_seed(cfg.seed + 3)
-    buffer = TransitionReplay(cfg.algo.buffer_size, keys=BUFFER_KEYS, device=device,
+    # the teacher's rows are marked for its behaviour cloning
+    keys = BUFFER_KEYS + ([TEACHER_KEY] if cfg.exploration.teacher_share else [])
+    buffer = TransitionReplay(cfg.algo.buffer_size, keys=keys, device=device,
                               generator=buffer_rng, batch_size=cfg.algo.batch_size)
     return buffer, buffer_rng
 
@@ -127,6 +132,7 @@ def make_learner(cfg: DictConfig, agent: Agent, buffer: TransitionReplay) -> Del
         tau=cfg.algo.tau, target_update_interval=cfg.algo.target_update_interval,
         policy_delay=cfg.algo.policy_delay if cfg.algo.name.value == "td3" else 1,
         actor_logit_penalty=cfg.algo.actor_logit_penalty, compile=cfg.algo.compile_update,
+        bc_weight=cfg.exploration.teacher_bc_weight,
         n_steps=cfg.algo.n_steps, gamma=cfg.algo.gamma,
     )
     return DelayedLearning(
@@ -145,15 +151,29 @@ def make_collector(cfg: DictConfig, env: TransformedEnv, agent: Agent,
     The tricks are wired where TorchRL expects them, so each batch needs one call
     (learner.on_batch): the attack is an env transform counting its own episodes, the
     buffer gets the clean observations through the collector's postproc, and the
-    exploration schedule advances by the frames of each batch in its post-collect hook.
+    exploration schedule advances by the frames of each batch in its post-collect hook. With
+    ``exploration.teacher_share`` the policy is wrapped by :func:`make_teacher_mix`.
     """
     explore = agent.exploration
     return Collector(
-        env, agent.policy, frames_per_batch=cfg.env.batch_size * cfg.trainer.steps_per_batch,
+        env, make_teacher_mix(cfg, env, agent.policy),
+        frames_per_batch=cfg.env.batch_size * cfg.trainer.steps_per_batch,
         total_frames=-1, exploration_type=ExplorationType.RANDOM,
         postproc=None if attack is None else attack.restore_clean,
         post_collect_hook=None if explore is None else (lambda batch: explore.step(batch.numel())),
     )
+
+
+def make_teacher_mix(cfg: DictConfig, env: TransformedEnv, policy):
+    """``policy``, or with ``exploration.teacher_share > 0`` a :class:`TeacherMix` in which a
+    planner of the learning world (``exploration.teacher_*``, seeded ``seed + 4``) flies the
+    first ``round(share x env.batch_size)`` worlds while the learner explores."""
+    e = cfg.exploration
+    k = teacher_worlds(e.teacher_share, cfg.env.batch_size)
+    if not k:
+        return policy
+    planner = PlannerConfig(samples=e.teacher_samples, horizon=e.teacher_horizon, seed=cfg.seed + 4)
+    return TeacherMix(policy, make_planner(env.base_env.config, planner, e.teacher_knowledge), k)
 
 
 # ---- evaluation, logging, progress -----------------------------------------------------------

@@ -29,8 +29,9 @@ def write_outputs(run_dir: Path, cfg: DictConfig, p: Pipeline, episodes: Episode
     """Write the run's outputs; return the summary written to ``summary.json``."""
     episodes.write_csv(run_dir / "metrics.csv")
     recs = episodes.records
+    mine = [r for r in recs if episodes.learner_flew(r)]  # a teacher's episodes left out
     plot_learning_curves(
-        {cfg.experiment_name: {"outcome": [r.outcome for r in recs], "ret": [r.ret for r in recs]}},
+        {cfg.experiment_name: {"outcome": [r.outcome for r in mine], "ret": [r.ret for r in mine]}},
         run_dir / "learning_curves.png", window=cfg.trainer.rate_window,
         stage_boundary=cfg.trainer.learning_episodes if cfg.trainer.exploiting_episodes else None,
     )
@@ -49,9 +50,12 @@ def write_outputs(run_dir: Path, cfg: DictConfig, p: Pipeline, episodes: Episode
         "wall_clock_s": wall,
         "seconds_per_100_episodes": 100 * wall / max(episodes.episodes, 1),
         "checkpoint_s": checkpoint_s,
-        "learning": stage_rates(recs, LEARNING, cfg.trainer.rate_window),
+        "learning": stage_rates(recs, LEARNING, cfg.trainer.rate_window, episodes.teacher_worlds),
         "exploiting": stage_rates(recs, EXPLOITING, cfg.trainer.rate_window),
     }
+    if episodes.teacher_worlds:  # how the planner teacher flew its learning worlds
+        summary["teacher"] = stage_rates([r for r in recs if not episodes.learner_flew(r)],
+                                         LEARNING, len(recs) or 1)
     if evals is not None and evals.rows:
         summary["validation"] = {"worlds": cfg.trainer.eval_worlds, "seed": cfg.trainer.eval_seed,
                                  "evaluations": len(evals.rows), "seconds": evals.seconds,
@@ -69,9 +73,10 @@ def export_run_policy(path: Path, p: Pipeline, cfg: DictConfig) -> None:
                   world=cfg.env.world)
 
 
-def stage_rates(records: list, stage: str, window: int) -> dict[str, float]:
-    """Hit / crash / lost rates and mean return of a stage (the learning stage's last ``window``)."""
-    rows = [r for r in records if r.stage == stage]
+def stage_rates(records: list, stage: str, window: int, teacher_worlds: int = 0) -> dict[str, float]:
+    """Hit / crash / lost rates and mean return of a stage (the learning stage's last ``window``),
+    over the episodes the learner flew (not those of a teacher's worlds ``[0, teacher_worlds)``)."""
+    rows = [r for r in records if r.stage == stage and (stage != LEARNING or r.world >= teacher_worlds)]
     if stage == LEARNING:
         rows = rows[-window:]
     n = len(rows)

@@ -23,6 +23,7 @@ from omegaconf import DictConfig
 from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType
 
+from uav_torchrl.modules.teacher_mix import teacher_worlds
 from uav_torchrl.pipeline.checkpoint import (
     checkpoint_state,
     reconcile_metrics_csv,
@@ -199,7 +200,8 @@ def _restore_or_start(p: Pipeline, cfg: DictConfig, run_dir: Path, resume_state:
     """Restore the checkpoint's state (or start afresh); metrics.csv and eval.csv cut to it."""
     t = cfg.trainer
     total = t.learning_episodes + t.exploiting_episodes
-    run = _Run(cfg, run_dir, EpisodeLog(t.rate_window),
+    teacher = teacher_worlds(cfg.exploration.teacher_share, cfg.env.batch_size)
+    run = _Run(cfg, run_dir, EpisodeLog(t.rate_window, teacher),
                stage=LEARNING if t.learning_episodes > 0 else EXPLOITING, total=total,
                stop_at=total if stop_after_episodes is None else min(total, stop_after_episodes),
                stop_after=stop_after_episodes)

@@ -209,6 +209,20 @@ class ExplorationConf:
     ou_dt: float = 1.0
     #: std of white Gaussian action noise (``algo.exploration_noise=gaussian``), action units.
     gaussian_sigma: float = 0.1
+    # A planner teacher in the collector (``uav_torchrl.modules.TeacherMix``; continuous
+    # actions only): it flies worlds [0, k) of every batch while the learner explores.
+    #: share of the collector's worlds the teacher flies, k = round(share x env.batch_size)
+    #: (0: no teacher); their transitions go into the replay buffer with the others
+    teacher_share: float = 0.0
+    #: what the teacher knows: world, memory or sensor (``uav_torchrl.planners.KNOWLEDGE``)
+    teacher_knowledge: str = "world"
+    #: the teacher's action sequences sampled per decision (``PlannerConfig.samples``)
+    teacher_samples: int = 64
+    #: the teacher's look-ahead in control steps (``PlannerConfig.horizon``)
+    teacher_horizon: int = 40
+    #: DDPG / TD3: weight of the Q-filtered behaviour cloning of the teacher's transitions
+    #: added to the actor loss (0: the actor learns from the critic alone)
+    teacher_bc_weight: float = 0.0
 
 
 @dataclass

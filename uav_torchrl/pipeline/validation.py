@@ -16,6 +16,8 @@ from typing import Any, Callable
 import torch
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
+from uav_torchrl.planners.sensed import KNOWLEDGE
+
 __all__ = ["validate", "RULES", "ConfigError"]
 
 
@@ -87,6 +89,11 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "exploration.ou_sigma": _NON_NEGATIVE,
     "exploration.ou_dt": _POSITIVE,
     "exploration.gaussian_sigma": _NON_NEGATIVE,
+    "exploration.teacher_share": ((lambda v: 0 <= v < 1), "a fraction in [0, 1)"),
+    "exploration.teacher_knowledge": ((lambda v: v in KNOWLEDGE), f"one of {', '.join(KNOWLEDGE)}"),
+    "exploration.teacher_samples": _int_at_least(1),
+    "exploration.teacher_horizon": _int_at_least(1),
+    "exploration.teacher_bc_weight": _NON_NEGATIVE,
     "network.hidden": ((lambda v: all(isinstance(h, int) and h >= 1 for h in v)),
                        "a list of layer widths, each an integer >= 1"),
     "experiment_name": ((lambda v: bool(re.fullmatch(r"[^/\\\x00]+", v)) and v not in (".", "..")),
@@ -125,6 +132,13 @@ def validate(cfg: DictConfig) -> None:
         if cfg.network[f"{part}_layer_norm"] and a.name.value == "dqn":
             raise ConfigError(f"network.{part}_layer_norm=True: dqn has no {part} (its Q-network "
                               "is the policy)")
+    if e.teacher_share and a.name.value == "dqn":
+        raise ConfigError(f"exploration.teacher_share={e.teacher_share!r}: the planner teacher "
+                          "commands continuous actions, dqn acts discretely")
+    if e.teacher_bc_weight and (not e.teacher_share or a.name.value not in ("ddpg", "td3")):
+        raise ConfigError(f"exploration.teacher_bc_weight={e.teacher_bc_weight!r}: needs a teacher "
+                          "(exploration.teacher_share > 0) and algo ddpg or td3, got teacher_share="
+                          f"{e.teacher_share!r}, algo {a.name.value}")
     for key in ("device", "env.device"):
         _check_device(key, OmegaConf.select(cfg, key, default=None))
 

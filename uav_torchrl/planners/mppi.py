@@ -176,6 +176,24 @@ class MPPIPlanner:
         """Forget every plan (and restart the sampling stream from the seed)."""
         self._mean, self._rng, self._decisions = None, None, 0
 
+    def state_dict(self) -> dict:
+        """What the next decisions depend on: the plans, the sampling stream, the decision
+        count and the grid cost-to-go (a planner loaded with it plans as this one would)."""
+        grid = None if self._grid is None else self._grid.field
+        return {"mean": self._mean, "rng": None if self._rng is None else self._rng.get_state(),
+                "rng_device": None if self._rng is None else str(self._rng.device),
+                "decisions": self._decisions, "grid": grid}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Continue from :meth:`state_dict`'s state."""
+        self._mean, self._decisions = state["mean"], int(state["decisions"])
+        self._rng = None
+        if state["rng"] is not None:
+            self._rng = torch.Generator(device=state["rng_device"])
+            self._rng.set_state(state["rng"])
+        if self._grid is not None:
+            self._grid.field = state["grid"]
+
     @torch.no_grad()
     def act(self, state: dict[str, torch.Tensor]) -> torch.Tensor:
         """The action ``[B, 2]`` for world states ``state`` (dict of ``[B, ...]`` tensors)."""

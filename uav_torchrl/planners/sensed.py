@@ -74,6 +74,15 @@ class SensedPlanner:
         self.planner.reset()
         self._known = None
 
+    def state_dict(self) -> dict:
+        """The planner's state (:meth:`MPPIPlanner.state_dict`) and what was seen so far."""
+        return {"planner": self.planner.state_dict(), "known": self._known}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Continue from :meth:`state_dict`'s state."""
+        self.planner.load_state_dict(state["planner"])
+        self._known = state["known"]
+
     def act(self, state: dict[str, torch.Tensor]) -> torch.Tensor:
         """The action ``[B, 2]`` the planner takes knowing only what the sensor has seen."""
         if self.knowledge == "world":

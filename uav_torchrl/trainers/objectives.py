@@ -27,6 +27,7 @@ from torchrl.modules import TanhModule, TanhNormal
 from torchrl.objectives import DDPGLoss, SACLoss, TD3Loss
 
 from uav_torchrl.errors import first_line
+from uav_torchrl.modules.teacher_mix import TEACHER_KEY
 from uav_torchrl.modules.tensor_net import _TensorNet, _Unsupported
 from uav_torchrl.trainers.loss_module_objective import LossModuleObjective
 from uav_torchrl.trainers.nstep import STEPS_KEY
@@ -85,6 +86,8 @@ class _FastObjective:
     logit_penalty = 0.0
     #: whether :meth:`compile` put the loss under ``torch.compile``
     compiled = False
+    #: weight of the Q-filtered behaviour cloning of the teacher's rows (see :func:`make_objective`)
+    bc_weight = 0.0
 
     @property
     def _core(self) -> Callable:
@@ -131,6 +134,21 @@ class _FastObjective:
         loss = (-q_of(out[self.action_key]).squeeze(-1)).mean()
         return loss + self.logit_penalty * out[self.logit_key].pow(2).mean()
 
+    def _with_cloning(self, loss_actor: torch.Tensor, q_of, batch: Batch, o: torch.Tensor,
+                      a: torch.Tensor) -> torch.Tensor:
+        """``loss_actor`` + ``bc_weight`` x the Q-filtered behaviour cloning of the teacher's
+        rows: the mean of ``||mu(s) - a||^2`` over the rows a teacher flew (``TEACHER_KEY``)
+        where the critic values the teacher's action above the actor's, ``Q(s, a) > Q(s, mu(s))``
+        (Nair et al. 2018), so a teacher the critic finds worse is not copied."""
+        if not self.bc_weight:
+            return loss_actor
+        mine = self.actor(**{self._obs: o})
+        with torch.no_grad():
+            keep = batch[TEACHER_KEY].view(-1).float()
+            keep = keep * (q_of(a) > q_of(mine)).view(-1).float()
+        cloning = ((mine - a).pow(2).sum(-1) * keep).sum() / keep.sum().clamp_min(1.0)
+        return loss_actor + self.bc_weight * cloning
+
     def _keys(self, loss, actor: torch.nn.Module, critic: torch.nn.Module, *,
               actor_writes_action: bool = True) -> None:
         if getattr(loss, "reduction", "mean") != "mean":
@@ -157,6 +175,8 @@ class _FastObjective:
         """The entries this objective reads, of those stored (``done`` only without ``terminated``)."""
         keys = [self.obs_key, self.action_key, self.next_obs_key, self.reward_key]
         keys.append(self.terminated_key if self.terminated_key in available else self.done_key)
+        if self.bc_weight:
+            keys.append(TEACHER_KEY)
         missing = [k for k in keys if k not in available]
         if missing:
             raise KeyError(f"the replay stores {list(available)}, the objective needs {missing}")
@@ -206,9 +226,10 @@ class DDPGObjective(_FastObjective):
         out = {"loss_value": loss_value.detach()}
         if not policy:
             return loss_value, out
-        loss_actor = self._actor_loss(lambda act: self.critic_detached(**{ko: o, ka: act}), o)
+        q_of = lambda act: self.critic_detached(**{ko: o, ka: act})  # noqa: E731
+        loss_actor = self._actor_loss(q_of, o)
         out["loss_actor"] = loss_actor.detach()
-        return loss_actor + loss_value, out
+        return self._with_cloning(loss_actor, q_of, batch, o, a) + loss_value, out
 
 
 class TD3Objective(_FastObjective):
@@ -253,9 +274,10 @@ class TD3Objective(_FastObjective):
         out = {"loss_qvalue": loss_q.detach()}
         if not policy:
             return loss_q, out
-        loss_actor = self._actor_loss(lambda act: self.critic_detached(**{ko: o, ka: act}), o)
+        q_of = lambda act: self.critic_detached(**{ko: o, ka: act})  # noqa: E731
+        loss_actor = self._actor_loss(q_of, o)
         out["loss_actor"] = loss_actor.detach()
-        return loss_actor + loss_q, out
+        return self._with_cloning(loss_actor, q_of, batch, o, a) + loss_q, out
 
 
 class SACObjective(_FastObjective):
@@ -356,16 +378,23 @@ class SACObjective(_FastObjective):
         return loss_actor + loss_q + loss_alpha, out
 
 
-def make_objective(loss: torch.nn.Module, *, fast: bool = True, actor_logit_penalty: float = 0.0):
+def make_objective(loss: torch.nn.Module, *, fast: bool = True, actor_logit_penalty: float = 0.0,
+                   bc_weight: float = 0.0):
     """The objective of ``loss``: the tensor-level one for DDPG / TD3 where possible, else generic.
 
     ``actor_logit_penalty`` (``lambda >= 0``, DDPG / TD3 only) adds ``lambda * mean(u^2)`` to
     the actor loss, ``u`` the actor's pre-tanh outputs: it keeps the tanh squashing out of
     saturation, where the actor's gradient vanishes and a deterministic policy cannot leave
     the action bound it sits on (docs/modelling-choices.md).
+
+    ``bc_weight`` (``>= 0``, DDPG / TD3 only) adds ``bc_weight`` x the Q-filtered behaviour
+    cloning of the rows a teacher flew (a boolean ``TEACHER_KEY`` entry of the batch, as
+    :class:`~uav_torchrl.modules.TeacherMix` writes it) to the actor loss.
     """
     if not (actor_logit_penalty >= 0.0 and math.isfinite(actor_logit_penalty)):
         raise ValueError(f"actor_logit_penalty={actor_logit_penalty!r}: expected a finite number >= 0")
+    if not (bc_weight >= 0.0 and math.isfinite(bc_weight)):
+        raise ValueError(f"bc_weight={bc_weight!r}: expected a finite number >= 0")
     objective = None
     if fast:
         try:
@@ -373,7 +402,7 @@ def make_objective(loss: torch.nn.Module, *, fast: bool = True, actor_logit_pena
                 objective = DDPGObjective(loss)
             elif type(loss) is TD3Loss:
                 objective = TD3Objective(loss)
-            elif type(loss) is SACLoss and not actor_logit_penalty:
+            elif type(loss) is SACLoss and not actor_logit_penalty and not bc_weight:
                 objective = SACObjective(loss)
         except _Unsupported:
             objective = None
@@ -381,6 +410,10 @@ def make_objective(loss: torch.nn.Module, *, fast: bool = True, actor_logit_pena
         if actor_logit_penalty:
             raise ValueError(f"actor_logit_penalty={actor_logit_penalty!r} is supported by the "
                              f"DDPG / TD3 objectives only, not {type(loss).__name__}")
+        if bc_weight:
+            raise ValueError(f"bc_weight={bc_weight!r} is supported by the DDPG / TD3 objectives "
+                             f"only, not {type(loss).__name__}")
         return LossModuleObjective(loss)
     objective._set_logit_penalty(loss.actor_network, actor_logit_penalty)
+    objective.bc_weight = float(bc_weight)
     return objective

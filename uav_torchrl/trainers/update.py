@@ -185,13 +185,14 @@ class Update:
 
     @classmethod
     def for_loss(cls, loss: LossModule, optimizers, *, fast: bool = True,
-                 actor_logit_penalty: float = 0.0, **kwargs) -> Update:
+                 actor_logit_penalty: float = 0.0, bc_weight: float = 0.0, **kwargs) -> Update:
         """The update of a TorchRL ``loss`` (objective from :func:`make_objective`)."""
         kwargs.setdefault("loss", loss)
         if kwargs.get("tau") is not None and kwargs.get("target_updater") is None:
             # built before the objective reads the loss's target parameters (no warning)
             kwargs["target_updater"] = soft_update(loss, kwargs["tau"])
-        return cls(make_objective(loss, fast=fast, actor_logit_penalty=actor_logit_penalty),
+        return cls(make_objective(loss, fast=fast, actor_logit_penalty=actor_logit_penalty,
+                                  bc_weight=bc_weight),
                    optimizers, **kwargs)
 
     # ---------------------------------------------------------------- batches
