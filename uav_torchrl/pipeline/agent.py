@@ -12,14 +12,14 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torchrl.data import TensorSpec
-from torchrl.objectives import DDPGLoss, DQNLoss, LossModule, SACLoss, TD3Loss, ValueEstimators
+from torchrl.objectives import DDPGLoss, DQNLoss, LossModule, SACLoss, TD3Loss, TQCLoss, ValueEstimators
 
 from uav_torchrl.modules import MixedExploration
 from uav_torchrl.pipeline.models import deterministic_actor, q_critic, q_network, stochastic_actor
 from uav_torchrl.pipeline.schema import Algorithm, Noise, TrainConfig
 from uav_torchrl.transforms.target_critic import TargetCritic
 
-__all__ = ["Agent", "build_agent", "make_exploration"]
+__all__ = ["Agent", "build_agent", "make_exploration", "critic_atoms"]
 
 
 @dataclass
@@ -84,11 +84,17 @@ def build_agent(cfg: TrainConfig, obs_dim: int, action_spec: TensorSpec, *, seed
                        loss_function=algo.loss_function, action_space=action_spec)
         optimizers = {"critic": _adam(loss.value_network_params.values(True, True), algo.critic_lr, cfg)}
         target_critic: TensorDictModuleBase = _DQNTargetCritic(loss)
-    elif name is Algorithm.sac:
+    elif name in (Algorithm.sac, Algorithm.tqc):
         actor = stochastic_actor(obs_dim, action_spec, net, device)
-        critic = q_critic(obs_dim, action_spec, net, device)
-        loss = SACLoss(actor, critic, num_qvalue_nets=2, loss_function=algo.loss_function,
-                       alpha_init=algo.alpha_init, action_spec=action_spec, delay_qvalue=True)
+        if name is Algorithm.sac:
+            critic = q_critic(obs_dim, action_spec, net, device)
+            loss = SACLoss(actor, critic, num_qvalue_nets=2, loss_function=algo.loss_function,
+                           alpha_init=algo.alpha_init, action_spec=action_spec, delay_qvalue=True)
+        else:  # SAC's actor and temperature with distributional critics (quantile Huber loss)
+            critic = q_critic(obs_dim, action_spec, net, device, atoms=algo.tqc_atoms)
+            loss = TQCLoss(actor, critic, num_qvalue_nets=algo.tqc_critics,
+                           top_quantiles_to_drop_per_net=algo.tqc_drop, alpha_init=algo.alpha_init,
+                           action_spec=action_spec, delay_qvalue=True)
         optimizers = {
             "actor": _adam(loss.actor_network_params.values(True, True), algo.actor_lr, cfg),
             "critic": _adam(loss.qvalue_network_params.values(True, True), algo.critic_lr, cfg),
@@ -117,6 +123,11 @@ def build_agent(cfg: TrainConfig, obs_dim: int, action_spec: TensorSpec, *, seed
     exploration = make_exploration(cfg, name, action_spec, device=device)
     policy = actor if exploration is None else TensorDictSequential(actor, exploration)
     return Agent(name, actor, policy, exploration, loss, optimizers, target_critic)
+
+
+def critic_atoms(algo) -> int:
+    """The outputs of each of the algorithm's critics: TQC's return atoms, else 1."""
+    return int(algo.tqc_atoms) if Algorithm(getattr(algo.name, "value", algo.name)) is Algorithm.tqc else 1
 
 
 def make_exploration(cfg: TrainConfig, name: Algorithm, action_spec: TensorSpec, *,

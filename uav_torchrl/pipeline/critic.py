@@ -18,7 +18,7 @@ import torch
 from omegaconf import DictConfig
 
 from uav_torchrl.envs import UAVWorldConfig, UAVWorldEnv
-from uav_torchrl.pipeline.agent import Agent, build_agent
+from uav_torchrl.pipeline.agent import Agent, build_agent, critic_atoms
 from uav_torchrl.pipeline.checkpoint import RUN_FORMAT
 from uav_torchrl.pipeline.config import resolve_config, world_config
 from uav_torchrl.pipeline.export import CRITIC_FILE, export_critic
@@ -60,7 +60,7 @@ def critic_from_checkpoint(run_dir: str | os.PathLike, path: str | os.PathLike |
     run_dir = Path(run_dir)
     agent, cfg = agent_from_checkpoint(run_dir)
     return export_critic(path or run_dir / CRITIC_FILE, agent.loss, algorithm=cfg.algo.name,
-                         network=cfg.network, world=cfg.env.world)
+                         network=cfg.network, world=cfg.env.world, atoms=critic_atoms(cfg.algo))
 
 
 def main(argv: list[str] | None = None) -> list[Path]:

@@ -110,7 +110,8 @@ def load_policy(path: str | os.PathLike, device: str | torch.device = "cpu", *,
     payload = _payload(path, POLICY_KIND, POLICY_FORMAT, device)
     try:
         learnt, network, algo, spec = _interface(payload, device)
-        builder = {Algorithm.dqn: q_network, Algorithm.sac: stochastic_actor}.get(algo, deterministic_actor)
+        builder = {Algorithm.dqn: q_network, Algorithm.sac: stochastic_actor,
+                   Algorithm.tqc: stochastic_actor}.get(algo, deterministic_actor)
         actor = builder(learnt.observation_size, spec, network, device)
         actor.load_state_dict(payload["state_dict"])
     except (KeyError, TypeError, ValueError, RuntimeError) as err:
@@ -131,7 +132,8 @@ class TargetQ(TensorDictModuleBase):
     ``network`` is the algorithm's critic as built for training (:func:`q_critic`, or DQN's
     :func:`q_network` whose value of the chosen action is taken); ``params`` its target weights
     (``TensorDict.from_module(network)``'s keys), with a leading member dim ``E`` for critic
-    ensembles (TD3 / SAC), whose element-wise minimum is returned, all members in one
+    ensembles (TD3 / SAC), whose element-wise minimum is returned (TQC's distributional critics,
+    ``atoms`` outputs each: the mean of every member's atoms), all members in one
     ``torch.vmap`` call, as
     :class:`~uav_torchrl.transforms.TargetCritic` does on the training loss.
     (:func:`load_critic` returns a single continuous critic, DDPG's, as its network alone.)
@@ -170,7 +172,9 @@ class TargetQ(TensorDictModuleBase):
         if self.params is None:
             return self.network(tensordict)
         out = self._ensemble()(tensordict.select(*self.in_keys, strict=False), self.params)
-        return tensordict.set(VALUE_KEY, out.get(VALUE_KEY).amin(0))
+        from uav_torchrl.transforms.target_critic import ensemble_value
+
+        return tensordict.set(VALUE_KEY, ensemble_value(out.get(VALUE_KEY)))
 
 
 @dataclass(frozen=True)
@@ -202,9 +206,11 @@ def _target_q(payload: dict, device) -> tuple[TensorDictModuleBase, CriticInfo]:
         raise ValueError(f"it records observation_dim={payload['observation_dim']}, "
                          f"action={payload['action']}, its world gives "
                          f"{world.observation_size} and {action}")
-    build = q_network if action["discrete"] else q_critic
-    critic = TargetQ(build(world.observation_size, spec, network, device), payload["params"],
-                     discrete=action["discrete"])
+    if action["discrete"]:
+        net = q_network(world.observation_size, spec, network, device)
+    else:  # files written before distributional critics hold scalar ones
+        net = q_critic(world.observation_size, spec, network, device, atoms=payload.get("atoms", 1))
+    critic = TargetQ(net, payload["params"], discrete=action["discrete"])
     info = CriticInfo(algo, world, network, world.observation_size, action, critic.members)
     if critic.members == 1 and not action["discrete"]:
         # DDPG: the critic network itself, holding the target weights; the attack evaluates
@@ -223,17 +229,19 @@ def _target_params(loss: torch.nn.Module) -> TensorDictBase:
 
 
 def export_critic(path: str | os.PathLike, loss: torch.nn.Module, *, algorithm: str,
-                  network: Any, world: Any) -> Path:
+                  network: Any, world: Any, atoms: int = 1) -> Path:
     """Write the target critic of ``loss`` (DDPG: ``target_value_network_params``; TD3 / SAC:
     the twin ``target_qvalue_network_params``; DQN: the target Q-network) and how to rebuild it
     to ``path`` (atomic). ``network`` and ``world`` are the run's ``cfg.network`` and
-    ``cfg.env.world``. Raises ``ValueError`` when the weights do not fit what they describe."""
+    ``cfg.env.world``; ``atoms`` the outputs of each critic (TQC's quantiles, else 1). Raises
+    ``ValueError`` when the weights do not fit what they describe."""
     params = _target_params(loss)
     payload = {"format": CRITIC_FORMAT, "algorithm": str(getattr(algorithm, "value", algorithm)),
                "network": _plain(network), "world": _plain(world), "params": params.cpu()}
     world, _, _, spec = _interface(payload, "cpu")
     payload["observation_dim"] = world.observation_size
     payload["action"] = _action_info(spec)
+    payload["atoms"] = int(atoms)
     _target_q(payload, "cpu")  # what cannot be rebuilt is not written
     return save_file(path, payload, kind=CRITIC_KIND)
 

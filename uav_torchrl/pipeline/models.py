@@ -50,14 +50,15 @@ def deterministic_actor(obs_dim: int, action_spec: TensorSpec, network, device=N
     return TensorDictSequential(net, squash)
 
 
-def q_critic(obs_dim: int, action_spec: TensorSpec, network, device=None) -> ValueOperator:
-    """Q(s, a): ``[*, obs_dim + act_dim] -> [*, 1]`` (paper: 40 x 100 x 100 x 1).
+def q_critic(obs_dim: int, action_spec: TensorSpec, network, device=None, atoms: int = 1) -> ValueOperator:
+    """Q(s, a): ``[*, obs_dim + act_dim] -> [*, atoms]`` (paper: 40 x 100 x 100 x 1; TQC's
+    distributional critic: ``atoms`` return quantiles).
 
     Keys: ``(observation, action) -> state_action_value``. With ``network.critic_layer_norm``
     each hidden layer is normalised (LayerNorm) before its activation.
     """
     act_dim = action_spec.shape[-1]
-    return ValueOperator(_mlp(obs_dim + act_dim, 1, network, device, network.critic_layer_norm),
+    return ValueOperator(_mlp(obs_dim + act_dim, atoms, network, device, network.critic_layer_norm),
                          in_keys=[OBS_KEY, ACTION_KEY])
 
 

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig
 
+from uav_torchrl.pipeline.agent import critic_atoms
 from uav_torchrl.pipeline.episodes import EpisodeLog
 from uav_torchrl.pipeline.evaluator import EvalLog
 from uav_torchrl.pipeline.export import CRITIC_FILE, export_critic, export_policy
@@ -38,7 +39,7 @@ def write_outputs(run_dir: Path, cfg: DictConfig, p: Pipeline, episodes: Episode
     export_run_policy(run_dir / "policy.pt", p, cfg)
     # the attacked evaluation's Q' without the checkpoint (which holds the replay buffer)
     export_critic(run_dir / CRITIC_FILE, p.agent.loss, algorithm=cfg.algo.name,
-                  network=cfg.network, world=cfg.env.world)
+                  network=cfg.network, world=cfg.env.world, atoms=critic_atoms(cfg.algo))
     summary = {
         "experiment": cfg.experiment_name,
         "completed": completed,

@@ -26,6 +26,7 @@ class Algorithm(str, enum.Enum):
     ddpg = "ddpg"
     td3 = "td3"
     sac = "sac"
+    tqc = "tqc"
 
 
 class Noise(str, enum.Enum):
@@ -101,7 +102,7 @@ class AlgoConf:
     sizes over the protocol did better with 1 M).
     """
 
-    #: the learner: dqn, ddpg, td3 or sac (experiments set it; the tricks compose with any)
+    #: the learner: dqn, ddpg, td3, sac or tqc (experiments set it; the tricks compose with any)
     name: Algorithm = Algorithm.ddpg
     #: discount factor of the TD target (paper 0.9)
     gamma: float = 0.9
@@ -145,11 +146,18 @@ class AlgoConf:
     noise_clip: float = 0.5
     #: TD3: critic updates per actor and target update
     policy_delay: int = 2
-    # SAC only.
+    # SAC and TQC.
     #: SAC: initial entropy temperature
     alpha_init: float = 1.0
     #: SAC: Adam learning rate of the temperature
     alpha_lr: float = 3e-4
+    # TQC only: SAC with distributional critics (Kuznetsov et al. 2020, TorchRL's TQCLoss).
+    #: TQC: critics in the ensemble
+    tqc_critics: int = 5
+    #: TQC: return atoms (quantiles) each critic predicts
+    tqc_atoms: int = 25
+    #: TQC: highest atoms dropped per critic from the pooled target (the truncation)
+    tqc_drop: int = 2
     # DQN only.
     #: DQN: double-DQN target
     double_dqn: bool = False

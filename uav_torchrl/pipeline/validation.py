@@ -78,6 +78,9 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "algo.policy_delay": _int_at_least(1),
     "algo.n_steps": _int_at_least(1),
     "algo.alpha_init": _POSITIVE,
+    "algo.tqc_critics": _int_at_least(1),
+    "algo.tqc_atoms": _int_at_least(1),
+    "algo.tqc_drop": _int_at_least(0),
     "attack.attack_point": _int_at_least(0),
     "attack.sigma": _POSITIVE,
     "attack.num_candidates": _int_at_least(1),
@@ -132,6 +135,9 @@ def validate(cfg: DictConfig) -> None:
         if cfg.network[f"{part}_layer_norm"] and a.name.value == "dqn":
             raise ConfigError(f"network.{part}_layer_norm=True: dqn has no {part} (its Q-network "
                               "is the policy)")
+    if a.name.value == "tqc" and a.tqc_drop >= a.tqc_atoms:
+        raise ConfigError(f"algo.tqc_drop={a.tqc_drop!r}: expected < algo.tqc_atoms={a.tqc_atoms!r} "
+                          "(the target would keep no atom)")
     if e.teacher_share and a.name.value == "dqn":
         raise ConfigError(f"exploration.teacher_share={e.teacher_share!r}: the planner teacher "
                           "commands continuous actions, dqn acts discretely")

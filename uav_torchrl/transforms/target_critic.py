@@ -9,7 +9,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-__all__ = ["ensemble_call", "TargetCritic", "target_critic_from_loss"]
+__all__ = ["ensemble_call", "ensemble_value", "TargetCritic", "target_critic_from_loss"]
 
 
 def ensemble_call(network: torch.nn.Module) -> Callable[[TensorDictBase, TensorDictBase], TensorDictBase]:
@@ -24,6 +24,15 @@ def ensemble_call(network: torch.nn.Module) -> Callable[[TensorDictBase, TensorD
     return torch.vmap(member, (None, 0), randomness="different")
 
 
+def ensemble_value(values: torch.Tensor) -> torch.Tensor:
+    """One value ``[*B, 1]`` from an ensemble's outputs ``[E, *B, A]``: the element-wise minimum
+    over the members for scalar critics (``A = 1``: TD3's and SAC's pessimistic estimate), the
+    mean over every member's atoms for distributional ones (``A > 1``: TQC's actor objective)."""
+    if values.shape[-1] == 1:
+        return values.amin(0)
+    return values.mean((0, -1)).unsqueeze(-1)
+
+
 class TargetCritic(TensorDictModuleBase):
     """Evaluate a loss module's critic with its *target* parameters ``theta^{Q'}``.
 
@@ -33,7 +42,8 @@ class TargetCritic(TensorDictModuleBase):
     critic ensembles (TD3's / SAC's ``num_qvalue_nets``, parameters stacked along a
     leading dim ``E``) all members are evaluated in one ``torch.vmap`` call over the
     stacked parameters, as the losses themselves do, and the element-wise minimum over
-    the ensemble is returned (the pessimistic estimate those losses use).
+    the ensemble is returned (the pessimistic estimate those losses use; for TQC's
+    distributional critics the mean of every member's atoms, :func:`ensemble_value`).
 
     The loss is stored without registering it as a submodule, so an env transform that
     holds this wrapper does not put the loss' weights in the env ``state_dict``.
@@ -97,7 +107,7 @@ class TargetCritic(TensorDictModuleBase):
             return self._single(network, params)(tensordict)
         out = self._ensemble()(tensordict.select(*self.in_keys, strict=False), params)
         for key in self.out_keys:
-            tensordict.set(key, out.get(key).amin(0))
+            tensordict.set(key, ensemble_value(out.get(key)))
         return tensordict
 
 
