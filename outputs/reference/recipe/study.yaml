@@ -319,6 +319,7 @@ rows:
   seeds:
   - 0
   - 1
+  - 2
 - name: rand_dist_g97_ln_h3_n3_fov177
   setting: 'diagnostic, not a candidate: rand_dist_g97_ln_h3_n3 with a ±177° sensor of 60 rays, learnt and flown (the report''s world senses ±45° with 30 rays)'
   command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 network.critic_layer_norm=true env.world.observation_history=3 algo.n_steps=3 env.world.sensor_half_angle_deg=177 env.world.num_rays=60 trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
