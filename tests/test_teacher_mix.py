@@ -49,12 +49,16 @@ def _reset(n: int = 5, seed: int = 0):
 
 
 # -- TeacherMix ----------------------------------------------------------------------------
-def test_the_teacher_flies_the_first_k_worlds_while_exploring():
+def _mix_once(exploration: ExplorationType):
+    """A constant teacher (0.5) on worlds [0, 2) of 5 beside a policy of zeros, one step."""
     teacher = _Constant(0.5)
-    mix = TeacherMix(_zeros_policy(), teacher, 2)
     _, td = _reset()
-    with set_exploration_type(ExplorationType.RANDOM):
-        out = mix(td)
+    with set_exploration_type(exploration):
+        return TeacherMix(_zeros_policy(), teacher, 2)(td), teacher
+
+
+def test_the_teacher_flies_the_first_k_worlds_while_exploring():
+    out, teacher = _mix_once(ExplorationType.RANDOM)
     assert torch.equal(out["action"][:2], torch.full((2, 2), 0.5))
     assert torch.equal(out["action"][2:], torch.zeros(3, 2))
     assert out[TEACHER_KEY].tolist() == [True, True, False, False, False]
@@ -62,11 +66,7 @@ def test_the_teacher_flies_the_first_k_worlds_while_exploring():
 
 
 def test_deterministic_flights_are_the_policys_alone():
-    teacher = _Constant(0.5)
-    mix = TeacherMix(_zeros_policy(), teacher, 2)
-    _, td = _reset()
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
-        out = mix(td)
+    out, teacher = _mix_once(ExplorationType.DETERMINISTIC)
     assert torch.equal(out["action"], torch.zeros(5, 2))
     assert not out[TEACHER_KEY].any() and teacher.asked == []
 
