@@ -35,6 +35,7 @@ from tensordict.nn import TensorDictModuleBase, TensorDictParams
 from torchrl.data import TensorSpec
 
 from uav_torchrl.envs import UAVWorldConfig, UAVWorldEnv
+from uav_torchrl.modules.policy_ensemble import PolicyEnsemble
 from uav_torchrl.pipeline.models import ACTION_KEY, OBS_KEY, deterministic_actor, q_critic, q_network, stochastic_actor
 from uav_torchrl.pipeline.safe_files import CorruptFileError, _first_line, load_raw, save_file, unwrap
 from uav_torchrl.pipeline.schema import Algorithm, NetworkConf
@@ -94,7 +95,9 @@ def export_policy(path: Path, actor: TensorDictModuleBase, *, algorithm: str,
 def load_policy(path: str | os.PathLike, device: str | torch.device = "cpu", *,
                 world: str = "evaluation") -> tuple[TensorDictModuleBase, UAVWorldConfig]:
     """Rebuild an exported policy. Returns ``(actor, world_config)``; the actor is greedy
-    under ``ExplorationType.DETERMINISTIC`` (SAC: the tanh-Gaussian mode).
+    under ``ExplorationType.DETERMINISTIC`` (SAC: the tanh-Gaussian mode). A file written by
+    :func:`~uav_torchrl.pipeline.ensemble.export_ensemble` gives a
+    :class:`~uav_torchrl.modules.PolicyEnsemble` with the same keys.
 
     ``world="evaluation"`` (the default): the world the policy learnt in with its motion
     disturbances set to 0 (``sigma_xdot``, ``sigma_ydot``, ``sigma_psidot_deg``) and its
@@ -112,7 +115,12 @@ def load_policy(path: str | os.PathLike, device: str | torch.device = "cpu", *,
         learnt, network, algo, spec = _interface(payload, device)
         builder = {Algorithm.dqn: q_network, Algorithm.sac: stochastic_actor,
                    Algorithm.tqc: stochastic_actor}.get(algo, deterministic_actor)
-        actor = builder(learnt.observation_size, spec, network, device)
+        ensemble = payload.get("ensemble")
+        if ensemble is None:
+            actor = builder(learnt.observation_size, spec, network, device)
+        else:  # stacked members (uav_torchrl.pipeline.ensemble): rebuilt empty, then filled
+            actor = PolicyEnsemble([builder(learnt.observation_size, spec, network, device)
+                                    for _ in range(int(ensemble["members"]))], ensemble["combine"])
         actor.load_state_dict(payload["state_dict"])
     except (KeyError, TypeError, ValueError, RuntimeError) as err:
         raise CorruptFileError(f"{path}: does not describe a policy this version can rebuild "
