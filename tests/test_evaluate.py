@@ -389,6 +389,22 @@ def test_the_report_names_each_runs_learning_world_and_follows_its_config(policy
     assert worlds["ddpg"]["0"]["ranges"] == {"threat_density_range": [0.1, 0.5]}
 
 
+def test_policies_without_training_runs_keep_their_fresh_table(policy_root, tmp_path):
+    """Policy files alone (no runs/): Table 1 has no training rows, and the fresh flights on
+    the paired worlds are still reported."""
+    root = tmp_path / "root"
+    shutil.copytree(policy_root / "policies", root / "policies")
+    cfg = _eval_cfg(root, f"out_dir={tmp_path / 'out'}", "parts=[table1]", "heuristic=false",
+                    "~experiments.dqn")
+    res = evaluate(cfg).results
+    assert res["table1"] == {}
+    report = (tmp_path / "out/REPORT.md").read_text()
+    fresh = json.loads((tmp_path / "out/details.json").read_text())["fresh"]["ddpg"]
+    assert "Fresh exploiting evaluation" in report
+    row = next(line for line in report.splitlines() if line.startswith("| ddpg |"))
+    assert f"{100 * fresh['exploiting']['hit']['mean']:.1f}" in row
+
+
 @pytest.mark.slow
 def test_a_missing_experiment_leaves_its_rows_out(policy_root, tmp_path):
     cfg = _eval_cfg(policy_root, f"out_dir={tmp_path}", "parts=[sweeps]", "~experiments.dqn")

@@ -227,9 +227,10 @@ def _markdown(cfg, results, details, figures, overrides, planner=None) -> str:
         add("The planner that knows the world (`uav_torchrl.planners.MPPIPlanner`, reading the "
             "true state) is the row `planner`: the task's ceiling (its section below).\n")
 
-    # Table 1
-    if results["table1"]:
+    # Table 1 (the fresh flights alone when no agent has a training run)
+    if results["table1"] or details["fresh"]:
         add("## Table 1 — hit / crash / lost (Experiment I)\n")
+    if results["table1"]:
         add(f"Learning stage: the last {cfg.table1.learning_window} learning episodes of each "
             "training run's `metrics.csv`; exploiting stage: all its exploiting episodes. The "
             "controller and the planner have no training run: their rows are fresh flights on "
@@ -247,20 +248,20 @@ def _markdown(cfg, results, details, figures, overrides, planner=None) -> str:
                 add(f"| {n} | {stage} | {_fmt(d['hit'])} | {_fmt(d['crash'])} | "
                     f"{_fmt(d['lost'])} | {ptxt} |")
         add("")
-        if details["fresh"]:
-            add(f"Fresh exploiting evaluation: {cfg.table1.worlds} paired worlds, deterministic "
-                f"policy, disturbances {list(cfg.table1.disturbance)} (sigma_xdot, sigma_ydot in "
-                "m/s, sigma_psidot in deg/s); and the same worlds clean.\n")
-            add("| agent | disturbed hit % | disturbed crash % | disturbed lost % | clean hit % |")
-            add("| --- | --- | --- | --- | --- |")
-            for n, d in details["fresh"].items():
-                e, c = d.get("exploiting", {}), d.get("clean", {})
-                add(f"| {n} | {_fmt(e.get('hit'))} | {_fmt(e.get('crash'))} | "
-                    f"{_fmt(e.get('lost'))} | {_fmt(c.get('hit'))} |")
-            add("")
-        for key in ("fig7", "table1"):
-            if key in figures:
-                add(f"![{key}]({figures[key]})\n")
+    if details["fresh"]:
+        add(f"Fresh exploiting evaluation: {cfg.table1.worlds} paired worlds, deterministic "
+            f"policy, disturbances {list(cfg.table1.disturbance)} (sigma_xdot, sigma_ydot in "
+            "m/s, sigma_psidot in deg/s); and the same worlds clean.\n")
+        add("| agent | disturbed hit % | disturbed crash % | disturbed lost % | clean hit % |")
+        add("| --- | --- | --- | --- | --- |")
+        for n, d in details["fresh"].items():
+            e, c = d.get("exploiting", {}), d.get("clean", {})
+            add(f"| {n} | {_fmt(e.get('hit'))} | {_fmt(e.get('crash'))} | "
+                f"{_fmt(e.get('lost'))} | {_fmt(c.get('hit'))} |")
+        add("")
+    for key in ("fig7", "table1"):
+        if key in figures:
+            add(f"![{key}]({figures[key]})\n")
 
     # Table 2
     if results["table2"]:
