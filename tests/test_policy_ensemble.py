@@ -14,7 +14,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from uav_torchrl.envs import UAVWorldConfig, UAVWorldEnv
 from uav_torchrl.modules import PolicyEnsemble
 from uav_torchrl.pipeline.ensemble import export_ensemble, main
-from uav_torchrl.pipeline.export import export_policy, load_policy
+from uav_torchrl.pipeline.export import export_policy, load_policy, read_policy_file
 from uav_torchrl.pipeline.flights import fly_policy
 from uav_torchrl.pipeline.models import deterministic_actor, q_network, stochastic_actor
 from uav_torchrl.pipeline.schema import NetworkConf
@@ -81,8 +81,7 @@ def test_the_file_loads_as_the_ensemble_and_records_its_members(members, tmp_pat
     with torch.no_grad():
         np.testing.assert_allclose(actor(td.clone())["action"].numpy(),
                                    np.median(_each_member(members, td), axis=0), atol=1e-6)
-    from uav_torchrl.pipeline.export import POLICY_FORMAT, POLICY_KIND, _payload
-    sources = _payload(out, POLICY_KIND, POLICY_FORMAT, "cpu")["ensemble"]["sources"]
+    sources = read_policy_file(out)["ensemble"]["sources"]
     assert [s["sha256"] for s in sources] == [hashlib.sha256(p.read_bytes()).hexdigest() for p in members]
 
 

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Sequence
 
 from uav_torchrl.modules.policy_ensemble import ENSEMBLE_COMBINES, PolicyEnsemble
-from uav_torchrl.pipeline.export import POLICY_FORMAT, POLICY_KIND, _payload, load_policy
+from uav_torchrl.pipeline.export import POLICY_FORMAT, POLICY_KIND, load_policy, read_policy_file
 from uav_torchrl.pipeline.safe_files import FileError, save_file
 from uav_torchrl.pipeline.schema import Algorithm
 
@@ -55,7 +55,7 @@ def export_ensemble(path: str | os.PathLike, members: Sequence[str | os.PathLike
         raise ValueError(f"an ensemble needs at least 2 member policies, got {len(members)}")
     if any(path.resolve() == m.resolve() for m in members):
         raise ValueError(f"--out {path} is one of the members: it would be overwritten")
-    payloads = [_payload(m, POLICY_KIND, POLICY_FORMAT, "cpu") for m in members]
+    payloads = [read_policy_file(m) for m in members]
     for member, payload in zip(members, payloads):
         if "ensemble" in payload:
             raise ValueError(f"{member}: already an ensemble of {payload['ensemble']['members']} "

@@ -40,8 +40,8 @@ from uav_torchrl.pipeline.models import ACTION_KEY, OBS_KEY, deterministic_actor
 from uav_torchrl.pipeline.safe_files import CorruptFileError, _first_line, load_raw, save_file, unwrap
 from uav_torchrl.pipeline.schema import Algorithm, NetworkConf
 
-__all__ = ["export_policy", "load_policy", "POLICY_FORMAT", "POLICY_WORLDS", "export_critic", "load_critic",
-           "CRITIC_FORMAT", "CRITIC_FILE", "CriticInfo", "TargetQ", "critic_companion"]
+__all__ = ["export_policy", "load_policy", "read_policy_file", "POLICY_FORMAT", "POLICY_WORLDS",
+           "export_critic", "load_critic", "CRITIC_FORMAT", "CRITIC_FILE", "CriticInfo", "TargetQ", "critic_companion"]
 
 POLICY_FORMAT = "uav_torchrl.policy/1"
 POLICY_KIND = "policy"
@@ -81,6 +81,14 @@ def _payload(path: Path, kind: str, fmt: str, device) -> dict:
     if not isinstance(payload, dict) or payload.get("format") != fmt:
         raise CorruptFileError(f"{path}: not a uav_torchrl {kind} file (format {fmt})")
     return payload
+
+
+def read_policy_file(path: str | os.PathLike, device: str | torch.device = "cpu") -> dict:
+    """What a policy file records, unbuilt: ``format``, ``algorithm``, ``network``, ``world``,
+    ``state_dict`` and, for an ensemble, ``ensemble`` (``combine``, ``members``, ``sources``).
+    A damaged file or one of another kind raises
+    :class:`~uav_torchrl.pipeline.safe_files.CorruptFileError` naming it."""
+    return _payload(Path(path), POLICY_KIND, POLICY_FORMAT, device)
 
 
 def export_policy(path: Path, actor: TensorDictModuleBase, *, algorithm: str,
