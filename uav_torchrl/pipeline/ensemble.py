@@ -3,10 +3,10 @@
 The file is a policy file like a run's ``policy.pt`` (the same format, envelope and digest),
 whose actor is a :class:`~uav_torchrl.modules.PolicyEnsemble` of the members: every
 consumer of :func:`~uav_torchrl.pipeline.export.load_policy` (the evaluation harness, the
-recipe's flights, the re-flight, the gymnasium client) flies it as one policy. The members
+recipe's flights, the re-flight) flies it as one policy. The members
 must share the algorithm, the network and the world they learnt in (so their observations and
 actions mean the same), e.g. the seeds of one recipe; DQN's categorical actions have no
-median and are refused. The file records each member's name and the SHA-256 of its bytes.
+median and are refused. The file records each member's path and the SHA-256 of its bytes.
 
 An ensemble has no critic file, so the evaluation harness leaves its attacked rows out (with
 a warning, as for any agent without a critic).
