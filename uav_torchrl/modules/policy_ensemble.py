@@ -33,8 +33,8 @@ class PolicyEnsemble(TensorDictModuleBase):
     Under ``DETERMINISTIC`` stochastic members (SAC's actor) each take their mode; under
     ``ExplorationType.RANDOM`` they share one noise draw (``vmap(randomness="same")``: the
     distributions sample in place, which vmap cannot draw apart), so members differ by
-    their location and scale only. Actions inside a
-    box stay inside it: the median and the mean of points in a box lie in it.
+    their location and scale only. Actions inside a box stay inside it: the median and the
+    mean of points in a box lie in it.
     """
 
     def __init__(self, members: Sequence[TensorDictModuleBase], combine: str = "median",
