@@ -403,6 +403,7 @@ def test_policies_without_training_runs_keep_their_fresh_table(policy_root, tmp_
     assert "Fresh exploiting evaluation" in report
     row = next(line for line in report.splitlines() if line.startswith("| ddpg |"))
     assert f"{100 * fresh['exploiting']['hit']['mean']:.1f}" in row
+    assert "row `heuristic`" not in report  # heuristic=false: no controller row to introduce
 
 
 @pytest.mark.slow
@@ -411,6 +412,7 @@ def test_a_missing_experiment_leaves_its_rows_out(policy_root, tmp_path):
     r = evaluate(cfg).results
     assert set(r["sweeps"]["density"]["hit"]) == {"ddpg", "heuristic"}
     assert r["friedman"]["density"] == {}
+    assert "is the row `heuristic`" in (tmp_path / "REPORT.md").read_text()
 
 
 @pytest.mark.slow

@@ -221,8 +221,9 @@ def _markdown(cfg, results, details, figures, overrides, planner=None) -> str:
                     (k, tuple(r)) for k, r in v.get("ranges", {}).items())) for s, v in w.items()}
                  for n, w in worlds.items()},
                 [tuple(v["exploiting"]) for w in worlds.values() for v in w.values()]) + "\n")
-    add("The hand-written reactive controller (`uav_torchrl.controllers.heuristic_policy`, reading "
-        "only the observation) is the row `heuristic`: the baseline a learner must beat.\n")
+    if HEURISTIC in results["seeds"]:
+        add("The hand-written reactive controller (`uav_torchrl.controllers.heuristic_policy`, "
+            "reading only the observation) is the row `heuristic`: the baseline a learner must beat.\n")
     if planner is not None:
         add("The planner that knows the world (`uav_torchrl.planners.MPPIPlanner`, reading the "
             "true state) is the row `planner`: the task's ceiling (its section below).\n")
