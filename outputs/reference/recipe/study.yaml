@@ -264,6 +264,9 @@ rows:
   - 3
   - 4
   - 5
+  - 6
+  - 7
+  - 8
 - name: rand_dist_g97_ln_h4_n3_rc100
   setting: rand_dist_g97_ln_h4_n3 (robust) with crash reward −100
   command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 network.critic_layer_norm=true algo.n_steps=3 env.world.observation_history=4 env.world.reward_crash=-100 trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
@@ -342,6 +345,13 @@ rows:
   seeds:
   - 0
   - 1
+- name: rand_dist_g97_ln_h4_n3_rc50_median3
+  setting: the median action of 3 rand_dist_g97_ln_h4_n3_rc50 policies (crash reward −50), ensemble K of seeds 3K, 3K+1, 3K+2
+  command: python -m uav_torchrl.pipeline.ensemble --out DIR/policy.pt outputs/reference/recipe/runs/rand_dist_g97_ln_h4_n3_rc50_s{3K,3K+1,3K+2}/policy.pt
+  seeds:
+  - 0
+  - 1
+  - 2
 - name: rand_dist_g97_ln_h3_n3_fov177
   setting: 'diagnostic, not a candidate: rand_dist_g97_ln_h3_n3 with a ±177° sensor of 60 rays, learnt and flown (the report''s world senses ±45° with 30 rays)'
   command: python -m uav_torchrl.train +experiment=td3 '+settings=[fast,randomised_worlds,disturbed_learning]' algo.gamma=0.97 network.critic_layer_norm=true env.world.observation_history=3 algo.n_steps=3 env.world.sensor_half_angle_deg=177 env.world.num_rays=60 trainer.max_frames=250000 trainer.learning_episodes=100000 trainer.exploiting_episodes=0 seed=K
