@@ -232,11 +232,10 @@ def _markdown(cfg, results, details, figures, overrides, planner=None) -> str:
     if results["table1"] or details["fresh"]:
         add("## Table 1 — hit / crash / lost (Experiment I)\n")
     if results["table1"]:
-        add(f"Learning stage: the last {cfg.table1.learning_window} learning episodes of each "
-            "training run's `metrics.csv`; exploiting stage: all its exploiting episodes. The "
-            "controller and the planner have no training run: their rows are fresh flights on "
-            f"{cfg.table1.worlds} paired worlds, clean (learning column) and with the "
-            "exploiting disturbances (exploiting column).\n")
+        add(f"Learning stage: the last {cfg.table1.learning_window} learning episodes of each training run's "
+            "`metrics.csv`; exploiting stage: all its exploiting episodes. The controller and the planner have no "
+            f"training run: their rows are fresh flights on {cfg.table1.worlds} paired worlds, clean (learning "
+            "column) and with the exploiting disturbances (exploiting column).\n")
         add("| agent | stage | hit % | crash % | lost % | paper hit / crash / lost % |")
         add("| --- | --- | --- | --- | --- | --- |")
         for n, stages in results["table1"].items():
