@@ -175,7 +175,7 @@ class TargetQ(TensorDictModuleBase):
 
     def _ensemble(self):
         if self._call is None:
-            from uav_torchrl.transforms.target_critic import ensemble_call
+            from uav_torchrl.modules.ensemble_call import ensemble_call
 
             self._call = ensemble_call(self.network)
         return self._call

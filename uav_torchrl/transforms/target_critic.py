@@ -1,5 +1,6 @@
 """A TorchRL loss's target critic ``Q'(s, a)`` as a TensorDict module (what the attack prices
-its candidates with), and the one-``vmap`` evaluation of a critic ensemble."""
+its candidates with); the one-``vmap`` evaluation of a critic ensemble (``ensemble_call``, from
+:mod:`uav_torchrl.modules.ensemble_call`) and the value it stands for (``ensemble_value``)."""
 from __future__ import annotations
 
 import copy
@@ -9,19 +10,9 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
+from uav_torchrl.modules.ensemble_call import ensemble_call
+
 __all__ = ["ensemble_call", "ensemble_value", "TargetCritic", "target_critic_from_loss"]
-
-
-def ensemble_call(network: torch.nn.Module) -> Callable[[TensorDictBase, TensorDictBase], TensorDictBase]:
-    """``f(td, params)``: ``network`` evaluated on ``td`` with each member of ``params`` (weights
-    with a leading member dim ``E``, e.g. twin critics), all members in one ``torch.vmap`` call;
-    the outputs get the leading dim ``E``."""
-
-    def member(td: TensorDictBase, params: TensorDictBase) -> TensorDictBase:
-        with params.to_module(network, preserve_module_state=False):
-            return network(td)
-
-    return torch.vmap(member, (None, 0), randomness="different")
 
 
 def ensemble_value(values: torch.Tensor) -> torch.Tensor:
