@@ -17,6 +17,8 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
+from uav_torchrl.modules.ensemble_call import ensemble_call
+
 __all__ = ["PolicyEnsemble", "ENSEMBLE_COMBINES"]
 
 #: How the members' actions become one: ``median`` (per dimension; the mean of the two middle
@@ -45,9 +47,9 @@ class PolicyEnsemble(TensorDictModuleBase):
             raise ValueError(f"an ensemble needs at least 2 members, got {len(members)}")
         super().__init__()
         self.params = TensorDict.from_modules(*members, as_module=True)
-        # The members' architecture without weights: each call lends it one member's stacked
-        # slice. Kept out of the module tree so the state_dict holds only the stacked weights.
-        self.__dict__["_skeleton"] = copy.deepcopy(members[0]).to("meta")
+        # The members' architecture without weights, lent each member's slice in turn; kept
+        # out of the module tree so the state_dict holds only the stacked weights.
+        self.__dict__["_call"] = ensemble_call(copy.deepcopy(members[0]).to("meta"), randomness="same")
         self.combine = combine
         self.action_key = action_key
         self.in_keys = list(members[0].in_keys)
@@ -58,14 +60,9 @@ class PolicyEnsemble(TensorDictModuleBase):
         """How many policies vote."""
         return self.params.batch_size[0]
 
-    def _member_action(self, params: TensorDictBase, td: TensorDictBase) -> torch.Tensor:
-        with params.to_module(self._skeleton):
-            return self._skeleton(td)[self.action_key]
-
     def member_actions(self, td: TensorDictBase) -> torch.Tensor:
         """Every member's action for ``td``: ``[members, *td.batch_size, act_dim]``."""
-        inputs = td.select(*self.in_keys)
-        return torch.vmap(self._member_action, (0, None), randomness="same")(self.params, inputs)
+        return self._call(td.select(*self.in_keys), self.params)[self.action_key]
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         actions = self.member_actions(td)
